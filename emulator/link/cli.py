@@ -1,0 +1,182 @@
+"""`rockethil emulate`: stream the flight as MAVLink 2 HIL over UDP, or to PX4 SITL in lockstep.
+
+Standard library only at module level (heavy imports inside `main`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from rockethil.errors import UserError
+
+
+def _speed(text: str) -> float | None:
+    if text.lower() in ("max", "inf", "fast", "0"):
+        return None
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected a number > 0 or 'max'") from None
+    if not v > 0:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected a number > 0 or 'max'")
+    return v
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--config", metavar="FILE", default=None, help="configuration (default: the built-in thesis rocket)")
+    parser.add_argument("--target", metavar="udp:HOST:PORT", default=None,
+                        help="where the UDP stream goes (default: [link] target, udp:127.0.0.1:14560)")
+    parser.add_argument("--listen", metavar="HOST:PORT", default=None,
+                        help="local address of the UDP socket the stream leaves from and commands come back to "
+                             "(default: [link] listen, 0.0.0.0:0 = any free port)")
+    parser.add_argument("--px4", action="store_true",
+                        help="PX4 SITL: be the TCP server PX4 connects to (port 4560), lockstep, PX4 sensor profile")
+    parser.add_argument("--px4-port", metavar="N", type=int, default=None, help="TCP port for --px4 (default 4560; 0 = any free port, printed)")
+    parser.add_argument("--lockstep", action="store_true",
+                        help="UDP lockstep: after the peer's first HIL_ACTUATOR_CONTROLS, one HIL_SENSOR step per reply")
+    parser.add_argument("--speed", metavar="N", type=_speed, default=1.0,
+                        help="N times real time (default 1); 'max' = as fast as possible")
+    parser.add_argument("--seed", metavar="N", type=int, default=0, help="sensor noise seed (default 0)")
+    parser.add_argument("--duration", metavar="S", type=float, default=None, help="stop after S seconds of flight")
+    parser.add_argument("--tlog", metavar="FILE", default=None, help="record every packet sent and received (.tlog)")
+    parser.add_argument("--signing-key", metavar="FILE", default=None,
+                        help="MAVLink 2 signing key file: 32 raw bytes, or a passphrase (SHA-256, as MAVProxy)")
+    parser.add_argument("--command-sysid", metavar="N", type=int, default=None,
+                        help="accept commands only from this MAVLink system id (0 = any; default [link] command_system_id = 1)")
+    parser.add_argument("--lockstep-timeout", metavar="S", type=float, default=None,
+                        help="stop when the autopilot is silent this long in lockstep (default 5)")
+    parser.add_argument("--connect-timeout", metavar="S", type=float, default=None,
+                        help="--px4: how long to wait for PX4 to connect (default 120)")
+    parser.add_argument("--truth-csv", metavar="FILE", default=None, help="write the truth trajectory (rockethil simulate CSV)")
+    parser.add_argument("--summary-json", metavar="FILE", default=None, help="write the end-of-run summary as JSON")
+    parser.add_argument("--rt-priority", metavar="N", type=int, default=None,
+                        help="pace under SCHED_FIFO priority N (1..99, needs CAP_SYS_NICE): sub-ms timing on a loaded machine")
+    parser.add_argument("--quiet", action="store_true", help="no progress lines")
+
+
+def _positive(name: str, value, allow_zero=False):
+    if value is not None and not (value >= 0 if allow_zero else value > 0):
+        raise UserError(f"{name} {value:g}: expected a number {'>= 0' if allow_zero else '> 0'}")
+
+
+def main(args) -> int:
+    import dataclasses
+
+    from emulator.link.config import load_link_config
+    from rockethil.config import load_config
+
+    _positive("--duration", args.duration)
+    _positive("--lockstep-timeout", args.lockstep_timeout)
+    _positive("--connect-timeout", args.connect_timeout)
+    if args.seed < 0:
+        raise UserError(f"--seed {args.seed}: expected an integer >= 0")
+    if args.command_sysid is not None and not 0 <= args.command_sysid <= 255:
+        raise UserError(f"--command-sysid {args.command_sysid}: expected 0..255")
+    if args.px4 and args.target:
+        raise UserError("--px4 and --target: PX4 SITL connects to us over TCP; give one of them")
+
+    raw = load_config(args.config)
+    cfg = load_link_config(raw)
+    changes = {}
+    if args.command_sysid is not None:
+        changes["command_system_id"] = args.command_sysid
+    if args.lockstep_timeout is not None:
+        changes["lockstep_timeout_s"] = args.lockstep_timeout
+    if args.connect_timeout is not None:
+        changes["connect_timeout_s"] = args.connect_timeout
+    if args.px4_port is not None:
+        if not 0 <= args.px4_port <= 65535:
+            raise UserError(f"--px4-port {args.px4_port}: expected 0..65535 (0 = any free port)")
+        changes["px4_port"] = args.px4_port
+    cfg = dataclasses.replace(cfg, **changes)
+
+    key = None
+    if args.signing_key:
+        from emulator.link.signing import load_key
+
+        key = load_key(args.signing_key)
+
+    from emulator.link.emulator import Emulator, format_summary
+    from emulator.link.transport import TcpServerTransport, UdpTransport, parse_hostport
+
+    quiet = args.quiet
+
+    def progress(line: str) -> None:
+        if not quiet:
+            print(line, file=sys.stderr, flush=True)
+
+    if args.px4:
+        transport = TcpServerTransport(("0.0.0.0", cfg.px4_port))
+    else:
+        target = parse_hostport(args.target or cfg.target, "--target")
+        listen = parse_hostport(args.listen or cfg.listen, "--listen", default_host="0.0.0.0")
+        transport = UdpTransport(target, bind=listen)
+        if not quiet:
+            progress(f"emulate: streaming to udp:{transport.target[0]}:{transport.target[1]} "
+                     f"from {transport.local[0]}:{transport.local[1]}")
+
+    if args.truth_csv:
+        try:
+            open(args.truth_csv, "a").close()  # fail now, not after the flight
+        except OSError as exc:
+            raise UserError(f"--truth-csv {args.truth_csv!r}: cannot write ({exc.strerror})") from None
+    truths = [] if args.truth_csv else None
+    if args.rt_priority is not None:
+        from emulator.link.pacing import set_realtime_priority
+
+        set_realtime_priority(args.rt_priority)
+    with transport:
+        emu = Emulator(
+            raw,
+            seed=args.seed,
+            transport=transport,
+            speed=args.speed,
+            lockstep=args.lockstep or args.px4,
+            tlog_path=args.tlog,
+            signing_key=key,
+            duration_s=args.duration,
+            px4=args.px4,
+            progress=progress,
+            truth_sink=truths.append if truths is not None else None,
+            link_config=cfg,
+        )
+        if truths is not None:
+            truths.append(emu.truth)  # t = 0, as `rockethil simulate` writes it
+        if args.px4:
+            transport.accept(cfg.connect_timeout_s, progress)
+        summary = emu.run()
+    if truths is not None:
+        _write_truth_csv(args.truth_csv, truths, emu)
+    if not quiet:
+        print(format_summary(summary), file=sys.stderr, flush=True)
+    if args.summary_json:
+        try:
+            with open(args.summary_json, "w") as fh:
+                json.dump(summary, fh, indent=2, default=str)
+        except OSError as exc:
+            raise UserError(f"--summary-json {args.summary_json!r}: cannot write ({exc.strerror})") from None
+    if summary.get("error"):
+        raise UserError(summary["error"])
+    if summary.get("interrupted"):
+        print("rockethil emulate: interrupted", file=sys.stderr)
+        return 130
+    return 0
+
+
+def _write_truth_csv(path, truths, emu) -> None:
+    """The flown truth at the simulator's CSV output rate (plus the last tick), as `rockethil simulate`."""
+    from sim.io import write_trajectory_csv
+    from sim.simulation import decimation
+    from sim.truth import Trajectory
+
+    every = decimation(emu.sim.cfg, emu.sim.cfg.simulation.output_rate_hz)
+    rows = truths[::every]
+    if truths and rows[-1] is not truths[-1]:
+        rows.append(truths[-1])
+    traj = Trajectory.from_truths(rows, events=list(emu.sim.events), meta=dict(emu.sim.meta))
+    try:
+        write_trajectory_csv(traj, path)
+    except OSError as exc:
+        raise UserError(f"--truth-csv {str(path)!r}: cannot write ({exc.strerror})") from None

@@ -1,0 +1,496 @@
+"""The HIL emulator loop: sim step -> sensors -> encode -> (pace) -> send; receive commands.
+
+One `Emulator.step()` is one simulator tick:
+
+1. take in whatever arrived (commands, SET_MESSAGE_INTERVAL, heartbeats), never blocking, except in
+   engaged lockstep where the step waits (up to `lockstep_timeout_s`) for the autopilot's reply;
+2. the fins: with an armed autopilot, its HIL_ACTUATOR_CONTROLS through the servo model; otherwise
+   the simulator's configured fin schedule (``fin_cmd_rad=None``);
+3. ``Simulation.step`` -> `Truth`; ``SensorSuite.step(truth)`` -> samples;
+4. encode the tick into one datagram: the HIL_SENSOR(s), then SIM_STATE (which takes that
+   HIL_SENSOR's time), HIL_STATE_QUATERNION, HIL_GPS + GPS_INPUT for fixes delivered now,
+   HEARTBEAT, SYSTEM_TIME, command acknowledgements;
+5. wait for the tick's wall-clock deadline (`pacing.Pacer`), send it, record it to the .tlog.
+
+The transport decides where the bytes go (UDP, PX4's TCP 4560, or a Python callback in-process), so
+the Monte Carlo and the live link run the same code.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import Counter
+from datetime import datetime, timezone
+
+import numpy as np
+
+from emulator.link import encode as enc
+from emulator.link import signing as signing_mod
+from emulator.link.config import LinkConfig, load_link_config
+from emulator.link.lockstep import Lockstep, LockstepTimeout
+from emulator.link.mav import (
+    MAV_CMD_SET_MESSAGE_INTERVAL,
+    MAV_MODE_FLAG_SAFETY_ARMED,
+    MAV_RESULT_ACCEPTED,
+    MAV_RESULT_DENIED,
+    MAV_RESULT_UNSUPPORTED,
+    MSG_ID,
+    new_mav,
+)
+from emulator.link.pacing import Pacer
+from emulator.link.receive import Receiver
+from emulator.link.servo import Servo
+from emulator.link.tlog import TlogWriter
+from emulator.link.transport import LinkClosed, Transport
+from emulator.sensors.samples import BaroSample, GpsSample, ImuSample, MagSample
+
+
+def _instance(sample) -> int:
+    return sample.instance
+
+
+class _Every:
+    """A schedule on simulation time: due at multiples of `period_us` (0 = never)."""
+
+    def __init__(self, rate_hz: float):
+        self.set_rate(rate_hz)
+
+    def set_rate(self, rate_hz: float) -> None:
+        self.period_us = int(round(1e6 / rate_hz)) if rate_hz and rate_hz > 0 else 0
+        self.next_us: int | None = None
+
+    def due(self, t_us: int) -> bool:
+        if self.period_us <= 0:
+            return False
+        if self.next_us is None or t_us >= self.next_us:
+            self.next_us = (t_us // self.period_us + 1) * self.period_us
+            return True
+        return False
+
+
+class Emulator:
+    """The HIL link for one flight.
+
+    raw: `rockethil.config.RawConfig`; seed: sensor noise seed; transport: a `Transport`;
+    speed: wall-clock pacing factor (1 = real time, None = as fast as possible);
+    lockstep: one HIL_SENSOR step per HIL_ACTUATOR_CONTROLS after the first one (PX4 contract);
+    tlog_path: record every packet sent and received; signing_key: 32-byte MAVLink 2 key or None;
+    duration_s: stop after this much simulation time (None: until the simulator is done);
+    px4: PX4 SITL profile (IMU rate / accel range overrides, HIL_STATE_QUATERNION on request);
+    simulation / sensors: ready-made objects instead of building them from `raw`;
+    progress: callable(str) for status lines (None = silent); truth_sink: callable(Truth) per tick.
+    """
+
+    def __init__(
+        self,
+        raw,
+        *,
+        seed: int = 0,
+        transport: Transport,
+        speed: float | None = 1.0,
+        lockstep: bool = False,
+        tlog_path=None,
+        signing_key: bytes | None = None,
+        duration_s: float | None = None,
+        px4: bool = False,
+        simulation=None,
+        sensors=None,
+        progress=None,
+        progress_every_s: float = 1.0,
+        truth_sink=None,
+        link_config: LinkConfig | None = None,
+    ):
+        self.cfg = link_config if link_config is not None else load_link_config(raw)
+        cfg = self.cfg
+        if simulation is None:
+            from sim.config import load_sim_config
+            from sim.simulation import Simulation
+
+            simulation = Simulation(load_sim_config(raw))
+        self.sim = simulation
+        if sensors is None:
+            from emulator.sensors.config import load_sensor_config, px4_profile
+            from emulator.sensors.suite import SensorSuite
+
+            scfg = load_sensor_config(raw)
+            if px4:  # IMUs at 250 Hz, instance 0 within +-16 g / +-2000 deg/s; noise stays on
+                scfg = px4_profile(scfg, imu_rate_hz=cfg.px4_imu_rate_hz)
+            sensors = SensorSuite(scfg, seed, self.sim.meta, self.sim.dt_us)
+        self.sensors = sensors
+        self.transport = transport
+        self.speed = speed
+        self.duration_us = None if duration_s is None else int(round(duration_s * 1e6))
+        self.progress = progress
+        self.progress_every_s = progress_every_s
+        self.truth_sink = truth_sink
+
+        self.mav = new_mav(cfg.system_id, cfg.component_id)
+        self.signing_key = signing_key
+        if signing_key is not None:
+            signing_mod.setup(self.mav, signing_key)
+        self.packer = enc.Packer(self.mav)
+        self.receiver = Receiver(
+            self.mav, key=signing_key, accept_system=cfg.command_system_id, own=(cfg.system_id, cfg.component_id)
+        )
+        self.pacer = Pacer(speed, spin_us=cfg.spin_us, late_threshold_us=cfg.late_threshold_us)
+        self.lockstep = Lockstep(lockstep, cfg.lockstep_timeout_s)
+        self.servo = Servo(cfg.servo)
+        self.tlog = TlogWriter(tlog_path) if tlog_path is not None else None
+        self.sat = enc.Saturation()
+
+        self.utc_start = self._utc_start()
+        self.truth_every = _Every(cfg.truth_rate_hz)
+        self.hsq_every = _Every(cfg.state_quaternion_rate_hz)
+        self.heartbeat_every = _Every(cfg.heartbeat_rate_hz)
+        self.systime_every = _Every(cfg.system_time_rate_hz)
+        self.allow_hsq_requests = cfg.allow_state_quaternion_requests
+
+        self.truth = self.sim.truth()
+        self.ticks = 0
+        self.datagrams_sent = 0
+        self.bytes_sent = 0
+        self.commands = Counter()  # received, armed, applied, invalid, disarmed
+        self.peer_heartbeats = 0
+        self.armed = False
+        self.last_reply_wall = None
+        self._last_imu_t: dict[int, int] = {}
+        self._last_gps_t: dict[int, int] = {}
+        self._reset_sent: set[int] = set()
+        self._pending_out: list = []  # messages (acknowledgements) to send with the next datagram
+        self._wall_start = None
+        self._cpu_start = None
+        self._last_progress = 0.0
+        self._finished = False
+
+    # ------------------------------------------------------------------ set-up helpers
+    def _utc_start(self) -> datetime:
+        if self.cfg.utc_start:
+            return enc.parse_utc(self.cfg.utc_start)
+        date = (self.sim.meta or {}).get("date") if hasattr(self.sim, "meta") else None
+        if date:
+            try:
+                return enc.parse_utc(str(date))
+            except ValueError:
+                pass
+        return datetime.now(timezone.utc).replace(microsecond=0)
+
+    @property
+    def done(self) -> bool:
+        if self._finished or self.sim.done:
+            return True
+        return self.duration_us is not None and self.truth.t_us >= self.duration_us
+
+    # ------------------------------------------------------------------ receive side
+    def _take(self, timeout: float = 0.0) -> int:
+        """Receive and handle whatever arrived (waiting up to `timeout` s for it); return # accepted."""
+        chunks = self.transport.recv(timeout)
+        n = 0
+        for data in chunks:
+            for msg in self.receiver.feed(data, stream=self.transport.stream):
+                if self.tlog is not None:
+                    self.tlog.write(msg.get_msgbuf())
+                self._handle(msg)
+                n += 1
+        return n
+
+    def _handle(self, msg) -> None:
+        t = msg.get_type()
+        if t == "HIL_ACTUATOR_CONTROLS":
+            self._on_actuators(msg)
+        elif t == "COMMAND_LONG":
+            self._on_command_long(msg)
+        elif t == "HEARTBEAT":
+            self.peer_heartbeats += 1
+
+    def _on_actuators(self, msg) -> None:
+        c = self.commands
+        c["received"] += 1
+        self.last_reply_wall = time.monotonic()
+        self.lockstep.on_reply()
+        if int(msg.mode) & MAV_MODE_FLAG_SAFETY_ARMED:
+            c["armed"] += 1
+            if self.servo.command(msg.controls):
+                if not self.armed:
+                    self.servo.state_rad = np.asarray(self.truth.fin_rad, dtype=float).copy()
+                self.armed = True
+                c["applied"] += 1
+            else:
+                c["invalid"] += 1
+        else:
+            c["disarmed"] += 1
+            if self.armed:
+                self.servo.release(self.truth.fin_rad)
+            self.armed = False
+
+    def _on_command_long(self, msg) -> None:
+        if msg.target_system not in (0, self.cfg.system_id) or msg.target_component not in (0, self.cfg.component_id):
+            return
+        result = MAV_RESULT_UNSUPPORTED
+        if msg.command == MAV_CMD_SET_MESSAGE_INTERVAL:
+            msg_id = int(msg.param1)
+            interval_us = float(msg.param2)
+            rate = 0.0 if interval_us < 0 else (None if interval_us == 0 else 1e6 / interval_us)
+            if msg_id == MSG_ID["HIL_STATE_QUATERNION"]:
+                if self.allow_hsq_requests:
+                    self.hsq_every.set_rate(50.0 if rate is None else rate)
+                    result = MAV_RESULT_ACCEPTED
+                else:
+                    result = MAV_RESULT_DENIED
+            elif msg_id == MSG_ID["SIM_STATE"]:
+                self.truth_every.set_rate(self.cfg.truth_rate_hz if rate is None else rate)
+                result = MAV_RESULT_ACCEPTED
+        self.commands["command_long"] += 1
+        ack = enc.command_ack(msg.command, result, msg.get_srcSystem(), msg.get_srcComponent())
+        self._pending_out.append(ack)  # packed with the next datagram (signing timestamps stay in order)
+
+    def _wait_reply(self) -> None:
+        """Engaged lockstep: block until the autopilot's next HIL_ACTUATOR_CONTROLS (or time out)."""
+        t_start = time.monotonic()
+        try:
+            self._wait_reply_loop(t_start)
+        finally:
+            self.lockstep.wait_s += time.monotonic() - t_start
+
+    def _wait_reply_loop(self, t_start: float) -> None:
+        while self.lockstep.blocked:
+            left = self.lockstep.timeout_s - (time.monotonic() - t_start)
+            if left <= 0:
+                raise LockstepTimeout(
+                    f"lockstep: the autopilot sent no HIL_ACTUATOR_CONTROLS for {self.lockstep.timeout_s:g} s "
+                    f"(after {self.lockstep.replies} replies, sim t = {self.truth.t_us * 1e-6:.3f} s); "
+                    f"it has stopped or crashed (PX4 would log 'poll timeout')"
+                )
+            self._take(min(left, 0.05))
+
+    # ------------------------------------------------------------------ send side
+    def _fin_command(self, dt_s: float):
+        if not self.armed:
+            return None
+        return self.servo.step(dt_s).copy()
+
+    def _encode(self, truth, samples) -> tuple[list[bytes], bool]:
+        """Pack one tick; return (packets, whether an id-0 HIL_SENSOR is among them)."""
+        imus: list = []
+        mags: dict = {}
+        baros: dict = {}
+        gpss: list = []
+        for s in samples:
+            k = type(s)
+            if k is ImuSample:
+                imus.append(s)
+            elif k is MagSample:
+                mags[s.instance] = s
+            elif k is BaroSample:
+                baros[s.instance] = s
+            elif k is GpsSample:
+                gpss.append(s)
+        out: list[bytes] = []
+        pack = self.packer.pack
+        has_id0 = False
+        if imus:
+            if len(imus) > 1:
+                imus.sort(key=_instance)
+            ids = [s.instance for s in imus]
+            # a mag/baro rides with the HIL_SENSOR of its instance, else with the first one of the tick
+            lone_mag = next((m for i, m in mags.items() if i not in ids), None)
+            lone_baro = next((b for i, b in baros.items() if i not in ids), None)
+            for k, imu in enumerate(imus):
+                inst = imu.instance
+                last = self._last_imu_t.get(inst)
+                if last is not None and imu.t_us <= last:
+                    raise RuntimeError(f"IMU {inst}: t_us {imu.t_us} not after {last} (sensor contract)")
+                self._last_imu_t[inst] = imu.t_us
+                mag = mags.get(inst) or (lone_mag if k == 0 else None)
+                baro = baros.get(inst) or (lone_baro if k == 0 else None)
+                reset = inst not in self._reset_sent
+                if reset:
+                    self._reset_sent.add(inst)
+                out.append(pack(enc.hil_sensor(imu, mag, baro, reset=reset, sat=self.sat)))
+                if inst == 0:
+                    has_id0 = True
+            if self.truth_every.due(truth.t_us):
+                out.append(pack(enc.sim_state(truth)))
+        if self.hsq_every.due(truth.t_us):
+            out.append(pack(enc.hil_state_quaternion(truth, sat=self.sat)))
+        for g in gpss:
+            last = self._last_gps_t.get(g.instance)
+            if last is not None and g.t_us <= last:
+                raise RuntimeError(f"GPS {g.instance}: t_us {g.t_us} not after {last} (sensor contract)")
+            self._last_gps_t[g.instance] = g.t_us
+            if self.cfg.hil_gps:
+                out.append(pack(enc.hil_gps(g, sat=self.sat)))
+            if self.cfg.gps_input:
+                out.append(pack(enc.gps_input(g, self.utc_start, sat=self.sat)))
+        if self.heartbeat_every.due(truth.t_us):
+            out.append(pack(enc.heartbeat()))
+        if self.systime_every.due(truth.t_us):
+            out.append(pack(enc.system_time(self.utc_start, truth.t_us)))
+        if self._pending_out:
+            out.extend(pack(m) for m in self._pending_out)
+            self._pending_out.clear()
+        return out, has_id0
+
+    def _send(self, packets: list[bytes]) -> None:
+        data = b"".join(packets)
+        self.transport.send(data)
+        self.datagrams_sent += 1
+        self.bytes_sent += len(data)
+        if self.tlog is not None:
+            now_us = time.time_ns() // 1000
+            for p in packets:
+                self.tlog.write(p, now_us)
+
+    # ------------------------------------------------------------------ the loop
+    def step(self):
+        """Run one simulator tick (see the module docstring); return its `Truth`, or None when done."""
+        if self.done:
+            return None
+        if self._wall_start is None:
+            self._wall_start = time.monotonic()
+            self._cpu_start = time.process_time()
+            self.pacer.start(self.truth.t_us)
+        ls = self.lockstep
+        if not ls.engaged or ls.pending:  # engaged lockstep between steps: nothing can change the next tick
+            self._take(0.0)
+        waited = False
+        if self.lockstep.blocked:
+            self._wait_reply()
+            waited = True
+        self.lockstep.release()
+        dt_s = self.sim.dt_us * 1e-6
+        truth = self.sim.step(self._fin_command(dt_s))
+        self.truth = truth
+        if not self.armed:
+            self.servo.state_rad = np.asarray(truth.fin_rad, dtype=float).copy()
+        samples = self.sensors.step(truth)
+        packets, has_id0 = self._encode(truth, samples)
+        if packets:
+            if waited and self.speed is not None and time.perf_counter_ns() > self.pacer.deadline_ns(truth.t_us):
+                self.pacer.rebase(truth.t_us)  # the autopilot is the clock: do not burst to catch up
+            self.pacer.wait_until(truth.t_us)
+            self._send(packets)
+            if has_id0:
+                self.lockstep.on_step_sent()
+        self.ticks += 1
+        if self.truth_sink is not None:
+            self.truth_sink(truth)
+        if self.progress is not None:
+            now = time.monotonic()
+            if now - self._last_progress >= self.progress_every_s:
+                self._last_progress = now
+                self.progress(self.status_line())
+        return truth
+
+    def status_line(self) -> str:
+        t = self.truth
+        try:
+            from sim.truth import FlightPhase
+
+            phase = FlightPhase(int(t.phase)).name
+        except (ValueError, ImportError):
+            phase = str(t.phase)
+        v = float(np.linalg.norm(t.v_ned_mps))
+        ls = ""
+        if self.lockstep.enabled:
+            ls = f" lockstep={'on' if self.lockstep.engaged else 'waiting'}"
+        return (f"emulate: t={t.t_us * 1e-6:.3f} phase={phase} alt={float(t.alt_m):.1f}m v={v:.1f}m/s "
+                f"sent={self.datagrams_sent} cmds={self.commands['received']}{ls}")
+
+    def run(self) -> dict:
+        """Step until the simulator is done (or the duration is reached); return `summary()`.
+
+        A lockstep timeout ends the run: the summary then carries the message in ``error``; Ctrl-C
+        (SIGINT) ends it with ``interrupted`` set."""
+        try:
+            while self.step() is not None:
+                pass
+        except LinkClosed as exc:
+            if self.progress is not None:
+                self.progress(f"emulate: link closed: {exc}")
+            self.link_closed = str(exc)
+        except LockstepTimeout as exc:
+            self.error = str(exc)
+        except KeyboardInterrupt:  # Ctrl-C / forwarded SIGINT: stop cleanly, keep the summary
+            self.interrupted = True
+        finally:
+            self._finished = True
+            self.close()
+        return self.summary()
+
+    def close(self) -> None:
+        if self.tlog is not None:
+            self.tlog.close()
+            self.tlog = None
+
+    def summary(self) -> dict:
+        wall = (time.monotonic() - self._wall_start) if self._wall_start is not None else 0.0
+        cpu = (time.process_time() - self._cpu_start) if self._cpu_start is not None else 0.0
+        sim_s = self.truth.t_us * 1e-6
+        sent = dict(self.packer.counts)
+        return {
+            "sim_time_s": sim_s,
+            "wall_time_s": wall,
+            "cpu_time_s": cpu,
+            "cpu_share": cpu / wall if wall > 0 else 0.0,
+            "speed": self.speed,
+            "ticks": self.ticks,
+            "datagrams_sent": self.datagrams_sent,
+            "bytes_sent": self.bytes_sent,
+            "sent": sent,
+            "rate_sim_hz": {k: v / sim_s for k, v in sent.items()} if sim_s > 0 else {},
+            "rate_wall_hz": {k: v / wall for k, v in sent.items()} if wall > 0 else {},
+            "saturated": dict(self.sat),
+            "pacing": self.pacer.stats.summary() if self.speed is not None else {"ticks": 0, "unpaced": True},
+            "lockstep": self.lockstep.summary(),
+            "commands": dict(self.commands),
+            "peer_heartbeats": self.peer_heartbeats,
+            "received": self.receiver.stats.summary(),
+            "signing": self.signing_key is not None,
+            "events": [getattr(e, "name", str(e)) for e in getattr(self.sim, "events", [])],
+            "link_closed": getattr(self, "link_closed", None),
+            "error": getattr(self, "error", None),
+            "interrupted": getattr(self, "interrupted", False),
+        }
+
+
+def format_summary(s: dict) -> str:
+    """Human-readable multi-line summary for stderr."""
+    lines = [
+        f"emulate: {s['sim_time_s']:.3f} s of flight in {s['wall_time_s']:.3f} s wall "
+        f"({s['ticks']} ticks, {s['datagrams_sent']} datagrams, {s['bytes_sent']} bytes, CPU {100 * s['cpu_share']:.0f} %)",
+        "  sent (count, rate in sim time / wall time):",
+    ]
+    for k in sorted(s["sent"]):
+        lines.append(f"    {k:22s} {s['sent'][k]:8d}  {s['rate_sim_hz'].get(k, 0):9.2f} Hz  {s['rate_wall_hz'].get(k, 0):9.2f} Hz")
+    if s["saturated"]:
+        lines.append("  saturated fields (sent as +-32767 / 65534): " + ", ".join(f"{k} {v}" for k, v in sorted(s["saturated"].items())))
+    p = s["pacing"]
+    if p.get("ticks"):
+        lines.append(
+            f"  pacing: {p['ticks']} paced ticks, {p['late_ticks']} late (> {p['late_threshold_us']:g} us), "
+            f"lateness p50 {p['lateness_p50_us']:.1f} us, p99 {p['lateness_p99_us']:.1f} us, max {p['lateness_max_us']:.1f} us"
+        )
+    else:
+        lines.append("  pacing: unpaced (as fast as possible)")
+    ls = s["lockstep"]
+    if ls["enabled"]:
+        lines.append(
+            f"  lockstep: {'engaged' if ls['engaged'] else 'never engaged'}, {ls['free_run_steps']} free-run steps, "
+            f"{ls['lockstep_steps']} lockstep steps, {ls['replies']} replies"
+        )
+    c = s["commands"]
+    r = s["received"]
+    rej = r["rejected"]
+    lines.append(
+        f"  commands: {c.get('received', 0)} HIL_ACTUATOR_CONTROLS ({c.get('applied', 0)} applied armed, "
+        f"{c.get('disarmed', 0)} disarmed, {c.get('invalid', 0)} invalid); rejected: {rej['unsigned']} unsigned, "
+        f"{rej['bad_signature']} bad signature, {rej['replayed']} replayed, {rej['foreign_system']} foreign system id"
+    )
+    m = r["malformed"]
+    lines.append(
+        f"  received {r['datagrams']} datagrams/chunks; malformed: {m['total']} (garbage {m['garbage']}, bad CRC "
+        f"{m['bad_crc']}, truncated {m['truncated']}, unknown id {m['unknown_msg']}, other {m['other']})"
+    )
+    if s.get("link_closed"):
+        lines.append(f"  link closed: {s['link_closed']}")
+    return "\n".join(lines)

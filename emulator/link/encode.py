@@ -1,0 +1,349 @@
+"""SI readings and truth -> MAVLink 2 messages: the only place the link converts units.
+
+Inputs are the sensor samples of `emulator.sensors.samples` and the simulator's `sim.truth.Truth`
+(SI, body FRD / local NED). Outputs are pymavlink message objects in the units the MAVLink
+definitions prescribe (common.xml), following the wire conventions of docs/ARCHITECTURE.md:
+
+- integer fields never wrap: they saturate. For the int16 velocity/acceleration fields a value beyond
+  the range is sent as exactly +-32767 ("clipped: do not fuse") and a value that merely rounds to the
+  limit is sent as +-32766, so +-32767 always means clipped. `HIL_GPS.vel` (uint16) saturates at 65534
+  (65535 = unknown). Every saturation is counted per field in `Saturation`.
+- mag bits (0x1C0) only with a new magnetometer sample; baro bits (0x1A00) only with a new, valid
+  barometer sample; the RESET bit (31) on the first HIL_SENSOR of a run (the caller says which).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from datetime import datetime, timezone
+
+from emulator.link.mav import (
+    ACCEL_BITS,
+    BARO_BITS,
+    GYRO_BITS,
+    MAG_BITS,
+    MAV_AUTOPILOT_INVALID,
+    MAV_STATE_ACTIVE,
+    MAV_TYPE_ROCKET,
+    RESET_BIT,
+    mavlink,
+)
+
+G0_MPS2 = 9.80665  # standard gravity, for milli-g fields
+T_TO_GAUSS = 1e4  # 1 gauss = 1e-4 T
+PA_TO_HPA = 1e-2
+INT16_CLIPPED = 32767  # "the value was beyond the range"
+INT16_MAX_VALID = 32766  # largest magnitude of an in-range value
+UINT16_UNKNOWN = 65535
+UINT16_MAX_VALID = 65534
+INT32_MAX = 2**31 - 1
+
+# GPS time: GPS epoch 1980-01-06 in UNIX seconds, and GPS-UTC leap seconds (valid since 2017-01-01).
+GPS_EPOCH_UNIX_S = 315964800
+GPS_LEAP_S = 18
+GPS_INPUT_IGNORE_HDOP_VDOP = 2 | 4
+GPS_INPUT_IGNORE_ALL = 0xFF
+
+
+class Saturation(Counter):
+    """Counts of integer fields that saturated, keyed by ``MESSAGE.field``."""
+
+
+def _finite(x: float, what: str) -> float:
+    x = float(x)
+    if not math.isfinite(x):
+        raise ValueError(f"{what} = {x}: expected a finite number")
+    return x
+
+
+def clip_int16(x: float, what: str, sat: Saturation) -> int:
+    """Round `x` (already in wire units) to an int16 wire value that never wraps.
+
+    |x| > 32767 -> +-32767 (clipped, counted); otherwise round(x) limited to +-32766.
+    """
+    x = _finite(x, what)
+    if x > INT16_CLIPPED:
+        sat[what] += 1
+        return INT16_CLIPPED
+    if x < -INT16_CLIPPED:
+        sat[what] += 1
+        return -INT16_CLIPPED
+    r = int(round(x))
+    return max(-INT16_MAX_VALID, min(INT16_MAX_VALID, r))
+
+
+def clip_uint16(x: float, what: str, sat: Saturation, top: int = UINT16_MAX_VALID) -> int:
+    """Round `x` >= 0 to a uint16 wire value saturating at `top` (65535 is reserved for unknown)."""
+    x = _finite(x, what)
+    r = int(round(x))
+    if r > top:
+        sat[what] += 1
+        return top
+    return max(0, r)
+
+
+def clip_int32(x: float, what: str, sat: Saturation) -> int:
+    x = _finite(x, what)
+    r = int(round(x))
+    if r > INT32_MAX or r < -INT32_MAX:
+        sat[what] += 1
+        return INT32_MAX if r > 0 else -INT32_MAX
+    return r
+
+
+# ------------------------------------------------------------------ standard atmosphere (for pressure_alt)
+# US Standard Atmosphere 1976 layers: base geopotential height m, base temperature K, lapse K/m, base pressure Pa
+_ISA = (
+    (0.0, 288.15, -0.0065, 101325.0),
+    (11000.0, 216.65, 0.0, 22632.06),
+    (20000.0, 216.65, 0.001, 5474.889),
+    (32000.0, 228.65, 0.0028, 868.0187),
+    (47000.0, 270.65, 0.0, 110.9063),
+    (51000.0, 270.65, -0.0028, 66.93887),
+    (71000.0, 214.65, -0.002, 3.956420),
+)
+_R_AIR = 287.05287  # J/(kg K)
+
+
+def pressure_altitude_m(p_pa: float) -> float:
+    """Geopotential pressure altitude of static pressure `p_pa` in the US Standard Atmosphere 1976.
+
+    Inverse of the layer equations: p = pb (T/Tb)^(-g0/(L R)) for L != 0, p = pb exp(-g0 (h-hb)/(R Tb)).
+    """
+    p = max(float(p_pa), 1e-3)
+    layer = _ISA[0]
+    for row in _ISA:
+        if p <= row[3]:
+            layer = row
+    hb, tb, lapse, pb = layer
+    if lapse == 0.0:
+        return hb - _R_AIR * tb / G0_MPS2 * math.log(p / pb)
+    return hb + tb / lapse * ((p / pb) ** (-lapse * _R_AIR / G0_MPS2) - 1.0)
+
+
+# ------------------------------------------------------------------ attitude helpers
+def quat_to_euler_rad(q) -> tuple[float, float, float]:
+    """Hamilton [w, x, y, z] body->NED to ZYX Euler angles (roll, pitch, yaw) in rad."""
+    w, x, y, z = (float(v) for v in q)
+    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+    s = max(-1.0, min(1.0, 2.0 * (w * y - z * x)))
+    pitch = math.asin(s)
+    yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    return roll, pitch, yaw
+
+
+def utc_unix_us(start: datetime, t_us: int) -> int:
+    """UNIX time in us of simulation time `t_us` for a run that starts at `start` (aware datetime)."""
+    return int(round(start.timestamp() * 1e6)) + int(t_us)
+
+
+# ------------------------------------------------------------------ messages
+def hil_sensor(imu, mag, baro, *, reset: bool, sat: Saturation):
+    """HIL_SENSOR (#107) from one `ImuSample` plus the tick's new `MagSample`/`BaroSample` (or None).
+
+    Units on the wire: m/s^2 (specific force), rad/s, gauss, hPa, degC, m. `fields_updated` carries
+    accel always, gyro unless the part has none (``has_gyro`` False, NaN readings), mag only with `mag`, baro (abs_pressure, pressure_alt, temperature) only with
+    a valid `baro`, and bit 31 when `reset`. `id` is the IMU instance.
+    """
+    ax, ay, az = imu.accel_mps2.tolist()  # tolist(): Python floats in one call (hot path, 1-2 kHz)
+    gx, gy, gz = imu.gyro_radps.tolist()
+    bits = ACCEL_BITS
+    if imu.has_gyro and math.isfinite(gx) and math.isfinite(gy) and math.isfinite(gz):
+        bits |= GYRO_BITS
+    else:  # accelerometer-only part (e.g. a high-g ADXL375): no gyro on the wire
+        gx = gy = gz = 0.0
+    if mag is not None:
+        bits |= MAG_BITS
+        bx, by, bz = (v * T_TO_GAUSS for v in mag.field_T.tolist())
+    else:
+        bx = by = bz = 0.0
+    temperature = float(imu.temperature_degc)
+    abs_hpa = 0.0
+    p_alt = 0.0
+    if baro is not None and baro.valid:
+        bits |= BARO_BITS
+        abs_hpa = float(baro.pressure_pa) * PA_TO_HPA
+        p_alt = pressure_altitude_m(baro.pressure_pa)
+        temperature = float(baro.temperature_degc)
+    if reset:
+        bits |= RESET_BIT
+    return mavlink.MAVLink_hil_sensor_message(
+        int(imu.t_us),
+        ax, ay, az,
+        gx, gy, gz,
+        bx, by, bz,
+        abs_hpa, 0.0, p_alt, temperature,
+        bits,
+        int(imu.instance),
+    )
+
+
+def _gps_has_fix(gps) -> bool:
+    return int(gps.fix_type) >= 2
+
+
+def hil_gps(gps, *, sat: Saturation):
+    """HIL_GPS (#113) from a `GpsSample`: degE7, mm, cm/s (int16 saturating), eph/epv 1-sigma cm.
+
+    `time_usec` is the fix's time of validity. Without a fix (fix_type < 2) the position, velocity
+    and accuracy fields carry their 'unknown' values.
+    """
+    sats = int(gps.satellites) if 0 <= int(gps.satellites) < 255 else 255
+    if not _gps_has_fix(gps):
+        return mavlink.MAVLink_hil_gps_message(
+            int(gps.t_us), int(gps.fix_type), 0, 0, 0, UINT16_UNKNOWN, UINT16_UNKNOWN, UINT16_UNKNOWN,
+            0, 0, 0, UINT16_UNKNOWN, sats, int(gps.instance), 0,
+        )
+    vn, ve, vd = (float(v) for v in gps.v_ned_mps)
+    ground_mps = math.hypot(vn, ve)
+    cog_cdeg = int(round(math.degrees(math.atan2(ve, vn)) * 100.0)) % 36000
+    return mavlink.MAVLink_hil_gps_message(
+        int(gps.t_us),
+        int(gps.fix_type),
+        clip_int32(gps.lat_deg * 1e7, "HIL_GPS.lat", sat),
+        clip_int32(gps.lon_deg * 1e7, "HIL_GPS.lon", sat),
+        clip_int32(gps.alt_m * 1e3, "HIL_GPS.alt", sat),
+        clip_uint16(gps.eph_m * 100.0, "HIL_GPS.eph", sat),
+        clip_uint16(gps.epv_m * 100.0, "HIL_GPS.epv", sat),
+        clip_uint16(ground_mps * 100.0, "HIL_GPS.vel", sat),
+        clip_int16(vn * 100.0, "HIL_GPS.vn", sat),
+        clip_int16(ve * 100.0, "HIL_GPS.ve", sat),
+        clip_int16(vd * 100.0, "HIL_GPS.vd", sat),
+        cog_cdeg,
+        sats,
+        int(gps.instance),
+        0,
+    )
+
+
+def gps_input(gps, utc_start: datetime, *, sat: Saturation):
+    """GPS_INPUT (#232): the same fix with float m/s velocities (full range) and accuracies in m.
+
+    `time_usec` is the time of validity (simulation time, as HIL_GPS); `time_week`/`time_week_ms` are
+    GPS time of the fix for a run that starts at `utc_start`. hdop/vdop are not modelled (ignored).
+    """
+    unix_us = utc_unix_us(utc_start, gps.t_us)
+    gps_ms = (unix_us // 1000) - GPS_EPOCH_UNIX_S * 1000 + GPS_LEAP_S * 1000
+    week, week_ms = divmod(gps_ms, 7 * 24 * 3600 * 1000)
+    sats = int(gps.satellites) if 0 <= int(gps.satellites) < 255 else 255
+    if not _gps_has_fix(gps):
+        return mavlink.MAVLink_gps_input_message(
+            int(gps.t_us), int(gps.instance), GPS_INPUT_IGNORE_ALL, int(week_ms), int(week), int(gps.fix_type),
+            0, 0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, sats, 0,
+        )
+    vn, ve, vd = (float(v) for v in gps.v_ned_mps)
+    return mavlink.MAVLink_gps_input_message(
+        int(gps.t_us),
+        int(gps.instance),
+        GPS_INPUT_IGNORE_HDOP_VDOP,
+        int(week_ms),
+        int(week),
+        int(gps.fix_type),
+        clip_int32(gps.lat_deg * 1e7, "GPS_INPUT.lat", sat),
+        clip_int32(gps.lon_deg * 1e7, "GPS_INPUT.lon", sat),
+        float(gps.alt_m),
+        0.0,
+        0.0,
+        vn,
+        ve,
+        vd,
+        float(gps.sacc_mps),
+        float(gps.eph_m),
+        float(gps.epv_m),
+        sats,
+        0,
+    )
+
+
+def sim_state(truth):
+    """SIM_STATE (#108) truth in floats: attitude (quaternion and ZYX Euler, rad), specific force in
+    body FRD (m/s^2), body rate (rad/s), lat/lon (deg, float32 on the wire, plus lat_int/lon_int degE7),
+    alt (m, geodetic height), NED velocity (m/s). No time field: it rides after its tick's HIL_SENSOR.
+    """
+    q = truth.q_body_to_ned
+    roll, pitch, yaw = quat_to_euler_rad(q)
+    f = truth.f_body_mps2
+    w = truth.omega_body_radps
+    v = truth.v_ned_mps
+    lat_deg = math.degrees(float(truth.lat_rad))
+    lon_deg = math.degrees(float(truth.lon_rad))
+    return mavlink.MAVLink_sim_state_message(
+        float(q[0]), float(q[1]), float(q[2]), float(q[3]),
+        roll, pitch, yaw,
+        float(f[0]), float(f[1]), float(f[2]),
+        float(w[0]), float(w[1]), float(w[2]),
+        lat_deg, lon_deg, float(truth.alt_m),
+        0.0, 0.0,
+        float(v[0]), float(v[1]), float(v[2]),
+        int(round(lat_deg * 1e7)), int(round(lon_deg * 1e7)),
+    )
+
+
+def hil_state_quaternion(truth, *, sat: Saturation):
+    """HIL_STATE_QUATERNION (#115) truth: quaternion, body rates rad/s, degE7, mm, NED velocity cm/s
+    (int16, clipped at +-32767), airspeeds cm/s (uint16), body specific force in mG (int16, clipped).
+    Only for consumers that ask for it; never for real hardware (it overwrites the autopilot's state).
+    """
+    q = truth.q_body_to_ned
+    w = truth.omega_body_radps
+    v = truth.v_ned_mps
+    f = truth.f_body_mps2
+    rho = float(truth.rho_kgpm3)
+    tas = math.sqrt(2.0 * max(float(truth.qbar_pa), 0.0) / rho) if rho > 0 else 0.0  # qbar = rho V^2 / 2
+    # indicated (equivalent) airspeed: EAS = TAS sqrt(rho / rho0), rho0 = 1.225 kg/m^3 at sea level
+    eas = tas * math.sqrt(rho / 1.225) if rho > 0 else 0.0
+    mg = 1000.0 / G0_MPS2
+    return mavlink.MAVLink_hil_state_quaternion_message(
+        int(truth.t_us),
+        [float(q[0]), float(q[1]), float(q[2]), float(q[3])],
+        float(w[0]), float(w[1]), float(w[2]),
+        clip_int32(math.degrees(float(truth.lat_rad)) * 1e7, "HIL_STATE_QUATERNION.lat", sat),
+        clip_int32(math.degrees(float(truth.lon_rad)) * 1e7, "HIL_STATE_QUATERNION.lon", sat),
+        clip_int32(float(truth.alt_m) * 1e3, "HIL_STATE_QUATERNION.alt", sat),
+        clip_int16(float(v[0]) * 100.0, "HIL_STATE_QUATERNION.vx", sat),
+        clip_int16(float(v[1]) * 100.0, "HIL_STATE_QUATERNION.vy", sat),
+        clip_int16(float(v[2]) * 100.0, "HIL_STATE_QUATERNION.vz", sat),
+        clip_uint16(eas * 100.0, "HIL_STATE_QUATERNION.ind_airspeed", sat, top=65535),
+        clip_uint16(tas * 100.0, "HIL_STATE_QUATERNION.true_airspeed", sat, top=65535),
+        clip_int16(float(f[0]) * mg, "HIL_STATE_QUATERNION.xacc", sat),
+        clip_int16(float(f[1]) * mg, "HIL_STATE_QUATERNION.yacc", sat),
+        clip_int16(float(f[2]) * mg, "HIL_STATE_QUATERNION.zacc", sat),
+    )
+
+
+def heartbeat():
+    """HEARTBEAT (#0): a rocket (MAV_TYPE_ROCKET) without an autopilot (MAV_AUTOPILOT_INVALID), active."""
+    return mavlink.MAVLink_heartbeat_message(MAV_TYPE_ROCKET, MAV_AUTOPILOT_INVALID, 0, 0, MAV_STATE_ACTIVE, 3)
+
+
+def system_time(utc_start: datetime, t_us: int):
+    """SYSTEM_TIME (#2): UTC of simulation time `t_us` (us) and time since boot (ms)."""
+    return mavlink.MAVLink_system_time_message(utc_unix_us(utc_start, t_us), int(t_us) // 1000)
+
+
+def command_ack(command: int, result: int, target_system: int, target_component: int):
+    return mavlink.MAVLink_command_ack_message(command, result, 0, 0, target_system, target_component)
+
+
+def parse_utc(text: str) -> datetime:
+    """An ISO date or date-time string as an aware UTC datetime (a bare date means 12:00 UTC)."""
+    if len(text) == 10:
+        text = text + "T12:00:00"
+    dt = datetime.fromisoformat(text)
+    return dt if dt.tzinfo else dt.replace(tzinfo=timezone.utc)
+
+
+class Packer:
+    """Packs messages with one MAVLink 2 sender identity (sequence numbers, optional signing) and
+    counts what it packed per message type."""
+
+    def __init__(self, mav):
+        self.mav = mav
+        self.counts: Counter = Counter()
+
+    def pack(self, msg) -> bytes:
+        buf = msg.pack(self.mav)
+        self.mav.seq = (self.mav.seq + 1) % 256
+        self.counts[msg.get_type()] += 1
+        return buf

@@ -1,0 +1,196 @@
+"""Lockstep with a test autopilot process (tests/link/autopilot.py): PX4's TCP 4560 contract and UDP
+lockstep, fins commanded back, signing and malformed input on the command path, silence timeout,
+and one-line errors. Every case runs `rockethil emulate` and the autopilot as separate processes."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import socket
+import time
+
+import pytest
+
+from livehelpers import autopilot_result, emulate_cmd, run_autopilot, spawn
+
+
+def px4_run(tmp_path, ap_args, emu_args=(), name="px4"):
+    summary = tmp_path / f"{name}.json"
+    proc, err = spawn(emulate_cmd("--px4", "--px4-port", 0, "--speed", "max", "--summary-json", summary, *emu_args))
+    port = int(err.wait_for(r"connect on TCP [\d.]+:(\d+)", 60).group(1))
+    ap = run_autopilot(["--tcp", f"127.0.0.1:{port}", *ap_args])
+    res = autopilot_result(ap, timeout=120)
+    rc = proc.wait(timeout=60)
+    text = err.text()
+    return rc, text, res, (json.loads(summary.read_text()) if summary.exists() else None)
+
+
+def udp_run(tmp_path, ap_args, emu_args=(), name="udp"):
+    portfile = tmp_path / f"{name}.port"
+    ap = run_autopilot(["--udp-port-file", portfile, *ap_args])
+    t_end = time.monotonic() + 30
+    while not portfile.exists():
+        assert time.monotonic() < t_end and ap.poll() is None
+        time.sleep(0.02)
+    port = int(portfile.read_text())
+    summary = tmp_path / f"{name}.json"
+    proc, err = spawn(emulate_cmd("--target", f"udp:127.0.0.1:{port}", "--lockstep", "--speed", "max",
+                                  "--summary-json", summary, *emu_args))
+    rc = proc.wait(timeout=120)
+    res = autopilot_result(ap, timeout=60)
+    return rc, err.text(), res, (json.loads(summary.read_text()) if summary.exists() else None)
+
+
+def assert_strict_lockstep(res, s, complete=False):
+    ls = s["lockstep"]
+    assert ls["engaged"]
+    # every HIL_SENSOR after the first reply was released by exactly one reply
+    assert ls["lockstep_steps"] == ls["replies"] - ls["credits_left"]
+    assert res["sensors"] == ls["free_run_steps"] + ls["lockstep_steps"]
+    if complete:  # the emulator waited for every reply (it stopped on silence)
+        assert ls["replies"] == res["replies"]
+    else:  # a run that ends on its duration leaves the replies to its last steps in flight
+        # (at most the steps in flight: those sent before the first reply came back)
+        assert 0 <= res["replies"] - ls["replies"] <= ls["free_run_steps"] + 1
+
+
+def test_px4_tcp_lockstep_and_fins_change_the_trajectory(tmp_path):
+    common = ["--silent", "14", "--controls", "0,0.8,0"]
+    rc, text, armed, s = px4_run(tmp_path, common + ["--arm-at", "0.9"], ["--duration", "2.5"], "armed")
+    assert rc == 0, text
+    assert_strict_lockstep(armed, s)
+    assert armed["first_reply_at_sensor"] == 15  # silent start-up tolerated
+    assert set(armed["dt_us"]) == {"4000"}  # PX4 profile: 250 Hz, no step skipped or repeated
+    assert armed["hsq"] > 0 and [511, 0] in armed["acks"]  # HIL_STATE_QUATERNION on request, acknowledged
+    assert s["commands"]["applied"] > 300 and s["commands"]["disarmed"] > 0
+
+    rc, text, idle, s2 = px4_run(tmp_path, common, ["--duration", "2.5"], "disarmed")
+    assert rc == 0, text
+    assert s2["commands"].get("applied", 0) == 0 and s2["commands"]["disarmed"] > 0
+    a = {round(r[0], -3): r for r in armed["sim_state"] if r[0] is not None}
+    b = {round(r[0], -3): r for r in idle["sim_state"] if r[0] is not None}
+    early = [t for t in a if t in b and t < 0.9e6]
+    late = [t for t in a if t in b and t > 2.3e6]
+    assert early and late
+    for t in early:  # identical before the autopilot arms (same seed, deterministic flight)
+        assert a[t][1:] == b[t][1:]
+    # pitch fin commanded from 0.9 s: the attitude and the path diverge
+    t = max(late)
+    assert abs(a[t][7] - b[t][7]) > 0.02 or abs(a[t][8] - b[t][8]) > 0.02  # pitch or yaw, rad
+    assert abs(a[t][4] - b[t][4]) + abs(a[t][5] - b[t][5]) > 0.5  # horizontal velocity, m/s
+
+
+def test_lockstep_timeout_when_autopilot_goes_silent(tmp_path):
+    rc, text, res, s = px4_run(tmp_path, ["--silent", "3", "--stop-after", "40", "--linger", "4"],
+                               ["--lockstep-timeout", "1.5"], "silent")
+    assert rc == 2
+    last = text.strip().splitlines()[-1]
+    assert last.startswith("rockethil emulate: error: lockstep: the autopilot sent no HIL_ACTUATOR_CONTROLS for 1.5 s")
+    assert s["error"] and s["lockstep"]["credits_left"] == 0
+    assert_strict_lockstep(res, s, complete=True)  # nothing was sent to nudge it
+
+
+def test_udp_lockstep_disarmed_peer_keeps_schedule(tmp_path):
+    tlog = tmp_path / "ls.tlog"
+    rc, text, res, s = udp_run(tmp_path, ["--silent", "0"], ["--duration", "1.0", "--tlog", tlog])
+    assert rc == 0, text
+    assert_strict_lockstep(res, s)
+    assert set(res["dt_us"]) == {"1000"}  # default profile: 1 kHz
+    assert s["commands"]["disarmed"] == s["lockstep"]["replies"] and "applied" not in s["commands"]
+    # the .tlog holds what was received too, with its sender, in time order
+    os.environ["MAVLINK20"] = "1"
+    from pymavlink import mavutil
+
+    log = mavutil.mavlink_connection(str(tlog))
+    got, stamps = {}, []
+    while (m := log.recv_match()) is not None:
+        got[m.get_type()] = got.get(m.get_type(), 0) + 1
+        stamps.append(m._timestamp)
+    assert got["HIL_ACTUATOR_CONTROLS"] == s["lockstep"]["replies"]
+    assert got["HEARTBEAT"] == s["sent"]["HEARTBEAT"] + 1 and got["COMMAND_LONG"] == 1
+    assert got["HIL_SENSOR"] == s["sent"]["HIL_SENSOR"]
+    assert all(b >= a for a, b in zip(stamps, stamps[1:])) and abs(stamps[0] - time.time()) < 600
+
+
+def test_signing_accepts_signed_rejects_unsigned_forged_replayed(tmp_path):
+    keyfile = tmp_path / "key.txt"
+    keyfile.write_text("correct horse battery staple\n")
+    raw_key = tmp_path / "key.bin"
+    raw_key.write_bytes(hashlib.sha256(b"correct horse battery staple").digest())  # MAVProxy derivation
+    rc, text, res, s = udp_run(tmp_path, ["--silent", "0", "--key", raw_key, "--inject", "signing", "--arm-at", "0",
+                                          "--controls", "0.1,0.1,0.1"],
+                               ["--duration", "0.6", "--signing-key", keyfile])
+    assert rc == 0, text
+    n = res["injected"]
+    assert n >= 5
+    rej = s["received"]["rejected"]
+    assert rej["unsigned"] == n and rej["bad_signature"] == n and rej["replayed"] == n
+    assert_strict_lockstep(res, s)  # the forgeries released no step
+    assert s["commands"]["applied"] == s["lockstep"]["replies"]
+    assert res["signed_in"] > 0 and res["bad"] == 0  # the autopilot verified every packet with the key
+
+
+def test_malformed_commands_never_crash_nor_swallow_good_ones(tmp_path):
+    rc, text, res, s = udp_run(tmp_path, ["--silent", "0", "--inject", "malformed"], ["--duration", "0.6"])
+    assert rc == 0, text
+    n = res["injected"]
+    assert n >= 5
+    m = s["received"]["malformed"]
+    assert m["bad_crc"] == n and m["unknown_msg"] == n and m["garbage"] >= n
+    assert m["truncated"] >= n  # the cut packet (and garbage that happens to hold a start marker)
+    assert_strict_lockstep(res, s)  # each good reply after a truncated datagram still counted
+
+
+def test_foreign_system_id_ignored(tmp_path):
+    rc, text, res, s = udp_run(tmp_path, ["--silent", "0", "--sysid", "42"], ["--duration", "0.3", "--lockstep-timeout", "30"])
+    assert rc == 0, text
+    assert s["received"]["rejected"]["foreign_system"] > 0
+    assert not s["lockstep"]["engaged"] and s["commands"] == {}
+
+
+def test_port_in_use_is_a_one_line_error(tmp_path):
+    blocker = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    blocker.bind(("0.0.0.0", 0))
+    blocker.listen(1)
+    port = blocker.getsockname()[1]
+    try:
+        proc, err = spawn(emulate_cmd("--px4", "--px4-port", port))
+        assert proc.wait(timeout=60) == 2
+        lines = err.text().strip().splitlines()
+        assert lines == [f"rockethil emulate: error: PX4 port {port}: already in use (another simulator running?)"]
+    finally:
+        blocker.close()
+
+
+@pytest.mark.parametrize("target, msg", [
+    ("udp:no-such-host.invalid:14560", "cannot resolve host"),
+    ("udp:127.0.0.1:notaport", "expected udp:HOST:PORT"),
+])
+def test_bad_target_is_a_one_line_error(target, msg):
+    proc, err = spawn(emulate_cmd("--target", target))
+    assert proc.wait(timeout=60) == 2
+    lines = err.text().strip().splitlines()
+    assert len(lines) == 1 and msg in lines[0]
+
+
+def test_sigint_stops_cleanly_with_summary_and_tlog(tmp_path):
+    import signal
+
+    sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sink.bind(("127.0.0.1", 0))
+    summary, tlog = tmp_path / "s.json", tmp_path / "i.tlog"
+    try:
+        proc, err = spawn(emulate_cmd("--target", f"udp:127.0.0.1:{sink.getsockname()[1]}", "--summary-json", summary,
+                                      "--tlog", tlog))
+        err.wait_for(r"emulate: t=", 60)
+        time.sleep(0.5)
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=30) == 130
+    finally:
+        sink.close()
+    text = err.text()
+    assert "pacing:" in text and text.strip().splitlines()[-1] == "rockethil emulate: interrupted"
+    s = json.loads(summary.read_text())
+    assert s["interrupted"] and s["sim_time_s"] > 0.0
+    assert tlog.stat().st_size > 1000

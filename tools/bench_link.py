@@ -1,0 +1,258 @@
+#!/usr/bin/env python3
+"""Benchmark of the HIL link: `python tools/bench.py link [options]`.
+
+1. Real-time stream: the emulator (this process: simulator, sensors, encoders, pacing, UDP) streams
+   `--duration` s (default 60) of flight in real time to a receiving process that decodes every datagram
+   with pymavlink. Printed: messages lost (gaps in HIL_SENSOR id-0 time_usec, target 0), receive-interval
+   jitter |interval - 1 ms| p50/p99/max between HIL_SENSOR datagrams (target p99 <= 0.3 ms), the
+   emulator's CPU share, its own pacing statistics, and the per-tick cost of each stage.
+2. Lockstep: the emulator as PX4's TCP server (PX4 profile, IMU 250 Hz, unpaced) against a minimal
+   autopilot process that answers every HIL_SENSOR with one HIL_ACTUATOR_CONTROLS. Printed: lockstep
+   steps per second and the multiple of real time (target >= 20x at 250 Hz).
+
+Internal modes (used by the benchmark itself): ``--receiver PORTFILE``, ``--autopilot HOST:PORT``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+TEST_ROCKET = ROOT / "tests" / "link" / "data" / "rocket.toml"
+
+
+# ------------------------------------------------------------------------------------ child modes
+def _mav():
+    os.environ["MAVLINK20"] = "1"
+    from pymavlink.dialects.v20 import common as mavlink
+
+    return mavlink
+
+
+def receiver(portfile: str, idle_s: float = 2.0) -> int:
+    """Receive datagrams, decode them, print statistics as JSON (one line) after `idle_s` of silence."""
+    import numpy as np
+
+    mavlink = _mav()
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
+    sock.bind(("127.0.0.1", 0))
+    Path(portfile + ".tmp").write_text(str(sock.getsockname()[1]))
+    os.replace(portfile + ".tmp", portfile)
+    mav = mavlink.MAVLink(None, 255, 190)
+    mav.robust_parsing = True
+    arrivals = []  # (monotonic ns, time_usec) of datagrams carrying an id-0 HIL_SENSOR
+    counts: dict[str, int] = {}
+    bad = 0
+    sock.settimeout(30.0)  # the emulator takes a few seconds to build the flight
+    while True:
+        try:
+            data = sock.recv(65535)
+        except socket.timeout:
+            break
+        now = time.monotonic_ns()
+        sock.settimeout(idle_s)
+        mav.buf = bytearray()
+        mav.buf_index = 0
+        mav.expected_length = mavlink.HEADER_LEN_V1 + 2
+        for m in mav.parse_buffer(data) or []:
+            t = m.get_type()
+            counts[t] = counts.get(t, 0) + 1
+            if t == "BAD_DATA":
+                bad += 1
+            elif t == "HIL_SENSOR" and m.id == 0:
+                arrivals.append((now, m.time_usec))
+    a = np.array(arrivals, dtype=np.int64)
+    out = {"counts": counts, "bad": bad}
+    if len(a) > 2:
+        dt_sim = np.diff(a[:, 1])
+        nominal_ns = int(np.median(dt_sim)) * 1000
+        lost = int(np.sum(dt_sim // (nominal_ns // 1000) - 1))
+        jit = np.abs(np.diff(a[:, 0]) - nominal_ns) / 1e6  # ms
+        out.update(hil_sensor=len(a), lost=lost, nominal_ms=nominal_ns / 1e6,
+                   jitter_p50_ms=float(np.percentile(jit, 50)), jitter_p99_ms=float(np.percentile(jit, 99)),
+                   jitter_max_ms=float(jit.max()), span_s=(a[-1, 0] - a[0, 0]) / 1e9)
+    print(json.dumps(out))
+    return 0
+
+
+def autopilot(hostport: str) -> int:
+    """Minimal lockstep autopilot over TCP: one HIL_ACTUATOR_CONTROLS per id-0 HIL_SENSOR, at once."""
+    mavlink = _mav()
+    host, port = hostport.rsplit(":", 1)
+    sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    t_end = time.monotonic() + 60
+    while True:
+        try:
+            sock.connect((host, int(port)))
+            break
+        except ConnectionRefusedError:
+            if time.monotonic() > t_end:
+                raise
+            time.sleep(0.05)
+    sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+    mav = mavlink.MAVLink(None, 1, 1)
+    zeros = [0.0] * 16
+    replies = 0
+    while True:
+        try:
+            data = sock.recv(65536)
+        except (ConnectionResetError, OSError):
+            break
+        if not data:
+            break
+        for m in mav.parse_buffer(data) or []:
+            if m.get_type() == "HIL_SENSOR" and m.id == 0:
+                msg = mavlink.MAVLink_hil_actuator_controls_message(m.time_usec, zeros, 1, 1)
+                try:
+                    sock.sendall(msg.pack(mav))
+                except OSError:
+                    break
+                replies += 1
+    print(json.dumps({"replies": replies}))
+    return 0
+
+
+# ------------------------------------------------------------------------------------ benchmark
+def _config(path):
+    from rockethil.config import builtin_config_path, load_config
+
+    if path is None and not builtin_config_path("thesis").exists():
+        path = TEST_ROCKET  # the built-in thesis rocket is not in this build yet
+    return load_config(path), (path or "built-in thesis rocket")
+
+
+def stage_costs(raw, seconds: float = 3.0) -> dict:
+    """Per-tick cost of each stage (us), unpaced, in this process: sim step, sensors step, encode."""
+    from emulator.link.emulator import Emulator
+    from emulator.link.transport import CallbackTransport
+
+    # warm-up: compiled kernels load or compile on their first call (both profiles, as the runs below use them)
+    Emulator(raw, seed=0, transport=CallbackTransport(lambda b: None), speed=None, duration_s=0.2).run()
+    Emulator(raw, seed=0, transport=CallbackTransport(lambda b: None), speed=None, duration_s=0.2, px4=True).run()
+    emu = Emulator(raw, seed=0, transport=CallbackTransport(lambda b: None), speed=None, duration_s=seconds)
+    sim_step, sens_step, enc = emu.sim.step, emu.sensors.step, emu._encode
+    acc = {"sim": 0, "sensors": 0, "encode": 0}
+
+    def timed(name, fn):
+        def run(*a, **k):
+            t = time.perf_counter_ns()
+            r = fn(*a, **k)
+            acc[name] += time.perf_counter_ns() - t
+            return r
+        return run
+
+    emu.sim.step = timed("sim", sim_step)
+    emu.sensors.step = timed("sensors", sens_step)
+    emu._encode = timed("encode", enc)
+    t0 = time.perf_counter_ns()
+    s = emu.run()
+    total = time.perf_counter_ns() - t0
+    n = s["ticks"]
+    out = {k: v / n / 1000 for k, v in acc.items()}
+    out["total"] = total / n / 1000
+    return out
+
+
+def stream_bench(raw, duration_s: float, rt_priority: int | None = None) -> dict:
+    from emulator.link.emulator import Emulator
+    from emulator.link.transport import UdpTransport
+
+    portfile = f"/tmp/bench_link_{os.getpid()}.port"
+    rt = [] if rt_priority is None else ["--rt-priority", str(rt_priority)]
+    rx = subprocess.Popen([sys.executable, __file__, "--receiver", portfile, *rt], stdout=subprocess.PIPE, text=True)
+    t_end = time.monotonic() + 30
+    while not os.path.exists(portfile):
+        if time.monotonic() > t_end or rx.poll() is not None:
+            raise RuntimeError("receiver did not start")
+        time.sleep(0.02)
+    port = int(Path(portfile).read_text())
+    os.unlink(portfile)
+    with UdpTransport(("127.0.0.1", port), bind=("127.0.0.1", 0)) as tr:
+        emu = Emulator(raw, seed=0, transport=tr, speed=1.0, duration_s=duration_s)
+        summary = emu.run()
+    out, _ = rx.communicate(timeout=60)
+    return {"emulator": summary, "receiver": json.loads(out.strip().splitlines()[-1])}
+
+
+def lockstep_bench(raw, duration_s: float, rt_priority: int | None = None) -> dict:
+    from emulator.link.emulator import Emulator
+    from emulator.link.transport import TcpServerTransport
+
+    with TcpServerTransport(("127.0.0.1", 0)) as tr:
+        emu = Emulator(raw, seed=0, transport=tr, speed=None, lockstep=True, px4=True, duration_s=duration_s)
+        rt = [] if rt_priority is None else ["--rt-priority", str(rt_priority)]
+        ap = subprocess.Popen([sys.executable, __file__, "--autopilot", f"127.0.0.1:{tr.local[1]}", *rt],
+                              stdout=subprocess.PIPE, text=True)
+        tr.accept(60.0)
+        summary = emu.run()
+    out, _ = ap.communicate(timeout=60)
+    return {"emulator": summary, "autopilot": json.loads(out.strip().splitlines()[-1])}
+
+
+def main(argv: list[str]) -> int:
+    p = argparse.ArgumentParser(prog="python tools/bench.py link", description=__doc__.splitlines()[0])
+    p.add_argument("--duration", type=float, default=60.0, help="real-time stream length, s (default 60)")
+    p.add_argument("--lockstep-duration", type=float, default=20.0, help="sim seconds of the lockstep run (default 20)")
+    p.add_argument("--config", default=None)
+    p.add_argument("--rt-priority", type=int, default=None,
+                   help="run the emulator and the receiver under SCHED_FIFO at this priority (needs CAP_SYS_NICE)")
+    p.add_argument("--skip-stream", action="store_true")
+    p.add_argument("--skip-lockstep", action="store_true")
+    p.add_argument("--receiver", default=None, help=argparse.SUPPRESS)
+    p.add_argument("--autopilot", default=None, help=argparse.SUPPRESS)
+    a = p.parse_args(argv)
+    if a.rt_priority is not None:
+        from emulator.link.pacing import set_realtime_priority
+
+        set_realtime_priority(a.rt_priority)
+    if a.receiver:
+        return receiver(a.receiver)
+    if a.autopilot:
+        return autopilot(a.autopilot)
+
+    sys.path.insert(0, str(ROOT))
+    raw, name = _config(a.config)
+    load = os.getloadavg()
+    rt = "default scheduling" if a.rt_priority is None else f"SCHED_FIFO priority {a.rt_priority}"
+    print(f"bench link: config {name}; {os.cpu_count()} cores, load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}; {rt}")
+    print("  (the cores are shared with other work: jitter and CPU figures measured under load are pessimistic)")
+    c = stage_costs(raw)
+    print(f"  per-tick cost, unpaced: sim {c['sim']:.1f} us, sensors {c['sensors']:.1f} us, "
+          f"encode {c['encode']:.1f} us, whole tick {c['total']:.1f} us (budget at 1 kHz: 1000 us)")
+    if not a.skip_stream:
+        r = stream_bench(raw, a.duration, a.rt_priority)
+        e, rx = r["emulator"], r["receiver"]
+        p_ = e["pacing"]
+        print(f"  real-time stream, {a.duration:g} s: HIL_SENSOR id 0 received {rx.get('hil_sensor', 0)}, "
+              f"lost {rx.get('lost', 'n/a')} (target 0), bad datagrams {rx['bad']}")
+        print(f"    receive-interval jitter |dt - {rx.get('nominal_ms', 1):g} ms|: p50 {rx.get('jitter_p50_ms', float('nan')):.3f} ms, "
+              f"p99 {rx.get('jitter_p99_ms', float('nan')):.3f} ms (target <= 0.3), max {rx.get('jitter_max_ms', float('nan')):.3f} ms")
+        rates = e["rate_wall_hz"]
+        print(f"    rates (wall): HIL_SENSOR {rates.get('HIL_SENSOR', 0):.1f}/s (2 IMUs), HIL_GPS {rates.get('HIL_GPS', 0):.2f}/s, "
+              f"SIM_STATE {rates.get('SIM_STATE', 0):.2f}/s; wall {e['wall_time_s']:.2f} s for {e['sim_time_s']:.2f} s of flight")
+        print(f"    emulator CPU share {100 * e['cpu_share']:.1f} % of one core (includes the pacing spin); "
+              f"pacing: {p_['late_ticks']} late ticks of {p_['ticks']} (> {p_['late_threshold_us']:g} us), "
+              f"lateness p99 {p_['lateness_p99_us']:.1f} us, max {p_['lateness_max_us']:.1f} us")
+    if not a.skip_lockstep:
+        r = lockstep_bench(raw, a.lockstep_duration, a.rt_priority)
+        e = r["emulator"]
+        steps = e["lockstep"]["lockstep_steps"] + e["lockstep"]["free_run_steps"]
+        sps = steps / e["wall_time_s"] if e["wall_time_s"] > 0 else 0.0
+        print(f"  lockstep over TCP (PX4 profile, 250 Hz): {steps} steps in {e['wall_time_s']:.2f} s = {sps:.0f} steps/s "
+              f"= {sps / 250:.1f}x real time (target >= 20x); autopilot replies {r['autopilot']['replies']}")
+        w = e["lockstep"]["wait_s"]
+        print(f"    per step: {1e6 * (e['wall_time_s'] - w) / steps:.0f} us emulator work (4 sim ticks, sensors, encode, send), "
+              f"{1e6 * w / steps:.0f} us waiting for the autopilot's reply (its decode + reply + 2 context switches)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
