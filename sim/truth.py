@@ -120,6 +120,9 @@ class Trajectory:
     fin_rad: np.ndarray
     events: list[Event] = field(default_factory=list)
     meta: dict = field(default_factory=dict)
+    #: optional columns beyond `Truth` (leading axis N), e.g. ``euler_rad`` (N, 3) roll/pitch/yaw 3-2-1
+    #: from local NED, ``thrust_n``, ``airspeed_mps``, ``speed_of_sound_mps``, ``gravitation_mps2``
+    extra: dict = field(default_factory=dict)
 
     def __len__(self) -> int:
         return len(self.t_us)
@@ -143,7 +146,8 @@ class Trajectory:
     def slice(self, sl: slice) -> "Trajectory":
         """Rows `sl` as a new `Trajectory` (views, not copies); events and meta are kept."""
         cols = {name: getattr(self, name)[sl] for name in self.column_names()}
-        return Trajectory(**cols, events=list(self.events), meta=dict(self.meta))
+        extra = {k: v[sl] for k, v in self.extra.items()}
+        return Trajectory(**cols, events=list(self.events), meta=dict(self.meta), extra=extra)
 
     @classmethod
     def from_truths(cls, rows: list[Truth], events: list[Event] | None = None, meta: dict | None = None) -> "Trajectory":

@@ -1,0 +1,445 @@
+"""The simulator's configuration: tables vehicle, motor, aero, environment, launch, initial, simulation,
+fins and recovery of a rockethil TOML file, read and validated into a `SimConfig`.
+
+Every table is read through `rockethil.config.Section` and finished (unknown keys are errors); every
+problem raises `rockethil.errors.ConfigError` with a one-line message naming the key, the value and
+what was expected. Tables owned by other packages (sensors, link, servo, estimator, montecarlo) are
+not touched. SI units throughout; angles in the file are in degrees where the key says ``_deg``.
+
+Schema (defaults in brackets):
+
+- ``[vehicle]`` length_m, diameter_m, mass_initial_kg, mass_final_kg (<= initial), cg_final_from_nose_m
+  (dry CG), inertia_final_kgm2 = [Ixx, Iyy, Izz] (dry, about the dry CG, body axes).
+- ``[motor]`` kind = "none" | "constant" | "eng" ["none"]; thrust_n, burn_time_s (constant); eng_file
+  (RASP .eng, relative to the config file; thrust_n / burn_time_s are then ignored, so a file based on
+  the thesis can switch kind); propellant_cg_from_nose_m, grain_length_m, grain_radius_m
+  (the propellant grain, a solid cylinder). Propellant mass = mass_initial_kg - mass_final_kg.
+- ``[aero]`` reference_area_m2 [pi d^2/4], reference_length_m [d], span_m / chord_m [reference
+  length] (roll/yaw and pitch moment lengths), min_airspeed_mps [0.1524 = 0.5 ft/s], mach = [grid]
+  (optional), and the coefficients cd, cl_alpha, cy_beta [-cl_alpha], cl_delta, cl_p, cm_alpha,
+  cm_delta, cm_q, cn_beta, cn_delta, cn_r, cp_from_nose_m: each a number or a list over `mach`.
+- ``[environment]`` earth_model = "wgs84" | "round_rotating" | "round" | "flat" ["wgs84"], gravity_mps2
+  [9.80665] (flat only), sphere_radius_m [6371007.1809], wind_ned_mps [0,0,0] (air velocity, NED:
+  a wind *from* the west is +east), wind_shear_ned_mps_per_m [0,0,0] (wind = wind_ned_mps + shear *
+  (h - wind_shear_ref_alt_m)), wind_shear_ref_alt_m [0], ground_alt_m [launch height, or 0 with
+  [initial]].
+- ``[launch]`` lat_deg, lon_deg, alt_m, date (ISO), rail_length_m, elevation_deg [90], azimuth_deg
+  [0], roll_deg [0], wait_s [0] (on the rail before ignition).
+- ``[initial]`` (instead of a rail launch: free flight from t = 0, as in the NESC check-cases)
+  lat_deg, lon_deg, alt_m, date, v_ned_mps (relative to Earth), euler_deg = [roll, pitch, yaw]
+  (3-2-1 from local NED), omega_body_degps, omega_relative_to = "ned" | "earth" | "inertial" ["ned"].
+- ``[simulation]`` dt_us [1000], t_end_s [600], stop_at_impact [true], output_rate_hz [100] (CSV).
+- ``[fins]`` time_reference = "ignition" | "start" ["ignition"], [[fins.schedule]] with t_start_s,
+  duration_s, roll_rad [0], pitch_rad [0], yaw_rad [0] (deflections add where segments overlap).
+- ``[recovery]`` enabled [false], drag_area_m2 (Cd*A), deploy_delay_s [1] after apogee.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from rockethil.config import RawConfig, Section
+from rockethil.errors import ConfigError
+
+from sim.layout import COEF_NAMES
+
+EARTH_MODELS = ("wgs84", "round_rotating", "round", "flat")
+NESC_SPHERE_RADIUS_M = 6371007.1809  # NESC TM-2015-218675 round Earth
+
+
+@dataclass
+class VehicleConfig:
+    length_m: float
+    diameter_m: float
+    mass_initial_kg: float
+    mass_final_kg: float
+    cg_final_from_nose_m: float
+    inertia_final_kgm2: tuple[float, float, float]
+
+
+@dataclass
+class MotorConfig:
+    kind: str  # none | constant | eng
+    thrust_t_s: list[float]  # thrust curve, time since ignition, s
+    thrust_n: list[float]  # thrust at those times, N
+    propellant_cg_from_nose_m: float
+    grain_length_m: float
+    grain_radius_m: float
+    eng_file: Path | None = None
+    eng_name: str = ""
+
+    @property
+    def burn_time_s(self) -> float:
+        return self.thrust_t_s[-1] if self.thrust_t_s else 0.0
+
+
+@dataclass
+class AeroConfig:
+    reference_area_m2: float
+    span_m: float
+    chord_m: float
+    min_airspeed_mps: float
+    mach: list[float]
+    coefficients: dict[str, list[float]]  # name (COEF_NAMES) -> values over `mach`
+
+
+@dataclass
+class EnvironmentConfig:
+    earth_model: str
+    gravity_mps2: float
+    sphere_radius_m: float
+    wind_ned_mps: tuple[float, float, float]
+    wind_shear_ned_mps_per_m: tuple[float, float, float]
+    wind_shear_ref_alt_m: float
+    ground_alt_m: float
+
+
+@dataclass
+class LaunchConfig:
+    """Rail launch (rail is not None) or free-flight initial state (initial is not None)."""
+
+    lat_deg: float
+    lon_deg: float
+    alt_m: float
+    date: str
+    rail_length_m: float = 0.0
+    elevation_deg: float = 90.0
+    azimuth_deg: float = 0.0
+    roll_deg: float = 0.0
+    wait_s: float = 0.0
+    free_flight: bool = False  # True: [initial]
+    v_ned_mps: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    euler_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    omega_body_degps: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    omega_relative_to: str = "ned"
+
+
+@dataclass
+class FinSegment:
+    t_start_s: float  # run time (converted from the configured reference)
+    t_end_s: float
+    roll_rad: float
+    pitch_rad: float
+    yaw_rad: float
+
+
+@dataclass
+class RecoveryConfig:
+    enabled: bool
+    drag_area_m2: float
+    deploy_delay_s: float
+
+
+@dataclass
+class SimulationConfig:
+    dt_us: int
+    t_end_s: float
+    stop_at_impact: bool
+    output_rate_hz: float
+
+
+@dataclass
+class SimConfig:
+    vehicle: VehicleConfig
+    motor: MotorConfig
+    aero: AeroConfig
+    environment: EnvironmentConfig
+    launch: LaunchConfig
+    simulation: SimulationConfig
+    fins: list[FinSegment]
+    recovery: RecoveryConfig
+    name: str = ""
+    source: str = ""
+    extra: dict = field(default_factory=dict)
+
+
+# ---------------------------------------------------------------------- .eng files
+def read_eng(path: Path) -> tuple[str, float, list[float], list[float]]:
+    """Parse a RASP .eng thrust curve: (motor name, propellant kg, times s, thrust N).
+
+    Format: comment lines start with ';'; the header line is
+    ``name diameter_mm length_mm delays propellant_kg total_kg manufacturer``; then ``t thrust`` pairs
+    (time since ignition s, thrust N), times increasing, the last thrust normally 0. Only the first
+    motor of a file is read. A point (0, 0) is prepended when the curve starts later.
+    """
+    key = "motor.eng_file"
+    try:
+        text = Path(path).read_text(encoding="utf-8", errors="strict")
+    except FileNotFoundError:
+        raise ConfigError(f"{key} = {str(path)!r}: no such file, expected a RASP .eng thrust curve") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"{key} = {str(path)!r}: unreadable ({type(exc).__name__}), expected a RASP .eng text file") from None
+    header = None
+    ts: list[float] = []
+    fs: list[float] = []
+    for lineno, raw in enumerate(text.splitlines(), 1):
+        line = raw.split(";", 1)[0].strip()
+        if not line:
+            continue
+        parts = line.split()
+        if header is None:
+            if len(parts) < 7:
+                raise ConfigError(
+                    f"{key} = {str(path)!r}: line {lineno}: header {line!r}: expected 'name diameter_mm length_mm "
+                    "delays propellant_kg total_kg manufacturer'")
+            try:
+                prop = float(parts[4])
+                float(parts[1]), float(parts[2]), float(parts[5])
+            except ValueError:
+                raise ConfigError(f"{key} = {str(path)!r}: line {lineno}: header {line!r}: expected numbers for "
+                                  "diameter, length, propellant and total mass") from None
+            header = (parts[0], prop)
+            continue
+        if len(parts) >= 7 and ts:  # the header of a second motor in the same file: stop
+            break
+        if len(parts) != 2:
+            raise ConfigError(f"{key} = {str(path)!r}: line {lineno}: {line!r}: expected 'time thrust'")
+        try:
+            t, f = float(parts[0]), float(parts[1])
+        except ValueError:
+            raise ConfigError(f"{key} = {str(path)!r}: line {lineno}: {line!r}: expected two numbers 'time thrust'") from None
+        if not (math.isfinite(t) and math.isfinite(f)) or f < 0 or t < 0:
+            raise ConfigError(f"{key} = {str(path)!r}: line {lineno}: {line!r}: expected finite time >= 0 and thrust >= 0")
+        if ts and t <= ts[-1]:
+            raise ConfigError(f"{key} = {str(path)!r}: line {lineno}: time {t:g} s: expected times increasing")
+        ts.append(t)
+        fs.append(f)
+    if header is None or len(ts) < 1:
+        raise ConfigError(f"{key} = {str(path)!r}: no thrust curve found, expected a RASP .eng file")
+    if ts[0] > 0.0:
+        ts.insert(0, 0.0)
+        fs.insert(0, 0.0)
+    if len(ts) < 2 or max(fs) <= 0.0:
+        raise ConfigError(f"{key} = {str(path)!r}: thrust curve has no positive thrust")
+    return header[0], header[1], ts, fs
+
+
+# ---------------------------------------------------------------------- readers
+def _vec3(sec: Section, name: str, default=None) -> tuple[float, float, float]:
+    return tuple(sec.floats(name, default, n=3))  # type: ignore[return-value]
+
+
+def _check_nan_free(raw: RawConfig) -> None:
+    """Reject NaN anywhere in the simulator's tables (TOML allows `nan`), naming the key."""
+
+    def walk(value, key):
+        if isinstance(value, float) and math.isnan(value):
+            raise ConfigError(f"{key} = nan: expected a finite number")
+        if isinstance(value, dict):
+            for k, v in value.items():
+                walk(v, f"{key}.{k}")
+        elif isinstance(value, list):
+            for i, v in enumerate(value):
+                walk(v, f"{key}[{i}]" if isinstance(v, dict) else key)
+
+    for name in ("vehicle", "motor", "aero", "environment", "launch", "initial", "simulation", "fins", "recovery"):
+        if name in raw.data:
+            walk(raw.data[name], name)
+
+
+def _read_vehicle(sec: Section) -> VehicleConfig:
+    length = sec.float("length_m", 0.0, ge=0.0)
+    diameter = sec.float("diameter_m", 0.0, ge=0.0)
+    m0 = sec.float("mass_initial_kg", gt=0.0)
+    mf = sec.float("mass_final_kg", m0, gt=0.0)
+    if mf > m0:
+        raise sec.fail("mass_final_kg", mf, f"a number <= vehicle.mass_initial_kg ({m0:g}): the final mass cannot exceed the initial")
+    cg = sec.float("cg_final_from_nose_m", 0.5 * length, ge=0.0)
+    inertia = sec.floats("inertia_final_kgm2", n=3)
+    if any(not i > 0 for i in inertia):
+        raise sec.fail("inertia_final_kgm2", inertia, "3 moments of inertia, each > 0")
+    ixx, iyy, izz = inertia
+    if ixx > iyy + izz or iyy > ixx + izz or izz > ixx + iyy:
+        raise sec.fail("inertia_final_kgm2", inertia, "moments satisfying the triangle inequality (a real body)")
+    sec.finish()
+    return VehicleConfig(length, diameter, m0, mf, cg, (ixx, iyy, izz))
+
+
+def _read_motor(sec: Section, veh: VehicleConfig) -> MotorConfig:
+    kind = sec.str("kind", "none", choices=("none", "constant", "eng"))
+    prop_mass = veh.mass_initial_kg - veh.mass_final_kg
+    cgp = sec.float("propellant_cg_from_nose_m", veh.cg_final_from_nose_m, ge=0.0)
+    gl = sec.float("grain_length_m", 0.0, ge=0.0)
+    gr = sec.float("grain_radius_m", 0.0, ge=0.0)
+    eng_path = None
+    name = ""
+    if kind == "constant":
+        thrust = sec.float("thrust_n", gt=0.0)
+        tb = sec.float("burn_time_s", gt=0.0)
+        ts, fs = [0.0, tb], [thrust, thrust]
+    elif kind == "eng":
+        eng_path = sec.path_value("eng_file")
+        name, _prop_eng, ts, fs = read_eng(eng_path)
+    if kind != "constant":
+        # the constant motor's keys may remain from a base configuration: accepted, not used
+        sec.raw("thrust_n", None)
+        sec.raw("burn_time_s", None)
+    if kind == "none":
+        ts, fs = [], []
+        if prop_mass > 0:
+            raise ConfigError(
+                f"motor.kind = 'none': expected 'constant' or 'eng' when vehicle.mass_initial_kg ({veh.mass_initial_kg:g}) "
+                f"exceeds vehicle.mass_final_kg ({veh.mass_final_kg:g})")
+    sec.finish()
+    return MotorConfig(kind, ts, fs, cgp, gl, gr, eng_path, name)
+
+
+def _read_aero(sec: Section, veh: VehicleConfig) -> AeroConfig:
+    d = veh.diameter_m
+    s_default = math.pi * d * d / 4.0 if d > 0 else None
+    sref = sec.float("reference_area_m2", s_default, gt=0.0)
+    if sref is None:
+        raise ConfigError("aero.reference_area_m2: missing, a value is required (or give vehicle.diameter_m)")
+    lref = sec.float("reference_length_m", d if d > 0 else None, gt=0.0)
+    if lref is None:
+        raise ConfigError("aero.reference_length_m: missing, a value is required (or give vehicle.diameter_m)")
+    span = sec.float("span_m", lref, gt=0.0)
+    chord = sec.float("chord_m", lref, gt=0.0)
+    vmin = sec.float("min_airspeed_mps", 0.1524, gt=0.0)
+    mach = sec.floats("mach", [0.0], ge=0.0)
+    if any(b <= a for a, b in zip(mach, mach[1:])):
+        raise sec.fail("mach", mach, "Mach numbers increasing")
+    n = len(mach)
+    coefs: dict[str, list[float]] = {}
+    for cname in COEF_NAMES:
+        if not sec.has(cname):
+            continue
+        value = sec.raw(cname)
+        if isinstance(value, list):
+            vals = sec.floats(cname, n=n)
+        else:
+            vals = [sec.float(cname)] * n
+        coefs[cname] = vals
+    if "cy_beta" not in coefs:
+        coefs["cy_beta"] = [-v for v in coefs.get("cl_alpha", [0.0] * n)]
+    for cname in COEF_NAMES:
+        coefs.setdefault(cname, [0.0] * n)
+    if not sec.has("cp_from_nose_m"):
+        if any(v != 0 for v in coefs["cl_alpha"] + coefs["cy_beta"]):
+            raise ConfigError("aero.cp_from_nose_m: missing, a value is required when cl_alpha or cy_beta is not 0")
+        coefs["cp_from_nose_m"] = [veh.cg_final_from_nose_m] * n
+    if any(v < 0 for v in coefs["cd"]):
+        raise sec.fail("cd", coefs["cd"], "drag coefficients >= 0")
+    sec.finish()
+    return AeroConfig(sref, span, chord, vmin, mach, coefs)
+
+
+def _read_environment(sec: Section, ground_default: float) -> EnvironmentConfig:
+    model = sec.str("earth_model", "wgs84", choices=EARTH_MODELS)
+    g = sec.float("gravity_mps2", 9.80665, gt=0.0)
+    radius = sec.float("sphere_radius_m", NESC_SPHERE_RADIUS_M, gt=1.0)
+    wind = _vec3(sec, "wind_ned_mps", [0.0, 0.0, 0.0])
+    shear = _vec3(sec, "wind_shear_ned_mps_per_m", [0.0, 0.0, 0.0])
+    h0 = sec.float("wind_shear_ref_alt_m", 0.0)
+    ground = sec.float("ground_alt_m", ground_default)
+    sec.finish()
+    return EnvironmentConfig(model, g, radius, wind, shear, h0, ground)
+
+
+def _read_date(sec: Section) -> str:
+    value = sec.raw("date", "2026-06-15")
+    if isinstance(value, (_dt.date, _dt.datetime)):
+        return value.isoformat()[:10]
+    if isinstance(value, str):
+        try:
+            return _dt.date.fromisoformat(value).isoformat()
+        except ValueError:
+            pass
+    raise sec.fail("date", value, "an ISO date such as 2026-06-15")
+
+
+def _read_launch(sec: Section) -> LaunchConfig:
+    lat = sec.float("lat_deg", ge=-90.0, le=90.0)
+    lon = sec.float("lon_deg", ge=-180.0, le=360.0)
+    alt = sec.float("alt_m", 0.0, ge=-1000.0, le=80000.0)
+    date = _read_date(sec)
+    rail = sec.float("rail_length_m", 0.0, ge=0.0)
+    el = sec.float("elevation_deg", 90.0, gt=0.0, le=90.0)
+    az = sec.float("azimuth_deg", 0.0, ge=-360.0, le=360.0)
+    roll = sec.float("roll_deg", 0.0, ge=-360.0, le=360.0)
+    wait = sec.float("wait_s", 0.0, ge=0.0)
+    sec.finish()
+    return LaunchConfig(lat, lon, alt, date, rail, el, az, roll, wait)
+
+
+def _read_initial(sec: Section) -> LaunchConfig:
+    lat = sec.float("lat_deg", ge=-90.0, le=90.0)
+    lon = sec.float("lon_deg", ge=-180.0, le=360.0)
+    alt = sec.float("alt_m", ge=-1000.0, le=80000.0)
+    date = _read_date(sec)
+    v = _vec3(sec, "v_ned_mps", [0.0, 0.0, 0.0])
+    eul = _vec3(sec, "euler_deg", [0.0, 0.0, 0.0])
+    if not -90.0 <= eul[1] <= 90.0:
+        raise sec.fail("euler_deg", list(eul), "[roll, pitch, yaw] with pitch in [-90, 90]")
+    w = _vec3(sec, "omega_body_degps", [0.0, 0.0, 0.0])
+    rel = sec.str("omega_relative_to", "ned", choices=("ned", "earth", "inertial"))
+    sec.finish()
+    return LaunchConfig(lat, lon, alt, date, free_flight=True, v_ned_mps=v, euler_deg=eul, omega_body_degps=w,
+                        omega_relative_to=rel)
+
+
+def _read_simulation(sec: Section) -> SimulationConfig:
+    dt_us = sec.int("dt_us", 1000, ge=1, le=100000)
+    t_end = sec.float("t_end_s", 600.0, gt=0.0, le=1.0e6)
+    stop = sec.bool("stop_at_impact", True)
+    rate = sec.float("output_rate_hz", 100.0, gt=0.0)
+    sec.finish()
+    return SimulationConfig(dt_us, t_end, stop, rate)
+
+
+def _read_fins(sec: Section, t_ign: float) -> list[FinSegment]:
+    ref = sec.str("time_reference", "ignition", choices=("ignition", "start"))
+    offset = t_ign if ref == "ignition" else 0.0
+    out = []
+    for seg in sec.tables("schedule", []):
+        t0 = seg.float("t_start_s")
+        dur = seg.float("duration_s", gt=0.0)
+        lim = dict(ge=-1.0, le=1.0)
+        r = seg.float("roll_rad", 0.0, **lim)
+        p = seg.float("pitch_rad", 0.0, **lim)
+        y = seg.float("yaw_rad", 0.0, **lim)
+        seg.finish()
+        out.append(FinSegment(t0 + offset, t0 + offset + dur, r, p, y))
+    sec.finish()
+    return out
+
+
+def _read_recovery(sec: Section) -> RecoveryConfig:
+    enabled = sec.bool("enabled", False)
+    cda = sec.float("drag_area_m2", 0.0 if not enabled else None, ge=0.0)
+    if cda is None:
+        raise ConfigError("recovery.drag_area_m2: missing, a value is required when recovery.enabled = true")
+    delay = sec.float("deploy_delay_s", 1.0, ge=0.0)
+    sec.finish()
+    return RecoveryConfig(enabled, cda, delay)
+
+
+def load_sim_config(raw: RawConfig) -> SimConfig:
+    """Read and validate the simulator's tables of a parsed configuration (see the module docstring)."""
+    _check_nan_free(raw)
+    veh = _read_vehicle(raw.section("vehicle"))
+    motor = _read_motor(raw.section("motor"), veh)
+    aero = _read_aero(raw.section("aero"), veh)
+    has_launch = "launch" in raw.data
+    has_initial = "initial" in raw.data
+    if has_launch and has_initial:
+        raise ConfigError("[initial] and [launch]: both given, expected one (a rail launch or a free-flight start)")
+    if not has_launch and not has_initial:
+        raise ConfigError("[launch]: missing, expected a [launch] table (rail launch) or an [initial] table")
+    launch = _read_launch(raw.section("launch")) if has_launch else _read_initial(raw.section("initial"))
+    if not launch.free_flight and motor.kind == "none":
+        raise ConfigError("motor.kind = 'none': expected a motor for a rail launch (or use an [initial] table)")
+    env = _read_environment(raw.section("environment"), 0.0 if launch.free_flight else launch.alt_m)
+    sim = _read_simulation(raw.section("simulation"))
+    fins = _read_fins(raw.section("fins"), launch.wait_s)
+    rec = _read_recovery(raw.section("recovery"))
+    if motor.kind != "none":
+        cgp = motor.propellant_cg_from_nose_m
+        if veh.length_m > 0 and not 0 <= cgp <= veh.length_m:
+            raise ConfigError(f"motor.propellant_cg_from_nose_m = {cgp!r}: expected a position within the vehicle (0..{veh.length_m:g} m)")
+    name = raw.data.get("name", raw.path.stem if raw.path else "thesis")
+    return SimConfig(veh, motor, aero, env, launch, sim, fins, rec, name=str(name),
+                     source=str(raw.path) if raw.path else "built-in thesis")

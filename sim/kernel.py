@@ -1,0 +1,1111 @@
+"""The compiled 6-DOF kernel: forces, derivative, RK4 tick, events and output row (numba).
+
+Everything the simulator does per tick happens here, in one compiled function `tick`, called both by
+`sim.simulation.Simulation.step` (one tick from Python) and by `run_ticks` (many ticks in a compiled
+loop for the offline path), so both produce bit-identical trajectories.
+
+Array layouts are in `sim.layout`. Frames: body FRD (x towards the nose), NED at the vehicle, ECEF,
+and the inertial frame (launch NED for the flat Earth; ECI = ECEF at t = 0 for round Earths).
+
+Equations (thesis = ../shared/reference/thesis-seed.txt, chapter 2; NESC = NASA/TM-2015-218675):
+- translation in the inertial frame, dv/dt = F/m + gravitation (eq. 2.9; the body-axis form 2.19-2.26
+  is the same law written in rotating axes, with sign slips in 2.30-2.32 that are not copied);
+- rotation, I dw/dt = M - w x (I w) (eqs. 2.43-2.48 for a diagonal inertia; the full cross product
+  is kept, the thesis's 2.45 misses a factor R);
+- attitude by quaternion, dq/dt = q * (0, w) / 2 (replaces the singular Euler rates 2.67-2.69);
+- aerodynamic force in wind axes (drag, side, lift; eq. 2.27) turned to body axes with eq. 2.28/2.65;
+- aerodynamic moments eqs. 2.49-2.61: the force acting at the centre of pressure plus coefficient
+  moments (fin control, damping, optional extra static terms).
+
+Where the thesis text slips (derived here, not copied):
+- 2.24-2.26 add +g sin(theta) to du/dt and subtract g cos(theta) sin/cos(phi) from dv/dt, dw/dt; the
+  correct body-axis gravity (FRD, from 2.66 applied to (0, 0, +g) in NED, z down) is
+  (-g sin(theta), g cos(theta) sin(phi), g cos(theta) cos(phi)), as 2.30-2.32 have it. 2.23 and 2.22
+  write gravity as -g along z ("up" axis) which contradicts the z-down body axes. The kernel avoids
+  the question by adding gravitation in the inertial frame.
+- 2.30-2.32 subtract F_A/m as if the aerodynamic force components were drag magnitudes; here the
+  body-axis aerodynamic force of 2.29 is added with its sign (drag opposes the airflow, lift and side
+  force oppose alpha and beta).
+- 2.18 repeats 2.17; the z equation is F_z = m (dw/dt + v P - u Q) (from 2.15).
+- 2.39 has I_zz where I_xz belongs; 2.45 misses a factor: N = I_zz dR/dt + (I_yy - I_xx) P Q.
+- 2.49-2.51 label both L and M as M_Ay and mix the axes of the CP offset; with the CP on the body
+  axis the moment of the aerodynamic force about the CG is r x F with r = (x_cg - x_cp, 0, 0)
+  (positions aft of the nose, body x forward): M = -r_x F_z (pitch), N = r_x F_y (yaw). A statically
+  stable rocket (CP aft of CG) then weathercocks into the relative wind (tested).
+- Damping terms (2.56-2.58) use the rates relative to the air mass (the Earth), and, as in the NESC
+  brick, V not below a floor in d/(2V).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from sim.layout import (
+    C_CD, C_CL_ALPHA, C_CL_DELTA, C_CL_P, C_CM_ALPHA, C_CM_DELTA, C_CM_Q, C_CN_BETA, C_CN_DELTA, C_CN_R, C_CP,
+    C_CY_BETA, E_ALT_APOGEE, E_FIN, E_FLAGS, E_LAND_Q, E_LAND_RE, E_MODE, E_PREV_ALT, E_PREV_VD, E_S, E_SDOT,
+    E_T_APOGEE, E_T_CHUTE, E_T_IMPACT, E_T_RAIL_EXIT, E_V_RAIL_EXIT, EARTH_FLAT, EV_APOGEE,
+    EV_BURNOUT, EV_END, EV_IGNITION, EV_IMPACT, EV_PARACHUTE, EV_RAIL_EXIT, MODE_FREE, MODE_LANDED, MODE_RAIL,
+    N_EV, N_OUT, N_X, O_ALPHA, O_ALT, O_BETA, O_CG, O_EULER, O_F, O_FIN, O_G, O_GRAVITATION, O_LAT, O_LON,
+    O_MACH, O_MASS, O_NED, O_PHASE, O_PS, O_Q, O_QBAR, O_RE, O_RHO, O_RI, O_SOUND, O_THRUST, O_TS, O_VAIR,
+    O_VI, O_VNED, O_W, O_WDOT, P_A, P_AERO_N, P_AERO_OFF, P_ALT0, P_ATM_DH, P_ATM_H0, P_ATM_N, P_ATM_OFF,
+    P_CG_DRY, P_CG_PROP, P_CHUTE_CDA, P_CHUTE_DELAY, P_CHUTE_ON, P_DT, P_EARTH, P_F, P_FIN_N, P_FIN_OFF, P_G0,
+    P_GM, P_GRAIN_L, P_GRAIN_R, P_GROUND_ALT, P_I_DRY, P_I_TOTAL, P_J2, P_LREF_B, P_LREF_C,
+    P_M_DRY, P_M_PROP, P_OMEGA, P_Q_RAIL, P_R0E, P_RAIL_LEN, P_RAIL_U, P_SC0, P_SHEAR, P_SHEAR_H0, P_SREF,
+    P_STOP_IMPACT, P_T_BURN, P_T_END, P_T_IGN, P_THR_N, P_THR_OFF, P_VMIN, P_WIND, X_Q, X_R, X_V, X_W,
+)
+
+GAMMA_AIR = 1.4  # ratio of specific heats (US Standard Atmosphere 1976)
+R_AIR = 287.05287  # specific gas constant of air, J/(kg K) (US 1976: R*/M0)
+
+# Working arrays of the aux record filled by `forces` (indices into a small float array)
+A_FB = 0  # (3) specific force from thrust + aero + chute, body, m/s^2
+A_MB = 3  # (3) moment about the CG, body, N m
+A_GI = 6  # (3) gravitation, inertial frame, m/s^2
+A_M = 9  # mass, kg
+A_CG = 10
+A_I = 11  # (3) principal inertia, kg m^2
+A_MACH = 14
+A_ALPHA = 15
+A_BETA = 16
+A_QBAR = 17
+A_PS = 18
+A_TS = 19
+A_RHO = 20
+A_ALT = 23  # geodetic height (21, 22 unused)
+A_VNED = 24  # (3) velocity relative to Earth, NED
+A_THRUST = 27
+A_VAIR = 28
+A_SOUND = 29
+A_CBN = 30  # (9) body-to-NED DCM, row-major
+A_RE = 39  # (3) ECEF position
+A_CBI = 42  # (9) body-to-inertial DCM, row-major
+A_DX = 51  # (13) state derivative at the tick (for omega_dot)
+A_FE = 64  # (3) specific force including any rail/ground reaction, body axes
+A_XR = 67  # (13) scratch state (rail)
+A_C9 = 80  # (9) scratch DCM
+A_SC = 89  # (4) sin lat, cos lat, sin lon, cos lon (geodetic, at the vehicle)
+N_AUX = 93
+# tick work array: RK4 stages, trial state, aux
+W_K1 = 0
+W_K2 = 13
+W_K3 = 26
+W_K4 = 39
+W_XT = 52
+W_AUX = 65
+W_CACHE = W_AUX + N_AUX  # 1: aux[A_DX] holds the derivative at the current state for fin W_CFIN
+W_CFIN = W_CACHE + 1  # (3)
+N_WK = W_CFIN + 3
+
+
+# ====================================================================== small vector helpers
+@njit(cache=True, inline="always")
+def quat_mul(a0, a1, a2, a3, b0, b1, b2, b3):
+    """Hamilton product a * b of quaternions [w, x, y, z]."""
+    return (
+        a0 * b0 - a1 * b1 - a2 * b2 - a3 * b3,
+        a0 * b1 + a1 * b0 + a2 * b3 - a3 * b2,
+        a0 * b2 - a1 * b3 + a2 * b0 + a3 * b1,
+        a0 * b3 + a1 * b2 - a2 * b1 + a3 * b0,
+    )
+
+
+@njit(cache=True)
+def quat_to_dcm(q0, q1, q2, q3, C):
+    """Fill C (9, row-major) with the rotation matrix of unit quaternion q: v_to = C v_from."""
+    C[0] = q0 * q0 + q1 * q1 - q2 * q2 - q3 * q3
+    C[1] = 2.0 * (q1 * q2 - q0 * q3)
+    C[2] = 2.0 * (q1 * q3 + q0 * q2)
+    C[3] = 2.0 * (q1 * q2 + q0 * q3)
+    C[4] = q0 * q0 - q1 * q1 + q2 * q2 - q3 * q3
+    C[5] = 2.0 * (q2 * q3 - q0 * q1)
+    C[6] = 2.0 * (q1 * q3 - q0 * q2)
+    C[7] = 2.0 * (q2 * q3 + q0 * q1)
+    C[8] = q0 * q0 - q1 * q1 - q2 * q2 + q3 * q3
+
+
+@njit(cache=True)
+def q_ned_to_ecef(lat, lon):
+    """Quaternion of the NED-to-ECEF rotation at (lat, lon) rad: Rz(lon) * Ry(-lat - pi/2)."""
+    hz = 0.5 * lon
+    hy = 0.5 * (-lat - 0.5 * math.pi)
+    return quat_mul(math.cos(hz), 0.0, 0.0, math.sin(hz), math.cos(hy), 0.0, math.sin(hy), 0.0)
+
+
+@njit(cache=True)
+def geodetic_sc(P, x, y, z):
+    """ECEF (m) -> (h m, sin lat, cos lat, sin lon, cos lon) on the model's ellipsoid.
+
+    Ellipsoid: Bowring's (1976) formula iterated twice from the reduced-latitude guess (sub-micrometre
+    in height, ~1e-15 rad in latitude below 100 km; tests compare with pymap3d.ecef2geodetic), then
+    h = p cos(lat) + z sin(lat) - a sqrt(1 - e^2 sin^2 lat). Sphere (P[P_F] == 0): geocentric
+    latitude and h = |r| - R. No trigonometric calls: the angles themselves are `ecef_to_geodetic`.
+    """
+    a = P[P_A]
+    f = P[P_F]
+    p2 = x * x + y * y
+    p = math.sqrt(p2)
+    if p > 0.0:
+        co = x / p
+        so = y / p
+    else:
+        co = 1.0
+        so = 0.0
+    if f == 0.0:
+        r = math.sqrt(p2 + z * z)
+        return r - a, z / r, p / r, so, co
+    b = a * (1.0 - f)
+    e2 = f * (2.0 - f)
+    ep2 = e2 / ((1.0 - f) * (1.0 - f))
+    if p < 1e-9 * a:  # on the polar axis
+        return abs(z) - b, (1.0 if z >= 0.0 else -1.0), 0.0, so, co
+    # reduced latitude guess tan(beta) = (a z) / (b p)
+    tb = (a * z) / (b * p)
+    cb = 1.0 / math.sqrt(1.0 + tb * tb)
+    sb = tb * cb
+    num = z + ep2 * b * sb * sb * sb
+    den = p - e2 * a * cb * cb * cb
+    # second iteration: tan(beta) = (1 - f) tan(lat)
+    tb = (1.0 - f) * num / den
+    cb = 1.0 / math.sqrt(1.0 + tb * tb)
+    sb = tb * cb
+    num = z + ep2 * b * sb * sb * sb
+    den = p - e2 * a * cb * cb * cb
+    rr = math.sqrt(num * num + den * den)
+    sl = num / rr
+    cl = den / rr
+    return p * cl + z * sl - a * math.sqrt(1.0 - e2 * sl * sl), sl, cl, so, co
+
+
+@njit(cache=True)
+def q_ned_to_ecef_sc(sl, cl, so, co):
+    """`q_ned_to_ecef` from sin/cos of latitude and longitude (half-angle formulas, no trig calls).
+
+    q = qz(lon) * qy(-lat - pi/2); lon/2 in (-pi/2, pi/2] so cos(lon/2) >= 0; the half angle of the
+    y rotation lies in [-pi/2, 0] so its cosine is >= 0 and its sine <= 0. Each pair uses the
+    formula that does not cancel.
+    """
+    if co >= 0.0:
+        cz = math.sqrt(0.5 * (1.0 + co))
+        sz = so / (2.0 * cz)
+    else:
+        sz = math.sqrt(0.5 * (1.0 - co))
+        if so < 0.0:
+            sz = -sz
+        cz = so / (2.0 * sz)
+    if sl >= 0.0:
+        sy = -math.sqrt(0.5 * (1.0 + sl))
+        cy = -cl / (2.0 * sy)
+    else:
+        cy = math.sqrt(0.5 * (1.0 - sl))
+        sy = -cl / (2.0 * cy)
+    return quat_mul(cz, 0.0, 0.0, sz, cy, 0.0, sy, 0.0)
+
+
+@njit(cache=True)
+def ecef_to_geodetic(P, x, y, z):
+    """ECEF (m) -> (lat rad, lon rad, h m) on the model's ellipsoid (see `geodetic_sc`)."""
+    h, sl, cl, so, co = geodetic_sc(P, x, y, z)
+    return math.atan2(sl, cl), math.atan2(so, co), h
+
+
+@njit(cache=True)
+def geodetic_to_ecef(P, lat, lon, h):
+    """(lat rad, lon rad, h m) -> ECEF (m) on the model's ellipsoid (sphere when P[P_F] == 0)."""
+    a = P[P_A]
+    e2 = P[P_F] * (2.0 - P[P_F])
+    sl = math.sin(lat)
+    n = a / math.sqrt(1.0 - e2 * sl * sl)
+    cl = math.cos(lat)
+    return (n + h) * cl * math.cos(lon), (n + h) * cl * math.sin(lon), (n * (1.0 - e2) + h) * sl
+
+
+@njit(cache=True)
+def gravitation(P, x, y, z):
+    """Gravitation (m/s^2) at (x, y, z) m, in the same Earth-centred axes (z = spin axis).
+
+    Inverse square plus the J2 zonal term (NESC TM-2015-218675, WGS-84 J2 model):
+      g_x = -GM x / r^3 [1 + 3/2 J2 (a/r)^2 (1 - 5 z^2/r^2)],  g_y likewise,
+      g_z = -GM z / r^3 [1 + 3/2 J2 (a/r)^2 (3 - 5 z^2/r^2)].
+    The field is symmetric about z, so ECI coordinates may be used directly.
+    """
+    r2 = x * x + y * y + z * z
+    r = math.sqrt(r2)
+    k = -P[P_GM] / (r2 * r)
+    j = 1.5 * P[P_J2] * P[P_A] * P[P_A] / r2
+    zz = 5.0 * z * z / r2
+    kxy = k * (1.0 + j * (1.0 - zz))
+    return kxy * x, kxy * y, k * (1.0 + j * (3.0 - zz)) * z
+
+
+@njit(cache=True)
+def atmosphere(P, TB, h):
+    """US Standard Atmosphere 1976 at geometric height h (m): (p Pa, rho kg/m^3, T K, a m/s).
+
+    Interpolates the table built from `ambiance` on a geopotential-height grid (sim.atmosphere):
+    H = r0 h / (r0 + h) with r0 = 6356766 m (US 1976); log-linear in pressure and density, linear in
+    temperature; extrapolated beyond the ends.
+    """
+    off = int(P[P_ATM_OFF])
+    n = int(P[P_ATM_N])
+    H = 6356766.0 * h / (6356766.0 + h)
+    u = (H - P[P_ATM_H0]) / P[P_ATM_DH]
+    i = int(math.floor(u))
+    if i < 0:
+        i = 0
+    elif i > n - 2:
+        i = n - 2
+    w = u - i
+    lp = TB[off + i] + w * (TB[off + i + 1] - TB[off + i])
+    lr = TB[off + n + i] + w * (TB[off + n + i + 1] - TB[off + n + i])
+    T = TB[off + 2 * n + i] + w * (TB[off + 2 * n + i + 1] - TB[off + 2 * n + i])
+    if T < 100.0:
+        T = 100.0
+    return math.exp(lp), math.exp(lr), T, math.sqrt(GAMMA_AIR * R_AIR * T)
+
+
+@njit(cache=True)
+def motor(P, TB, t, ts):
+    """Thrust (N) and burnt fraction of the propellant at run time t (s).
+
+    The thrust curve is piecewise linear in time since ignition; mass flow is proportional to thrust,
+    so the burnt fraction is the impulse delivered so far over the total impulse (for a constant
+    thrust this is the thesis's linear mass decrease, section 3.5). The curve's segment (or "not
+    burning") is chosen at time `ts`, the middle of the integration step, and its linear formula is
+    evaluated at t: a thrust step (ignition, burnout) on a tick boundary is then integrated exactly
+    instead of being smeared by the RK4 stage that sits on the discontinuity.
+    """
+    n = int(P[P_THR_N])
+    taus = ts - P[P_T_IGN]
+    if n < 2 or taus < 0.0:
+        return 0.0, 0.0
+    off = int(P[P_THR_OFF])
+    it = off  # times
+    i_f = off + n  # thrust values
+    i_i = off + 2 * n  # cumulative impulse at the nodes
+    if taus >= TB[it + n - 1]:
+        return 0.0, 1.0
+    k = 0
+    while k < n - 2 and taus >= TB[it + k + 1]:
+        k += 1
+    dtk = t - P[P_T_IGN] - TB[it + k]
+    slope = (TB[i_f + k + 1] - TB[i_f + k]) / (TB[it + k + 1] - TB[it + k])
+    thrust = max(TB[i_f + k] + slope * dtk, 0.0)
+    impulse = TB[i_i + k] + TB[i_f + k] * dtk + 0.5 * slope * dtk * dtk
+    frac = impulse / P[P_I_TOTAL] if P[P_I_TOTAL] > 0.0 else 0.0
+    return thrust, min(max(frac, 0.0), 1.0)
+
+
+@njit(cache=True)
+def mass_properties(P, frac):
+    """Mass (kg), CG (m aft of the nose) and principal inertia (kg m^2, body axes, about the CG).
+
+    Structure (dry): mass, CG and inertia from the configuration. Propellant: a solid cylinder grain
+    of fixed size whose density falls uniformly as it burns (its CG stays put), so the vehicle's CG
+    moves towards the dry CG. Parallel-axis theorem about the combined CG:
+      m = m_d + m_p,  x_cg = (m_d x_d + m_p x_p)/m,
+      Ixx = Ixx_d + m_p r^2/2,
+      Iyy = Izz(+) = I_d + m_d (x_d - x_cg)^2 + m_p (3 r^2 + l^2)/12 + m_p (x_p - x_cg)^2.
+    """
+    mp = P[P_M_PROP] * (1.0 - frac)
+    md = P[P_M_DRY]
+    m = md + mp
+    cg = (md * P[P_CG_DRY] + mp * P[P_CG_PROP]) / m
+    r = P[P_GRAIN_R]
+    ln = P[P_GRAIN_L]
+    dd = P[P_CG_DRY] - cg
+    dp = P[P_CG_PROP] - cg
+    trans = md * dd * dd + mp * (3.0 * r * r + ln * ln) / 12.0 + mp * dp * dp
+    return m, cg, P[P_I_DRY] + 0.5 * mp * r * r, P[P_I_DRY + 1] + trans, P[P_I_DRY + 2] + trans
+
+
+@njit(cache=True)
+def mach_index(P, TB, mach):
+    """(i, w): interval and weight of `mach` on the coefficient Mach grid (clamped at the ends)."""
+    off = int(P[P_AERO_OFF])
+    n = int(P[P_AERO_N])
+    if n == 1 or mach <= TB[off]:
+        return 0, 0.0
+    if mach >= TB[off + n - 1]:
+        return n - 2, 1.0
+    i = 0
+    while TB[off + i + 1] < mach:
+        i += 1
+    return i, (mach - TB[off + i]) / (TB[off + i + 1] - TB[off + i])
+
+
+@njit(cache=True, inline="always")
+def coef_at(P, TB, i, w, k):
+    """Coefficient row k (sim.layout C_*) at Mach interval i, weight w (from `mach_index`)."""
+    n = int(P[P_AERO_N])
+    row = int(P[P_AERO_OFF]) + n * (1 + k) + i
+    if n == 1:
+        return TB[row]
+    return TB[row] + w * (TB[row + 1] - TB[row])
+
+
+@njit(cache=True)
+def coef(P, TB, mach, k):
+    """Aerodynamic coefficient row k at Mach number `mach` (linear in Mach, clamped at the ends)."""
+    i, w = mach_index(P, TB, mach)
+    return coef_at(P, TB, i, w, k)
+
+
+@njit(cache=True)
+def fin_schedule(P, TB, t):
+    """Scheduled fin deflection (roll, pitch, yaw) rad at run time t s (zero outside segments)."""
+    off = int(P[P_FIN_OFF])
+    r = 0.0
+    p = 0.0
+    y = 0.0
+    for k in range(int(P[P_FIN_N])):
+        b = off + 5 * k
+        if TB[b] <= t < TB[b + 1]:
+            r += TB[b + 2]
+            p += TB[b + 3]
+            y += TB[b + 4]
+    return r, p, y
+
+
+# ====================================================================== forces and derivative
+@njit(cache=True)
+def forces(t, ts, X, fin, P, TB, t_chute, aux):
+    """Forces and moments on the vehicle in state X (inertial, see sim.layout) at run time t s
+    (ts: the time that selects the thrust-curve segment, see `motor`).
+
+    Fills `aux` (A_* indices): specific force of thrust + aero + parachute (body, m/s^2), moment
+    about the CG (body, N m), gravitation (inertial, m/s^2), mass properties, air data, position and
+    the body-to-inertial and body-to-NED DCMs (A_CBI, A_CBN, row-major).
+    """
+    earth = int(P[P_EARTH])
+    w_e = P[P_OMEGA]
+    q0 = X[X_Q]
+    q1 = X[X_Q + 1]
+    q2 = X[X_Q + 2]
+    q3 = X[X_Q + 3]
+    # body-to-inertial DCM (quat_to_dcm, inline): b_ij, row i = inertial axis, column j = body axis
+    b00 = q0 * q0 + q1 * q1 - q2 * q2 - q3 * q3
+    b01 = 2.0 * (q1 * q2 - q0 * q3)
+    b02 = 2.0 * (q1 * q3 + q0 * q2)
+    b10 = 2.0 * (q1 * q2 + q0 * q3)
+    b11 = q0 * q0 - q1 * q1 + q2 * q2 - q3 * q3
+    b12 = 2.0 * (q2 * q3 - q0 * q1)
+    b20 = 2.0 * (q1 * q3 - q0 * q2)
+    b21 = 2.0 * (q2 * q3 + q0 * q1)
+    b22 = q0 * q0 - q1 * q1 - q2 * q2 + q3 * q3
+    aux[A_CBI] = b00
+    aux[A_CBI + 1] = b01
+    aux[A_CBI + 2] = b02
+    aux[A_CBI + 3] = b10
+    aux[A_CBI + 4] = b11
+    aux[A_CBI + 5] = b12
+    aux[A_CBI + 6] = b20
+    aux[A_CBI + 7] = b21
+    aux[A_CBI + 8] = b22
+    rx = X[X_R]
+    ry = X[X_R + 1]
+    rz = X[X_R + 2]
+    # ---------------- position, NED at the vehicle, Earth-relative velocity (NED), body-to-NED DCM
+    if earth == EARTH_FLAT:
+        n00, n01, n02 = b00, b01, b02
+        n10, n11, n12 = b10, b11, b12
+        n20, n21, n22 = b20, b21, b22
+        vn = X[X_V]
+        ve = X[X_V + 1]
+        vd = X[X_V + 2]
+        alt = P[P_ALT0] - rz
+        sl = P[P_SC0]
+        cl = P[P_SC0 + 1]
+        so = P[P_SC0 + 2]
+        co = P[P_SC0 + 3]
+        gx = 0.0
+        gy = 0.0
+        gz = P[P_G0]
+        aux[A_RE] = rx
+        aux[A_RE + 1] = ry
+        aux[A_RE + 2] = rz
+    else:
+        th = w_e * t
+        c = math.cos(th)
+        s = math.sin(th)
+        # ECEF = Rz(theta) ECI, theta = omega t
+        xe = c * rx + s * ry
+        ye = -s * rx + c * ry
+        ze = rz
+        aux[A_RE] = xe
+        aux[A_RE + 1] = ye
+        aux[A_RE + 2] = ze
+        alt, sl, cl, so, co = geodetic_sc(P, xe, ye, ze)
+        # velocity relative to Earth in ECI: v - omega x r, then ECEF axes
+        vxi = X[X_V] + w_e * ry
+        vyi = X[X_V + 1] - w_e * rx
+        vzi = X[X_V + 2]
+        vxe = c * vxi + s * vyi
+        vye = -s * vxi + c * vyi
+        vze = vzi
+        # NED axes in ECEF (columns of C_n2e)
+        nx = -sl * co
+        ny = -sl * so
+        nz = cl
+        ex = -so
+        ey = co
+        dx = -cl * co
+        dy = -cl * so
+        dz = -sl
+        vn = nx * vxe + ny * vye + nz * vze
+        ve = ex * vxe + ey * vye
+        vd = dx * vxe + dy * vye + dz * vze
+        # C_b2n = C_n2e^T C_e2i^T C_b2i: NED axes expressed in ECI (ECI = Rz(-theta) ECEF) dotted
+        # with the columns of C_b2i
+        nxi = c * nx - s * ny
+        nyi = s * nx + c * ny
+        exi = c * ex - s * ey
+        eyi = s * ex + c * ey
+        dxi = c * dx - s * dy
+        dyi = s * dx + c * dy
+        n00 = nxi * b00 + nyi * b10 + nz * b20
+        n01 = nxi * b01 + nyi * b11 + nz * b21
+        n02 = nxi * b02 + nyi * b12 + nz * b22
+        n10 = exi * b00 + eyi * b10
+        n11 = exi * b01 + eyi * b11
+        n12 = exi * b02 + eyi * b12
+        n20 = dxi * b00 + dyi * b10 + dz * b20
+        n21 = dxi * b01 + dyi * b11 + dz * b21
+        n22 = dxi * b02 + dyi * b12 + dz * b22
+        gx, gy, gz = gravitation(P, rx, ry, rz)
+    aux[A_CBN] = n00
+    aux[A_CBN + 1] = n01
+    aux[A_CBN + 2] = n02
+    aux[A_CBN + 3] = n10
+    aux[A_CBN + 4] = n11
+    aux[A_CBN + 5] = n12
+    aux[A_CBN + 6] = n20
+    aux[A_CBN + 7] = n21
+    aux[A_CBN + 8] = n22
+    aux[A_SC] = sl
+    aux[A_SC + 1] = cl
+    aux[A_SC + 2] = so
+    aux[A_SC + 3] = co
+    aux[A_ALT] = alt
+    aux[A_VNED] = vn
+    aux[A_VNED + 1] = ve
+    aux[A_VNED + 2] = vd
+    aux[A_GI] = gx
+    aux[A_GI + 1] = gy
+    aux[A_GI + 2] = gz
+    # ---------------- air-relative velocity in body axes (wind = air velocity, NED, with shear)
+    dh = alt - P[P_SHEAR_H0]
+    an = vn - (P[P_WIND] + P[P_SHEAR] * dh)
+    ae = ve - (P[P_WIND + 1] + P[P_SHEAR + 1] * dh)
+    ad = vd - (P[P_WIND + 2] + P[P_SHEAR + 2] * dh)
+    u = n00 * an + n10 * ae + n20 * ad
+    v = n01 * an + n11 * ae + n21 * ad
+    w = n02 * an + n12 * ae + n22 * ad
+    uw = math.sqrt(u * u + w * w)
+    V = math.sqrt(uw * uw + v * v)
+    ps, rho, Ts, a_snd = atmosphere(P, TB, alt)
+    mach = V / a_snd
+    qbar = 0.5 * rho * V * V
+    # alpha = atan2(w, u), beta = asin(v / V); their sines and cosines straight from (u, v, w)
+    if V > 1e-9:
+        alpha = math.atan2(w, u)
+        beta = math.asin(min(max(v / V, -1.0), 1.0))
+        sb = v / V
+        cb = uw / V
+        if uw > 0.0:
+            ca = u / uw
+            sa = w / uw
+        else:
+            ca = 1.0
+            sa = 0.0
+    else:
+        alpha = 0.0
+        beta = 0.0
+        ca = 1.0
+        sa = 0.0
+        cb = 1.0
+        sb = 0.0
+    # ---------------- mass properties and thrust
+    thrust, frac = motor(P, TB, t, ts)
+    m, cg, ixx, iyy, izz = mass_properties(P, frac)
+    # ---------------- aerodynamic force: wind axes (eq. 2.27) -> body (eqs. 2.28/2.29 = 2.65)
+    mi, mw = mach_index(P, TB, mach)
+    S = P[P_SREF]
+    qS = qbar * S
+    fw_x = -qS * coef_at(P, TB, mi, mw, C_CD)  # drag, opposite the air-relative velocity
+    fw_y = qS * coef_at(P, TB, mi, mw, C_CY_BETA) * beta  # side force (CY_beta < 0 opposes sideslip)
+    fw_z = -qS * coef_at(P, TB, mi, mw, C_CL_ALPHA) * alpha  # lift, towards -z_wind for alpha > 0
+    # T_w->b (eq. 2.65): rows (ca cb, -ca sb, -sa), (sb, cb, 0), (sa cb, -sa sb, ca)
+    fax = ca * cb * fw_x - ca * sb * fw_y - sa * fw_z
+    fay = sb * fw_x + cb * fw_y
+    faz = sa * cb * fw_x - sa * sb * fw_y + ca * fw_z
+    # ---------------- moments about the CG (eqs. 2.49-2.61)
+    # Force at the CP: r_cp/cg = (x_cg - x_cp, 0, 0) in body axes (x forward, positions aft of nose),
+    # M = r x F = (0, -r_x F_z, r_x F_y). With the CP aft of the CG this restores alpha and beta
+    # (statically stable); the thesis's 2.50/2.51 carry these terms with their own sign convention.
+    rcp = cg - coef_at(P, TB, mi, mw, C_CP)
+    b = P[P_LREF_B]
+    cref = P[P_LREF_C]
+    Vd = max(V, P[P_VMIN])
+    # damping uses body rates relative to the air mass (the Earth): w_b - C_b2i^T w_ie
+    pe = X[X_W] - b20 * w_e
+    qe = X[X_W + 1] - b21 * w_e
+    re = X[X_W + 2] - b22 * w_e
+    # eq. 2.59: L = Q S d [Cl_delta delta_r + (d / 2V) Cl_p p]
+    L_m = qS * b * (coef_at(P, TB, mi, mw, C_CL_DELTA) * fin[0] + coef_at(P, TB, mi, mw, C_CL_P) * pe * b / (2.0 * Vd))
+    # eq. 2.60: M = Q S d [Cm_alpha alpha + Cm_delta delta_p + (d / 2V) Cm_q q]
+    M_m = -rcp * faz + qS * cref * (
+        coef_at(P, TB, mi, mw, C_CM_ALPHA) * alpha + coef_at(P, TB, mi, mw, C_CM_DELTA) * fin[1]
+        + coef_at(P, TB, mi, mw, C_CM_Q) * qe * cref / (2.0 * Vd)
+    )
+    # eq. 2.61: N = Q S d [Cn_beta beta + Cn_delta delta_y + (d / 2V) Cn_r r]
+    N_m = rcp * fay + qS * b * (
+        coef_at(P, TB, mi, mw, C_CN_BETA) * beta + coef_at(P, TB, mi, mw, C_CN_DELTA) * fin[2]
+        + coef_at(P, TB, mi, mw, C_CN_R) * re * b / (2.0 * Vd)
+    )
+    # ---------------- thrust along body x through the CG (thesis 2.1); parachute drag through the CG
+    fx = fax + thrust
+    fy = fay
+    fz = faz
+    if t >= t_chute and V > 1e-9:
+        k = -0.5 * rho * V * P[P_CHUTE_CDA]
+        fx += k * u
+        fy += k * v
+        fz += k * w
+    aux[A_FB] = fx / m
+    aux[A_FB + 1] = fy / m
+    aux[A_FB + 2] = fz / m
+    aux[A_MB] = L_m
+    aux[A_MB + 1] = M_m
+    aux[A_MB + 2] = N_m
+    aux[A_M] = m
+    aux[A_CG] = cg
+    aux[A_I] = ixx
+    aux[A_I + 1] = iyy
+    aux[A_I + 2] = izz
+    aux[A_MACH] = mach
+    aux[A_ALPHA] = alpha
+    aux[A_BETA] = beta
+    aux[A_QBAR] = qbar
+    aux[A_PS] = ps
+    aux[A_TS] = Ts
+    aux[A_RHO] = rho
+    aux[A_THRUST] = thrust
+    aux[A_VAIR] = V
+    aux[A_SOUND] = a_snd
+
+
+@njit(cache=True)
+def deriv(t, ts, X, fin, P, TB, t_chute, aux, dX):
+    """Time derivative dX of the free-flight state X (inertial frame) at run time t."""
+    forces(t, ts, X, fin, P, TB, t_chute, aux)
+    fx = aux[A_FB]
+    fy = aux[A_FB + 1]
+    fz = aux[A_FB + 2]
+    # translation (eq. 2.9 in the inertial frame): dv/dt = C_b2i f_body + gravitation
+    dX[X_R] = X[X_V]
+    dX[X_R + 1] = X[X_V + 1]
+    dX[X_R + 2] = X[X_V + 2]
+    c = A_CBI
+    dX[X_V] = aux[c] * fx + aux[c + 1] * fy + aux[c + 2] * fz + aux[A_GI]
+    dX[X_V + 1] = aux[c + 3] * fx + aux[c + 4] * fy + aux[c + 5] * fz + aux[A_GI + 1]
+    dX[X_V + 2] = aux[c + 6] * fx + aux[c + 7] * fy + aux[c + 8] * fz + aux[A_GI + 2]
+    # attitude: dq/dt = q * (0, w) / 2
+    q0 = X[X_Q]
+    q1 = X[X_Q + 1]
+    q2 = X[X_Q + 2]
+    q3 = X[X_Q + 3]
+    p = X[X_W]
+    q = X[X_W + 1]
+    r = X[X_W + 2]
+    dX[X_Q] = 0.5 * (-q1 * p - q2 * q - q3 * r)
+    dX[X_Q + 1] = 0.5 * (q0 * p + q2 * r - q3 * q)
+    dX[X_Q + 2] = 0.5 * (q0 * q - q1 * r + q3 * p)
+    dX[X_Q + 3] = 0.5 * (q0 * r + q1 * q - q2 * p)
+    # rotation (eqs. 2.46-2.48, principal axes): I dw/dt = M - w x (I w)
+    ixx = aux[A_I]
+    iyy = aux[A_I + 1]
+    izz = aux[A_I + 2]
+    dX[X_W] = (aux[A_MB] + (iyy - izz) * q * r) / ixx
+    dX[X_W + 1] = (aux[A_MB + 1] + (izz - ixx) * p * r) / iyy
+    dX[X_W + 2] = (aux[A_MB + 2] + (ixx - iyy) * p * q) / izz
+
+
+# ====================================================================== rail
+@njit(cache=True)
+def rail_state(P, t, s, sdot, X, C9):
+    """Fill the inertial state X of a vehicle at distance s (m), speed sdot (m/s) along the rail.
+
+    C9: (9,) scratch array.
+    """
+    w_e = P[P_OMEGA]
+    flat = int(P[P_EARTH]) == EARTH_FLAT
+    xe = (0.0 if flat else P[P_R0E]) + s * P[P_RAIL_U]
+    ye = (0.0 if flat else P[P_R0E + 1]) + s * P[P_RAIL_U + 1]
+    ze = (0.0 if flat else P[P_R0E + 2]) + s * P[P_RAIL_U + 2]
+    vxe = sdot * P[P_RAIL_U] - w_e * ye  # inertial velocity in ECEF axes: v_rel + omega x r
+    vye = sdot * P[P_RAIL_U + 1] + w_e * xe
+    vze = sdot * P[P_RAIL_U + 2]
+    th = 0.0 if flat else w_e * t
+    c = math.cos(th)
+    s_ = math.sin(th)
+    # ECI = Rz(-theta) ECEF
+    X[X_R] = c * xe - s_ * ye
+    X[X_R + 1] = s_ * xe + c * ye
+    X[X_R + 2] = ze
+    X[X_V] = c * vxe - s_ * vye
+    X[X_V + 1] = s_ * vxe + c * vye
+    X[X_V + 2] = vze
+    # q_b2i = q_e2i(t) * q_b2e ; q_e2i = rotation about z by +theta
+    hq = 0.5 * th
+    a0, a1, a2, a3 = quat_mul(math.cos(hq), 0.0, 0.0, math.sin(hq),
+                              P[P_Q_RAIL], P[P_Q_RAIL + 1], P[P_Q_RAIL + 2], P[P_Q_RAIL + 3])
+    X[X_Q] = a0
+    X[X_Q + 1] = a1
+    X[X_Q + 2] = a2
+    X[X_Q + 3] = a3
+    # body rate relative to inertial = Earth rate resolved in body: C_b2e^T (0, 0, omega)
+    quat_to_dcm(P[P_Q_RAIL], P[P_Q_RAIL + 1], P[P_Q_RAIL + 2], P[P_Q_RAIL + 3], C9)
+    X[X_W] = C9[6] * w_e
+    X[X_W + 1] = C9[7] * w_e
+    X[X_W + 2] = C9[8] * w_e
+
+
+@njit(cache=True)
+def rail_accel(t, ts, s, sdot, fin, P, TB, aux):
+    """Acceleration along the rail (m/s^2, relative to the Earth) at distance s, speed sdot.
+
+    The along-rail component of (thrust + aero)/m + gravity (gravitation + centrifugal); Coriolis is
+    normal to the rail and taken by it. The rail's stop holds the vehicle at s = 0 while the net
+    acceleration points down the rail. Also fills aux (as `forces`), with aux[A_XR] the inertial
+    state and aux[A_FE] the specific force in body axes including the rail reaction
+    (a_inertial - gravitation).
+    """
+    Xr = aux[A_XR:A_XR + N_X]
+    C = aux[A_C9:A_C9 + 9]
+    rail_state(P, t, s, sdot, Xr, C)
+    forces(t, ts, Xr, fin, P, TB, math.inf, aux)
+    w_e = P[P_OMEGA]
+    # specific force from thrust + aero, ECEF axes: C_b2e f_b  (C = C_b2e from rail_state)
+    fbx = aux[A_FB]
+    fby = aux[A_FB + 1]
+    fbz = aux[A_FB + 2]
+    fx = C[0] * fbx + C[1] * fby + C[2] * fbz
+    fy = C[3] * fbx + C[4] * fby + C[5] * fbz
+    fz = C[6] * fbx + C[7] * fby + C[8] * fbz
+    xe = aux[A_RE]
+    ye = aux[A_RE + 1]
+    ze = aux[A_RE + 2]
+    if int(P[P_EARTH]) == EARTH_FLAT:
+        Gx = aux[A_GI]
+        Gy = aux[A_GI + 1]
+        Gz = aux[A_GI + 2]
+    else:
+        Gx, Gy, Gz = gravitation(P, xe, ye, ze)
+    # gravity = gravitation - omega x (omega x r) = gravitation + omega^2 (x, y, 0)
+    gx = Gx + w_e * w_e * xe
+    gy = Gy + w_e * w_e * ye
+    ux = P[P_RAIL_U]
+    uy = P[P_RAIL_U + 1]
+    uz = P[P_RAIL_U + 2]
+    acc = ux * (fx + gx) + uy * (fy + gy) + uz * (fz + Gz)
+    if s <= 0.0 and sdot <= 0.0 and acc < 0.0:
+        acc = 0.0
+    # actual inertial acceleration in ECEF axes: acc u + 2 omega x v_rel + omega x (omega x r)
+    vx = sdot * ux
+    vy = sdot * uy
+    ax = acc * ux - 2.0 * w_e * vy - w_e * w_e * xe - Gx
+    ay = acc * uy + 2.0 * w_e * vx - w_e * w_e * ye - Gy
+    az = acc * uz - Gz
+    # to body axes: C_b2e^T
+    aux[A_FE] = C[0] * ax + C[3] * ay + C[6] * az
+    aux[A_FE + 1] = C[1] * ax + C[4] * ay + C[7] * az
+    aux[A_FE + 2] = C[2] * ax + C[5] * ay + C[8] * az
+    return acc
+
+
+# ====================================================================== ground
+@njit(cache=True)
+def _land(P, X, EV, aux, t):
+    """Freeze the vehicle on the ground: store its ECEF position and body-to-ECEF attitude."""
+    EV[E_MODE] = MODE_LANDED
+    EV[E_LAND_RE] = aux[A_RE]
+    EV[E_LAND_RE + 1] = aux[A_RE + 1]
+    EV[E_LAND_RE + 2] = aux[A_RE + 2]
+    hq = 0.0 if int(P[P_EARTH]) == EARTH_FLAT else 0.5 * P[P_OMEGA] * t
+    # q_b2e = q_i2e * q_b2i, q_i2e = rotation about z by -theta
+    a0, a1, a2, a3 = quat_mul(math.cos(hq), 0.0, 0.0, -math.sin(hq), X[X_Q], X[X_Q + 1], X[X_Q + 2], X[X_Q + 3])
+    EV[E_LAND_Q] = a0
+    EV[E_LAND_Q + 1] = a1
+    EV[E_LAND_Q + 2] = a2
+    EV[E_LAND_Q + 3] = a3
+
+
+@njit(cache=True)
+def _landed_state(P, EV, t, X, C9):
+    """Inertial state of a vehicle fixed to the Earth at the stored landing point."""
+    w_e = P[P_OMEGA] if int(P[P_EARTH]) != EARTH_FLAT else 0.0
+    th = w_e * t
+    c = math.cos(th)
+    s = math.sin(th)
+    xe = EV[E_LAND_RE]
+    ye = EV[E_LAND_RE + 1]
+    X[X_R] = c * xe - s * ye
+    X[X_R + 1] = s * xe + c * ye
+    X[X_R + 2] = EV[E_LAND_RE + 2]
+    X[X_V] = -w_e * X[X_R + 1]
+    X[X_V + 1] = w_e * X[X_R]
+    X[X_V + 2] = 0.0
+    hq = 0.5 * th
+    a0, a1, a2, a3 = quat_mul(math.cos(hq), 0.0, 0.0, math.sin(hq),
+                              EV[E_LAND_Q], EV[E_LAND_Q + 1], EV[E_LAND_Q + 2], EV[E_LAND_Q + 3])
+    X[X_Q] = a0
+    X[X_Q + 1] = a1
+    X[X_Q + 2] = a2
+    X[X_Q + 3] = a3
+    quat_to_dcm(EV[E_LAND_Q], EV[E_LAND_Q + 1], EV[E_LAND_Q + 2], EV[E_LAND_Q + 3], C9)
+    X[X_W] = C9[6] * w_e  # Earth rate in body: C_b2e^T (0, 0, omega)
+    X[X_W + 1] = C9[7] * w_e
+    X[X_W + 2] = C9[8] * w_e
+
+
+# ====================================================================== physics at a tick
+@njit(cache=True)
+def post(t, X, EV, fin, P, TB, aux):
+    """Physics at the tick (for output and events): fills aux incl. A_FE (specific force, body, with
+    any rail or ground reaction) and A_DX (derivative; omega_dot in A_DX + X_W)."""
+    mode = int(EV[E_MODE])
+    # thrust segment of the step that starts here (a thrust step on this tick counts as begun/ended),
+    # which also makes the FREE-mode derivative equal the next step's first RK4 stage (reused)
+    ts = t + 0.5 * P[P_DT]
+    for i in range(N_X):
+        aux[A_DX + i] = 0.0
+    if mode == MODE_RAIL:
+        rail_accel(t, ts, EV[E_S], EV[E_SDOT], fin, P, TB, aux)
+    elif mode == MODE_LANDED:
+        forces(t, ts, X, fin, P, TB, EV[E_T_CHUTE], aux)
+        # at rest on the ground: specific force = -(gravitation + centrifugal), body axes
+        Cbi = aux[A_CBI:A_CBI + 9]
+        w_e = P[P_OMEGA] if int(P[P_EARTH]) != EARTH_FLAT else 0.0
+        ax = -w_e * w_e * X[X_R] - aux[A_GI]
+        ay = -w_e * w_e * X[X_R + 1] - aux[A_GI + 1]
+        az = -aux[A_GI + 2]
+        aux[A_FE] = Cbi[0] * ax + Cbi[3] * ay + Cbi[6] * az
+        aux[A_FE + 1] = Cbi[1] * ax + Cbi[4] * ay + Cbi[7] * az
+        aux[A_FE + 2] = Cbi[2] * ax + Cbi[5] * ay + Cbi[8] * az
+    else:
+        deriv(t, ts, X, fin, P, TB, EV[E_T_CHUTE], aux, aux[A_DX:A_DX + N_X])
+        aux[A_FE] = aux[A_FB]
+        aux[A_FE + 1] = aux[A_FB + 1]
+        aux[A_FE + 2] = aux[A_FB + 2]
+
+
+# ====================================================================== one tick
+@njit(cache=True)
+def tick(n, X, EV, fin_cmd, use_schedule, P, TB, OUT, WK):
+    """Advance the state by one tick, from t = n dt to (n + 1) dt; fill OUT at the new time.
+
+    X: (13,) inertial state (updated), EV: event state (updated), fin_cmd: (3,) rad (roll, pitch,
+    yaw), used unless `use_schedule`; the fin deflection is held over the tick. WK: (N_WK,) scratch.
+    Returns the bits of the events that happened during the tick (sim.layout.EV_*).
+    """
+    dt = P[P_DT]
+    t0 = n * dt
+    t1 = (n + 1) * dt
+    tm = t0 + 0.5 * dt  # selects the thrust-curve segment for the whole step
+    fin = EV[E_FIN:E_FIN + 3]
+    if use_schedule:
+        fr, fp, fy = fin_schedule(P, TB, t0)
+        fin[0] = fr
+        fin[1] = fp
+        fin[2] = fy
+    else:
+        fin[0] = fin_cmd[0]
+        fin[1] = fin_cmd[1]
+        fin[2] = fin_cmd[2]
+    aux = WK[W_AUX:W_AUX + N_AUX]
+    bits = 0
+    flags = int(EV[E_FLAGS])
+    mode = int(EV[E_MODE])
+    t_ign = P[P_T_IGN]
+    if (flags & EV_IGNITION) == 0 and P[P_THR_N] >= 2 and (t0 <= t_ign < t1 or (n == 0 and t_ign < 0.0)):
+        bits |= EV_IGNITION
+    if mode == MODE_RAIL:
+        # RK4 on (s, sdot) along the rail
+        s = EV[E_S]
+        sd = EV[E_SDOT]
+        h = dt
+        a1 = rail_accel(t0, tm, s, sd, fin, P, TB, aux)
+        v2 = sd + 0.5 * h * a1
+        a2 = rail_accel(t0 + 0.5 * h, tm, s + 0.5 * h * sd, v2, fin, P, TB, aux)
+        v3 = sd + 0.5 * h * a2
+        a3 = rail_accel(t0 + 0.5 * h, tm, s + 0.5 * h * v2, v3, fin, P, TB, aux)
+        v4 = sd + h * a3
+        a4 = rail_accel(t1, tm, s + h * v3, v4, fin, P, TB, aux)
+        s_new = s + h / 6.0 * (sd + 2.0 * v2 + 2.0 * v3 + v4)
+        sd_new = sd + h / 6.0 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
+        if s_new <= 0.0 and sd_new <= 0.0:
+            s_new = 0.0
+            sd_new = 0.0
+        EV[E_S] = s_new
+        EV[E_SDOT] = sd_new
+        rail_state(P, t1, s_new, sd_new, X, aux[A_C9:A_C9 + 9])
+        if s_new >= P[P_RAIL_LEN]:
+            EV[E_MODE] = MODE_FREE
+            bits |= EV_RAIL_EXIT
+            # time when s crossed the rail length, linear within the tick
+            frac = (P[P_RAIL_LEN] - s) / (s_new - s) if s_new > s else 1.0
+            EV[E_T_RAIL_EXIT] = t0 + frac * dt
+            EV[E_V_RAIL_EXIT] = sd + frac * (sd_new - sd)
+    elif mode == MODE_FREE:
+        k1 = WK[W_K1:W_K1 + N_X]
+        k2 = WK[W_K2:W_K2 + N_X]
+        k3 = WK[W_K3:W_K3 + N_X]
+        k4 = WK[W_K4:W_K4 + N_X]
+        Xt = WK[W_XT:W_XT + N_X]
+        tc = EV[E_T_CHUTE]
+        if WK[W_CACHE] == 1.0 and WK[W_CFIN] == fin[0] and WK[W_CFIN + 1] == fin[1] and WK[W_CFIN + 2] == fin[2]:
+            # the previous tick's `post` evaluated exactly this derivative (same t, X, fin, chute)
+            for i in range(N_X):
+                k1[i] = aux[A_DX + i]
+        else:
+            deriv(t0, tm, X, fin, P, TB, tc, aux, k1)
+        for i in range(N_X):
+            Xt[i] = X[i] + 0.5 * dt * k1[i]
+        deriv(t0 + 0.5 * dt, tm, Xt, fin, P, TB, tc, aux, k2)
+        for i in range(N_X):
+            Xt[i] = X[i] + 0.5 * dt * k2[i]
+        deriv(t0 + 0.5 * dt, tm, Xt, fin, P, TB, tc, aux, k3)
+        for i in range(N_X):
+            Xt[i] = X[i] + dt * k3[i]
+        deriv(t1, tm, Xt, fin, P, TB, tc, aux, k4)
+        for i in range(N_X):
+            X[i] = X[i] + dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+        qn = math.sqrt(X[X_Q] ** 2 + X[X_Q + 1] ** 2 + X[X_Q + 2] ** 2 + X[X_Q + 3] ** 2)
+        for i in range(4):
+            X[X_Q + i] /= qn
+    else:
+        _landed_state(P, EV, t1, X, aux[A_C9:A_C9 + 9])
+    # ---------------- physics at the new time, then the events that need it
+    post(t1, X, EV, fin, P, TB, aux)
+    mode = int(EV[E_MODE])
+    t_bo = t_ign + P[P_T_BURN]
+    if (flags & EV_BURNOUT) == 0 and P[P_THR_N] >= 2 and t0 < t_bo <= t1 + 1e-12:
+        bits |= EV_BURNOUT
+    vd = aux[A_VNED + 2]
+    alt = aux[A_ALT]
+    if mode == MODE_FREE:
+        if (flags & EV_APOGEE) == 0 and EV[E_PREV_VD] < 0.0 and vd >= 0.0:
+            bits |= EV_APOGEE
+            frac = -EV[E_PREV_VD] / (vd - EV[E_PREV_VD])
+            EV[E_T_APOGEE] = t0 + frac * dt
+            EV[E_ALT_APOGEE] = max(alt, EV[E_PREV_ALT])
+            if P[P_CHUTE_ON] > 0.0:
+                EV[E_T_CHUTE] = EV[E_T_APOGEE] + P[P_CHUTE_DELAY]
+        if (flags & EV_PARACHUTE) == 0 and t0 < EV[E_T_CHUTE] <= t1:
+            bits |= EV_PARACHUTE
+        if alt < P[P_GROUND_ALT] and vd > 0.0 and alt < EV[E_PREV_ALT]:
+            bits |= EV_IMPACT
+            frac = (EV[E_PREV_ALT] - P[P_GROUND_ALT]) / (EV[E_PREV_ALT] - alt)
+            EV[E_T_IMPACT] = t0 + min(max(frac, 0.0), 1.0) * dt
+            _land(P, X, EV, aux, t1)
+            _landed_state(P, EV, t1, X, aux[A_C9:A_C9 + 9])
+            post(t1, X, EV, fin, P, TB, aux)
+            vd = aux[A_VNED + 2]
+            alt = aux[A_ALT]
+    EV[E_PREV_VD] = vd
+    EV[E_PREV_ALT] = alt
+    if (flags & EV_END) == 0 and t1 >= P[P_T_END] - 1e-9:
+        bits |= EV_END
+    EV[E_FLAGS] = flags | bits
+    WK[W_CACHE] = 1.0 if (mode == MODE_FREE and bits == 0 and int(EV[E_MODE]) == MODE_FREE) else 0.0
+    WK[W_CFIN] = fin[0]
+    WK[W_CFIN + 1] = fin[1]
+    WK[W_CFIN + 2] = fin[2]
+    output(t1, X, EV, fin, P, aux, OUT)
+    return bits
+
+
+# ====================================================================== output row
+@njit(cache=True)
+def output(t, X, EV, fin, P, aux, OUT):
+    """Fill OUT (sim.layout.O_*) at run time t from the state and the physics in aux (`post`)."""
+    mode = int(EV[E_MODE])
+    earth = int(P[P_EARTH])
+    w_e = P[P_OMEGA]
+    lat = math.atan2(aux[A_SC], aux[A_SC + 1])
+    lon = math.atan2(aux[A_SC + 2], aux[A_SC + 3])
+    alt = aux[A_ALT]
+    # q_body_to_ned = q_n2i^-1 * q_b2i with q_n2i = q_e2i(t) * q_n2e(lat, lon)
+    if earth == EARTH_FLAT:
+        qb0 = X[X_Q]
+        qb1 = X[X_Q + 1]
+        qb2 = X[X_Q + 2]
+        qb3 = X[X_Q + 3]
+        OUT[O_NED] = X[X_R]
+        OUT[O_NED + 1] = X[X_R + 1]
+        OUT[O_NED + 2] = X[X_R + 2]
+        # Earth-fixed position: the tangent plane at the launch point mapped into ECEF
+        sl = P[P_SC0]
+        cl = P[P_SC0 + 1]
+        so = P[P_SC0 + 2]
+        co = P[P_SC0 + 3]
+        n_ = X[X_R]
+        e_ = X[X_R + 1]
+        d_ = X[X_R + 2]
+        xe = P[P_R0E] - sl * co * n_ - so * e_ - cl * co * d_
+        ye = P[P_R0E + 1] - sl * so * n_ + co * e_ - cl * so * d_
+        ze = P[P_R0E + 2] + cl * n_ - sl * d_
+        OUT[O_RE] = xe
+        OUT[O_RE + 1] = ye
+        OUT[O_RE + 2] = ze
+        lat, lon, _h = ecef_to_geodetic(P, xe, ye, ze)
+        g_n = 0.0
+        g_e = 0.0
+        g_d = P[P_G0]
+        grav = P[P_G0]
+    else:
+        hq = 0.5 * w_e * t
+        a0, a1, a2, a3 = q_ned_to_ecef_sc(aux[A_SC], aux[A_SC + 1], aux[A_SC + 2], aux[A_SC + 3])
+        n0, n1, n2, n3 = quat_mul(math.cos(hq), 0.0, 0.0, math.sin(hq), a0, a1, a2, a3)
+        qb0, qb1, qb2, qb3 = quat_mul(n0, -n1, -n2, -n3, X[X_Q], X[X_Q + 1], X[X_Q + 2], X[X_Q + 3])
+        xe = aux[A_RE]
+        ye = aux[A_RE + 1]
+        ze = aux[A_RE + 2]
+        OUT[O_RE] = xe
+        OUT[O_RE + 1] = ye
+        OUT[O_RE + 2] = ze
+        # launch-point NED: C_n2e(lat0, lon0)^T (r_e - r0_e)   (as pymap3d.ecef2ned)
+        dxe = xe - P[P_R0E]
+        dye = ye - P[P_R0E + 1]
+        dze = ze - P[P_R0E + 2]
+        sl = P[P_SC0]
+        cl = P[P_SC0 + 1]
+        so = P[P_SC0 + 2]
+        co = P[P_SC0 + 3]
+        OUT[O_NED] = -sl * co * dxe - sl * so * dye + cl * dze
+        OUT[O_NED + 1] = -so * dxe + co * dye
+        OUT[O_NED + 2] = -cl * co * dxe - cl * so * dye - sl * dze
+        # gravity (gravitation + centrifugal) in local NED
+        Gx, Gy, Gz = gravitation(P, xe, ye, ze)
+        grav = math.sqrt(Gx * Gx + Gy * Gy + Gz * Gz)
+        gx = Gx + w_e * w_e * xe
+        gy = Gy + w_e * w_e * ye
+        gz = Gz
+        sl = aux[A_SC]
+        cl = aux[A_SC + 1]
+        so = aux[A_SC + 2]
+        co = aux[A_SC + 3]
+        g_n = -sl * co * gx - sl * so * gy + cl * gz
+        g_e = -so * gx + co * gy
+        g_d = -cl * co * gx - cl * so * gy - sl * gz
+    if qb0 < 0.0:  # one sign convention for the output quaternion: w >= 0
+        qb0 = -qb0
+        qb1 = -qb1
+        qb2 = -qb2
+        qb3 = -qb3
+    # ---------------- phase (sim.truth.FlightPhase)
+    if mode == MODE_RAIL:
+        phase = 0 if (t < P[P_T_IGN] or P[P_THR_N] < 2) else 1
+    elif mode == MODE_LANDED:
+        phase = 5
+    elif P[P_THR_N] >= 2 and t < P[P_T_IGN] + P[P_T_BURN]:
+        phase = 2
+    elif (int(EV[E_FLAGS]) & EV_APOGEE) == 0 and aux[A_VNED + 2] < 0.0:
+        phase = 3
+    else:
+        phase = 4
+    OUT[O_PHASE] = phase
+    OUT[O_LAT] = lat
+    OUT[O_LON] = lon
+    OUT[O_ALT] = alt
+    OUT[O_VNED] = aux[A_VNED]
+    OUT[O_VNED + 1] = aux[A_VNED + 1]
+    OUT[O_VNED + 2] = aux[A_VNED + 2]
+    OUT[O_Q] = qb0
+    OUT[O_Q + 1] = qb1
+    OUT[O_Q + 2] = qb2
+    OUT[O_Q + 3] = qb3
+    for i in range(3):
+        OUT[O_W + i] = X[X_W + i]
+        OUT[O_WDOT + i] = aux[A_DX + X_W + i]
+        OUT[O_FIN + i] = fin[i]
+        OUT[O_RI + i] = X[X_R + i]
+        OUT[O_VI + i] = X[X_V + i]
+        OUT[O_F + i] = aux[A_FE + i]
+    OUT[O_G] = g_n
+    OUT[O_G + 1] = g_e
+    OUT[O_G + 2] = g_d
+    OUT[O_CG] = aux[A_CG]
+    OUT[O_MASS] = aux[A_M]
+    OUT[O_MACH] = aux[A_MACH]
+    OUT[O_ALPHA] = aux[A_ALPHA]
+    OUT[O_BETA] = aux[A_BETA]
+    OUT[O_QBAR] = aux[A_QBAR]
+    OUT[O_PS] = aux[A_PS]
+    OUT[O_TS] = aux[A_TS]
+    OUT[O_RHO] = aux[A_RHO]
+    OUT[O_THRUST] = aux[A_THRUST]
+    OUT[O_VAIR] = aux[A_VAIR]
+    OUT[O_SOUND] = aux[A_SOUND]
+    OUT[O_GRAVITATION] = grav
+    # Euler 3-2-1 (roll, pitch, yaw) from q_body_to_ned
+    OUT[O_EULER] = math.atan2(2.0 * (qb0 * qb1 + qb2 * qb3), 1.0 - 2.0 * (qb1 * qb1 + qb2 * qb2))
+    OUT[O_EULER + 1] = math.asin(min(max(2.0 * (qb0 * qb2 - qb3 * qb1), -1.0), 1.0))
+    OUT[O_EULER + 2] = math.atan2(2.0 * (qb0 * qb3 + qb1 * qb2), 1.0 - 2.0 * (qb2 * qb2 + qb3 * qb3))
+
+
+@njit(cache=True)
+def initial_output(X, EV, fin, P, TB, OUT, WK):
+    """OUT at t = 0 (before the first tick); primes the event state."""
+    aux = WK[W_AUX:W_AUX + N_AUX]
+    post(0.0, X, EV, fin, P, TB, aux)
+    EV[E_PREV_VD] = aux[A_VNED + 2]
+    EV[E_PREV_ALT] = aux[A_ALT]
+    output(0.0, X, EV, fin, P, aux, OUT)
+
+
+@njit(cache=True)
+def run_packed(n0, n_max, every, S, PT, n_p, use_schedule, OUT_ROWS, EVBITS, stop_when_done):
+    """The one compiled entry point used from Python: run up to n_max ticks from tick n0.
+
+    S = [X (N_X), EV (N_EV), fin_cmd (3), OUT (N_OUT), WK (N_WK)] (updated), PT = [P (n_p), TB].
+    n_max == 0 only fills OUT for the initial state (t = 0). Otherwise ticks run with the fin
+    schedule (`use_schedule`) or the held fin_cmd; OUT_ROWS (K, N_OUT) receives the rows of ticks n
+    with n % every == 0 (and the final tick when the run ends; K may be 0), EVBITS (n_max,) the event
+    bits of each tick. Stops after a tick that ends the run (impact with stop-at-impact, or end time)
+    when `stop_when_done`. Returns (ticks run, rows written). One entry point keeps the numba
+    compile time short (every entry point compiles its own copy of the physics).
+    """
+    a = N_X
+    b = a + N_EV
+    c = b + 3
+    d = c + N_OUT
+    X = S[0:a]
+    EV = S[a:b]
+    fin_cmd = S[b:c]
+    out = S[c:d]
+    wk = S[d:d + N_WK]
+    P = PT[0:n_p]
+    TB = PT[n_p:]
+    if n_max == 0:
+        initial_output(X, EV, fin_cmd, P, TB, out, wk)
+        return 0, 0
+    k = 0
+    i = 0
+    while i < n_max:
+        n = n0 + i
+        bits = tick(n, X, EV, fin_cmd, use_schedule, P, TB, out, wk)
+        EVBITS[i] = bits
+        i += 1
+        done = (bits & EV_END) != 0 or ((bits & EV_IMPACT) != 0 and P[P_STOP_IMPACT] > 0.0)
+        if (n + 1) % every == 0 or (done and stop_when_done):
+            if k < OUT_ROWS.shape[0]:
+                for j in range(N_OUT):
+                    OUT_ROWS[k, j] = out[j]
+                k += 1
+        if done and stop_when_done:
+            break
+    return i, k
