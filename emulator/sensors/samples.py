@@ -21,6 +21,7 @@ class ImuSample:
     temperature_degc: float
     accel_clipped: bool  # some axis hit the measurement range
     gyro_clipped: bool
+    has_gyro: bool = True  # False for an accelerometer-only part (ADXL375): gyro_radps is NaN, send accel only
 
 
 @dataclass(slots=True)

@@ -1,0 +1,151 @@
+"""GNSS receiver model: geodetic position with Gauss-Markov error, white velocity error, fix logic.
+
+Position error per local NED axis (metres), first-order Gauss-Markov with MATLAB gpsSensor DecayFactor
+semantics (k = correlation of consecutive samples; reference/sensors.md):
+    e_k = k e_{k-1} + sigma sqrt(1 - k^2) w_k,   e_0 ~ N(0, sigma^2)
+so each axis is stationary with standard deviation sigma (N and E: `horizontal_accuracy_m`, per axis;
+D: `vertical_accuracy_m`) and lag-1 autocorrelation k. k = `decay_factor` if given, else
+exp(-1 / (rate_hz * correlation_time_s)). (MATLAB drives its recursion with sigma w_k unscaled; here the
+accuracy parameters are the stationary 1-sigma errors, which is what eph/epv report.)
+Velocity error: white, `velocity_accuracy_mps` per NED axis.
+
+Reported position: lat/lon/height of truth + error, with the NED metres turned into geodetic increments
+by the WGS84 radii of curvature (dlat = e_n / (M + h), dlon = e_e / ((N + h) cos lat), dh = -e_d).
+The error keeps evolving during an outage (the receiver's error state is not reset).
+
+Fix logic, evaluated at every measurement epoch: the fix is lost (fix_type 0, position/velocity NaN,
+0 satellites) while the receiver's dynamic model is exceeded (|a| > max_accel_mps2 with a the
+kinematic acceleration C(q) f_body + g_ned, horizontal speed > max_horizontal_speed_mps,
+|v_down| > max_vertical_speed_mps, height > max_altitude_m) or the export limit applies (speed >
+export_speed_mps AND (or OR, `export_logic`) height > export_altitude_m). Once every condition has been
+clear for `reacquisition_s`, the fix returns (3D). Conditions between epochs are not seen.
+Delivery: the fix measured at t_us is output at t_deliver_us = t_us + latency (latency on the tick grid).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from emulator.sensors._util import ar1, rotate_body_to_ned, sensor_streams
+
+WGS84_A_M = 6378137.0
+WGS84_E2 = 6.69437999014e-3
+
+
+@dataclass(frozen=True)
+class GpsConfig:
+    """One GNSS receiver instance (SI)."""
+
+    preset: str
+    horizontal_accuracy_m: float  # stationary 1-sigma position error per horizontal axis
+    vertical_accuracy_m: float
+    velocity_accuracy_mps: float  # 1-sigma white velocity error per axis
+    decay_factor: float | None = None  # per-sample Gauss-Markov correlation; None: from correlation_time_s
+    correlation_time_s: float = 60.0
+    rate_hz: float = 10.0
+    latency_s: float = 0.0
+    satellites: int = 14
+    max_accel_mps2: float = math.inf
+    max_horizontal_speed_mps: float = math.inf
+    max_vertical_speed_mps: float = math.inf
+    max_altitude_m: float = math.inf
+    export_limit: bool = True
+    export_speed_mps: float = 515.0
+    export_altitude_m: float = 18000.0
+    export_logic: str = "and"  # "and" | "or"
+    reacquisition_s: float = 1.0
+    instance: int = 0
+
+    def k(self) -> float:
+        """Per-sample decay factor."""
+        if self.decay_factor is not None:
+            return float(self.decay_factor)
+        return math.exp(-1.0 / (self.rate_hz * self.correlation_time_s))
+
+
+class GpsModel:
+    """One receiver; `measure(cols)` turns N epochs (truth rows at measurement times) into N fixes."""
+
+    kind = "gps"
+    columns = 6  # [position GM drive N, E, D, velocity white N, E, D]
+
+    def __init__(self, cfg: GpsConfig, seed: int, latency_us: int):
+        self.cfg = cfg
+        self.latency_us = int(latency_us)
+        rng_on, self.rng = sensor_streams(seed, "gps", cfg.instance)
+        self.sigma = np.array([cfg.horizontal_accuracy_m, cfg.horizontal_accuracy_m, cfg.vertical_accuracy_m])
+        self.kf = cfg.k()
+        self.err = self.sigma * rng_on.standard_normal(3)  # stationary start
+        self.fixed = True
+        self.clear_since_us: int | None = None
+
+    def measure(self, cols: dict) -> dict:
+        """cols: ``t_us``, ``lat_rad``, ``lon_rad``, ``alt_m`` (N,), ``v_ned_mps``, ``f_body_mps2``,
+        ``g_ned_mps2`` (N, 3), ``q_body_to_ned`` (N, 4).
+
+        Returns columns ``t_us``, ``t_deliver_us``, ``fix_type``, ``lat_deg``, ``lon_deg``, ``alt_m``,
+        ``v_ned_mps`` (N, 3), ``eph_m``, ``epv_m``, ``sacc_mps``, ``satellites``, and ``pos_err_ned_m``
+        (N, 3), the position error process (also while no fix).
+        """
+        cfg = self.cfg
+        t_us = np.asarray(cols["t_us"], dtype=np.int64)
+        n = len(t_us)
+        noise = self.rng.standard_normal((n, self.columns))
+        k = self.kf
+        err, self.err = ar1(self.sigma * math.sqrt(1.0 - k * k) * noise[:, 0:3], k, self.err)
+        v = cols["v_ned_mps"] + cfg.velocity_accuracy_mps * noise[:, 3:6]
+        # fix conditions
+        a_ned = rotate_body_to_ned(cols["q_body_to_ned"], cols["f_body_mps2"]) + cols["g_ned_mps2"]
+        vt = cols["v_ned_mps"]
+        a_mag = np.sqrt(a_ned[:, 0] ** 2 + a_ned[:, 1] ** 2 + a_ned[:, 2] ** 2)
+        v_h = np.sqrt(vt[:, 0] ** 2 + vt[:, 1] ** 2)
+        speed = np.sqrt(vt[:, 0] ** 2 + vt[:, 1] ** 2 + vt[:, 2] ** 2)
+        alt = np.asarray(cols["alt_m"], float)
+        bad = (a_mag > cfg.max_accel_mps2) | (v_h > cfg.max_horizontal_speed_mps) | (np.abs(vt[:, 2]) > cfg.max_vertical_speed_mps)
+        bad |= alt > cfg.max_altitude_m
+        if cfg.export_limit:
+            if cfg.export_logic == "and":
+                bad |= (speed > cfg.export_speed_mps) & (alt > cfg.export_altitude_m)
+            else:
+                bad |= (speed > cfg.export_speed_mps) | (alt > cfg.export_altitude_m)
+        reacq_us = int(round(cfg.reacquisition_s * 1e6))
+        fixed = np.empty(n, bool)
+        for i in range(n):  # the fix state machine (cheap: booleans only)
+            if bad[i]:
+                self.fixed = False
+                self.clear_since_us = None
+            elif not self.fixed:
+                if self.clear_since_us is None:
+                    self.clear_since_us = int(t_us[i])
+                if int(t_us[i]) - self.clear_since_us >= reacq_us:
+                    self.fixed = True
+                    self.clear_since_us = None
+            fixed[i] = self.fixed
+        # NED error -> geodetic (per-sample math.* so one epoch and a batch compute identical values)
+        lat = np.asarray(cols["lat_rad"], float)
+        sin_lat = np.array([math.sin(x) for x in lat.tolist()])
+        cos_lat = np.array([math.cos(x) for x in lat.tolist()])
+        den = 1.0 - WGS84_E2 * sin_lat * sin_lat
+        r_n = WGS84_A_M / np.sqrt(den)  # prime-vertical radius N
+        r_m = r_n * (1.0 - WGS84_E2) / den  # meridian radius M
+        lat_deg = (lat + err[:, 0] / (r_m + alt)) * (180.0 / math.pi)
+        lon_deg = (np.asarray(cols["lon_rad"], float) + err[:, 1] / ((r_n + alt) * cos_lat)) * (180.0 / math.pi)
+        alt_m = alt - err[:, 2]
+        nan = np.where(fixed, 1.0, np.nan)
+        return {
+            "t_us": t_us,
+            "t_deliver_us": t_us + self.latency_us,
+            "fix_type": np.where(fixed, 3, 0).astype(np.int64),
+            "lat_deg": lat_deg * nan,
+            "lon_deg": lon_deg * nan,
+            "alt_m": alt_m * nan,
+            "v_ned_mps": v * nan[:, None],
+            "eph_m": np.full(n, cfg.horizontal_accuracy_m) * nan,
+            "epv_m": np.full(n, cfg.vertical_accuracy_m) * nan,
+            "sacc_mps": np.full(n, cfg.velocity_accuracy_mps) * nan,
+            "satellites": np.where(fixed, cfg.satellites, 0).astype(np.int64),
+            "pos_err_ned_m": err,
+        }

@@ -1,0 +1,147 @@
+"""Magnetometer model: the World Magnetic Model field at the vehicle, in the sensor frame, with errors.
+
+Field: WMM (via `pygeomag`, coefficients chosen by the flight year: WMM2025 for 2025-2029) evaluated
+at the vehicle's geodetic position on the flight date, in local NED (X north, Y east, Z down = the
+truth's NED at the vehicle), converted nT -> T. pygeomag is pure Python (~0.2 ms a call), so it is
+evaluated only on the nodes of a coarse geodetic grid anchored at the launch point (default 0.1 deg
+in latitude and longitude, 5 km in height; nodes computed lazily and cached) and interpolated
+trilinearly. The second derivative of the main field is about 12 F / R^2 ~ 0.015 nT/km^2, so the
+interpolation error is below ~0.1 nT (tested), two orders below the noise of the best part (RM3100,
+15 nT rms).
+
+Reading (sensor frame, tesla), in this order:
+    B_s = soft_iron @ (C_sensor_from_body C_body_from_ned B_ned) + hard_iron + turn-on offset + noise
+then saturation at +-range_T (clipped flag) and quantization to resolution_T.
+Hard and soft iron are the installed errors (vehicle plus part) expressed in sensor axes.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from emulator.sensors._util import dcm_body_to_sensor, mat3_apply, rotate_ned_to_body, saturate_quantize, sensor_streams
+from rockethil.errors import ConfigError
+
+NT_TO_T = 1e-9
+
+
+def decimal_year(date_iso: str) -> float:
+    """Decimal year of an ISO date 'YYYY-MM-DD' (pygeomag's convention: day of year / days in year)."""
+    try:
+        d = _dt.date.fromisoformat(str(date_iso)[:10])
+    except ValueError:
+        raise ConfigError(f"date = {date_iso!r}: expected an ISO date such as '2026-06-15'") from None
+    from pygeomag import decimal_year_from_date
+
+    return float(decimal_year_from_date(d))
+
+
+class WmmField:
+    """World Magnetic Model field in local NED (tesla) on a lazily evaluated geodetic grid.
+
+    `field_ned_T(lat_deg, lon_deg, alt_m)` takes (N,) arrays and returns (N, 3) [north, east, down].
+    `exact_ned_T` evaluates pygeomag directly (for tests).
+    """
+
+    def __init__(self, date_iso: str, lat0_deg: float, lon0_deg: float, alt0_m: float,
+                 dlat_deg: float = 0.1, dlon_deg: float = 0.1, dalt_m: float = 5000.0):
+        from pygeomag import GeoMag
+
+        self.year = decimal_year(date_iso)
+        try:
+            self._gm = GeoMag(base_year=int(self.year))
+        except ValueError:
+            raise ConfigError(f"date = {date_iso!r}: no World Magnetic Model coefficients for that year "
+                              "(pygeomag ships 2010-2029)") from None
+        self.lat0, self.lon0, self.alt0 = float(lat0_deg), float(lon0_deg), float(alt0_m)
+        self.dlat, self.dlon, self.dalt = float(dlat_deg), float(dlon_deg), float(dalt_m)
+        self._nodes: dict[tuple[int, int, int], np.ndarray] = {}
+
+    def exact_ned_T(self, lat_deg: float, lon_deg: float, alt_m: float) -> np.ndarray:
+        """WMM field (3,) [north, east, down] in tesla at one geodetic point (height above the ellipsoid)."""
+        lon = (float(lon_deg) + 180.0) % 360.0 - 180.0
+        alt_km = float(alt_m) / 1000.0  # pygeomag evaluates the series outside its nominal -1..850 km too
+        r = self._gm.calculate(glat=float(lat_deg), glon=lon, alt=alt_km, time=self.year, allow_date_outside_lifespan=True)
+        return np.array([r.x, r.y, r.z]) * NT_TO_T
+
+    def _node(self, key: tuple[int, int, int]) -> np.ndarray:
+        v = self._nodes.get(key)
+        if v is None:
+            i, j, k = key
+            v = self.exact_ned_T(self.lat0 + i * self.dlat, self.lon0 + j * self.dlon, self.alt0 + k * self.dalt)
+            self._nodes[key] = v
+        return v
+
+    def field_ned_T(self, lat_deg: np.ndarray, lon_deg: np.ndarray, alt_m: np.ndarray) -> np.ndarray:
+        u = (np.asarray(lat_deg, float) - self.lat0) / self.dlat
+        v = (np.asarray(lon_deg, float) - self.lon0) / self.dlon
+        w = (np.asarray(alt_m, float) - self.alt0) / self.dalt
+        i, j, k = np.floor(u), np.floor(v), np.floor(w)
+        fu, fv, fw = u - i, v - j, w - k
+        key = (i.astype(np.int64) + 4096) * (1 << 26) + (j.astype(np.int64) + 4096) * (1 << 13) + (k.astype(np.int64) + 4096)
+        uniq, inv = np.unique(key, return_inverse=True)
+        inv = inv.reshape(-1)
+        corners = np.empty((len(uniq), 8, 3))
+        for c, kk in enumerate(uniq.tolist()):
+            ci, cj, ck = kk // (1 << 26) - 4096, (kk // (1 << 13)) % (1 << 13) - 4096, kk % (1 << 13) - 4096
+            for n, (di, dj, dk) in enumerate(_CORNERS):
+                corners[c, n] = self._node((ci + di, cj + dj, ck + dk))
+        vals = corners[inv]  # (N, 8, 3)
+        out = np.zeros((len(u), 3))
+        for n, (di, dj, dk) in enumerate(_CORNERS):
+            wgt = (fu if di else 1.0 - fu) * (fv if dj else 1.0 - fv) * (fw if dk else 1.0 - fw)
+            out = out + wgt[:, None] * vals[:, n, :]
+        return out
+
+
+_CORNERS = [(a, b, c) for a in (0, 1) for b in (0, 1) for c in (0, 1)]
+
+
+@dataclass(frozen=True)
+class MagConfig:
+    """One magnetometer instance (tesla, sensor frame)."""
+
+    preset: str
+    range_T: float  # saturation +-
+    resolution_T: float = 0.0
+    noise_rms_T: float = 0.0  # white noise per axis per sample at the configured rate
+    turn_on_offset_T: float = 0.0  # 1-sigma of the offset drawn at each run start
+    hard_iron_T: tuple = (0.0, 0.0, 0.0)
+    soft_iron: tuple = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
+    rate_hz: float = 100.0
+    instance: int = 0
+    orientation_deg: tuple = (0.0, 0.0, 0.0)
+
+
+class MagModel:
+    """One magnetometer instance; `measure(cols)` turns N truth rows into N readings (stateful)."""
+
+    kind = "mag"
+    columns = 3
+
+    def __init__(self, cfg: MagConfig, seed: int, dt_s: float, wmm: WmmField):
+        self.cfg = cfg
+        rng_on, self.rng = sensor_streams(seed, "mag", cfg.instance)
+        self.wmm = wmm
+        self.c_s_b = dcm_body_to_sensor(cfg.orientation_deg)
+        self.soft = np.asarray(cfg.soft_iron, float)
+        self.offset = np.asarray(cfg.hard_iron_T, float) + cfg.turn_on_offset_T * rng_on.standard_normal(3)
+
+    def measure(self, cols: dict) -> dict:
+        """cols: ``t_us``, ``lat_rad``, ``lon_rad``, ``alt_m`` (N,), ``q_body_to_ned`` (N, 4).
+
+        Returns ``t_us``, ``field_T`` (N, 3) sensor frame, ``clipped`` (N,), and ``field_true_T`` (N, 3),
+        the error-free field in the sensor frame (for tests and truth logging).
+        """
+        cfg = self.cfg
+        n = len(cols["t_us"])
+        b_ned = self.wmm.field_ned_T(cols["lat_rad"] * (180.0 / math.pi), cols["lon_rad"] * (180.0 / math.pi), cols["alt_m"])
+        b_s = mat3_apply(self.c_s_b, rotate_ned_to_body(cols["q_body_to_ned"], b_ned))
+        noise = self.rng.standard_normal((n, 3))
+        y = mat3_apply(self.soft, b_s) + self.offset + cfg.noise_rms_T * noise
+        y, clipped = saturate_quantize(y, cfg.range_T, cfg.resolution_T)
+        return {"t_us": np.asarray(cols["t_us"], dtype=np.int64), "field_T": y, "clipped": clipped, "field_true_T": b_s}

@@ -1,0 +1,157 @@
+"""The sensor suite: every configured sensor sampled on the simulation tick grid, tick by tick or in batch.
+
+Timing: a sensor with period P (a whole multiple of the tick dt_us) measures at the ticks whose
+``t_us % P == 0``; GPS fixes are delivered ``latency`` later (rounded up to the tick grid), in the tick
+with ``t_us == t_deliver_us``. Each sensor has its own random streams (``_util.sensor_streams``) and
+consumes one fixed row of normals per sample, so `step` (tick by tick, the real-time link) and `batch`
+(whole flights) give bit-identical readings for the same seed.
+
+Batch output (`batch`, `batch_static`): ``{"imu0": {column: array}, "imu1": ..., "mag0": ..., "baro0": ...,
+"gps0": ...}``, each with its own ``t_us`` column (GPS also ``t_deliver_us``; fixes delivered after the
+last tick are dropped, as in tick mode), SI units, sensor frames; see each model's ``measure``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from emulator.sensors._util import sample_period_us
+from emulator.sensors.barometer import BaroModel
+from emulator.sensors.config import SensorSuiteConfig
+from emulator.sensors.gps import GpsModel
+from emulator.sensors.imu import ImuModel
+from emulator.sensors.magnetometer import MagModel, WmmField
+from emulator.sensors.samples import BaroSample, GpsSample, ImuSample, MagSample
+from rockethil.errors import UserError
+
+#: truth columns each kind of model reads
+NEEDS = {
+    "imu": ("t_us", "f_body_mps2", "omega_body_radps", "omega_dot_body_radps2", "cg_from_nose_m", "t_static_k"),
+    "mag": ("t_us", "lat_rad", "lon_rad", "alt_m", "q_body_to_ned"),
+    "baro": ("t_us", "p_static_pa", "t_static_k", "rho_kgpm3", "cg_from_nose_m", "q_body_to_ned"),
+    "gps": ("t_us", "lat_rad", "lon_rad", "alt_m", "v_ned_mps", "f_body_mps2", "g_ned_mps2", "q_body_to_ned"),
+}
+
+BATCH_CHUNK_ROWS = 1 << 18  # truth rows per batch chunk (bounds memory for hours-long static records)
+
+
+def _meta(meta: dict, key: str):
+    if key not in meta:
+        raise UserError(f"trajectory meta: {key!r} missing: expected launch_lat_deg, launch_lon_deg, launch_alt_m, date")
+    return meta[key]
+
+
+class SensorSuite:
+    """All sensors of a run.
+
+    cfg: `SensorSuiteConfig`; seed: run seed (int); meta: the simulator's meta dict (launch_lat_deg,
+    launch_lon_deg, launch_alt_m, date (ISO), ...); dt_us: simulation tick in integer microseconds.
+    A rate that does not put samples on the tick grid raises `ConfigError`.
+    """
+
+    def __init__(self, cfg: SensorSuiteConfig, seed: int, meta: dict, dt_us: int | None = None):
+        self.cfg = cfg
+        self.seed = int(seed)
+        self.meta = dict(meta)
+        self.dt_us = int(dt_us if dt_us is not None else _meta(meta, "dt_us"))
+        if self.dt_us <= 0:
+            raise UserError(f"dt_us = {self.dt_us}: expected a positive tick in microseconds")
+        self.wmm: WmmField | None = None
+        if cfg.mag:
+            self.wmm = WmmField(_meta(meta, "date"), _meta(meta, "launch_lat_deg"), _meta(meta, "launch_lon_deg"),
+                                _meta(meta, "launch_alt_m"))
+        #: (name, kind, model, period_us)
+        self.sensors: list[tuple[str, str, object, int]] = []
+        for c in cfg.imu:
+            p = sample_period_us(c.rate_hz, self.dt_us, f"sensors.imu[{c.instance}].rate_hz")
+            self.sensors.append((f"imu{c.instance}", "imu", ImuModel(c, self.seed, p * 1e-6), p))
+        for c in cfg.mag:
+            p = sample_period_us(c.rate_hz, self.dt_us, f"sensors.mag[{c.instance}].rate_hz")
+            self.sensors.append((f"mag{c.instance}", "mag", MagModel(c, self.seed, p * 1e-6, self.wmm), p))
+        for c in cfg.baro:
+            p = sample_period_us(c.rate_hz, self.dt_us, f"sensors.baro[{c.instance}].rate_hz")
+            self.sensors.append((f"baro{c.instance}", "baro", BaroModel(c, self.seed, p * 1e-6), p))
+        for c in cfg.gps:
+            p = sample_period_us(c.rate_hz, self.dt_us, f"sensors.gps[{c.instance}].rate_hz")
+            lat_us = int(math.ceil(round(c.latency_s * 1e6, 3) / self.dt_us)) * self.dt_us
+            self.sensors.append((f"gps{c.instance}", "gps", GpsModel(c, self.seed, lat_us), p))
+        self._pending: list[GpsSample] = []
+        self._used = False
+
+    # ------------------------------------------------------------ tick mode
+    def step(self, truth) -> list:
+        """Samples due at this tick (a `sim.truth.Truth`): IMU, mag, baro measured now; GPS fixes whose
+        delivery time is now (measured `latency` earlier). Call once per simulation tick, in time order."""
+        t = int(truth.t_us)
+        out: list = []
+        for name, kind, model, period in self.sensors:
+            if t % period:
+                continue
+            cols = {k: np.asarray(getattr(truth, k))[None, ...] for k in NEEDS[kind]}
+            r = model.measure(cols)
+            if kind == "imu":
+                out.append(ImuSample(t_us=t, instance=model.cfg.instance, accel_mps2=r["accel_mps2"][0],
+                                     gyro_radps=r["gyro_radps"][0], temperature_degc=float(r["temperature_degc"][0]),
+                                     accel_clipped=bool(r["accel_clipped"][0]), gyro_clipped=bool(r["gyro_clipped"][0]),
+                                     has_gyro=model.gyro is not None))
+            elif kind == "mag":
+                out.append(MagSample(t_us=t, instance=model.cfg.instance, field_T=r["field_T"][0],
+                                     clipped=bool(r["clipped"][0])))
+            elif kind == "baro":
+                out.append(BaroSample(t_us=t, instance=model.cfg.instance, pressure_pa=float(r["pressure_pa"][0]),
+                                      temperature_degc=float(r["temperature_degc"][0]), valid=bool(r["valid"][0])))
+            else:
+                self._pending.append(GpsSample(
+                    t_us=t, t_deliver_us=int(r["t_deliver_us"][0]), instance=model.cfg.instance,
+                    fix_type=int(r["fix_type"][0]), lat_deg=float(r["lat_deg"][0]), lon_deg=float(r["lon_deg"][0]),
+                    alt_m=float(r["alt_m"][0]), v_ned_mps=r["v_ned_mps"][0], eph_m=float(r["eph_m"][0]),
+                    epv_m=float(r["epv_m"][0]), sacc_mps=float(r["sacc_mps"][0]), satellites=int(r["satellites"][0])))
+        if self._pending:
+            due = [g for g in self._pending if g.t_deliver_us <= t]
+            if due:
+                self._pending = [g for g in self._pending if g.t_deliver_us > t]
+                out.extend(due)
+        return out
+
+    # ------------------------------------------------------------ batch mode
+    def batch(self, traj) -> dict[str, dict[str, np.ndarray]]:
+        """Readings of every sensor over a whole `sim.truth.Trajectory` (rows in time order, one per tick).
+
+        Equal, bit for bit, to calling `step` on every row of `traj` with a fresh suite of the same seed.
+        Returns {sensor name: {column: array with a leading sample axis}} (see the module docstring).
+        """
+        parts: dict[str, list[dict]] = {name: [] for name, *_ in self.sensors}
+        n = len(traj.t_us)
+        t_all = np.asarray(traj.t_us, dtype=np.int64)
+        uniform = n > 1 and bool(np.all(np.diff(t_all) == self.dt_us))
+        for start in range(0, n, BATCH_CHUNK_ROWS):
+            stop = min(n, start + BATCH_CHUNK_ROWS)
+            t = t_all[start:stop]
+            for name, kind, model, period in self.sensors:
+                if uniform:  # rows on the tick grid: the sample rows are a strided slice (views, no copy)
+                    first = int((-int(t[0])) % period) // self.dt_us
+                    idx = slice(start + first, stop, period // self.dt_us)
+                    if first >= len(t):
+                        continue
+                else:
+                    idx = np.nonzero(t % period == 0)[0] + start
+                    if len(idx) == 0:
+                        continue
+                cols = {k: np.asarray(getattr(traj, k))[idx] for k in NEEDS[kind]}
+                parts[name].append(model.measure(cols))
+        t_last = int(t_all[-1]) if n else -1
+        out = {}
+        for name, kind, model, period in self.sensors:
+            chunks = parts[name]
+            if chunks:
+                rec = chunks[0] if len(chunks) == 1 else {k: np.concatenate([c[k] for c in chunks]) for k in chunks[0]}
+            else:
+                rec = {}
+            if kind == "gps" and rec:
+                keep = rec["t_deliver_us"] <= t_last
+                rec = {k: v[keep] for k, v in rec.items()}
+            out[name] = rec
+        return out
+
