@@ -1,0 +1,227 @@
+"""`rockethil estimate`: the estimator process (UDP listener or .tlog replay; Rerun, CSV, JSON summary).
+
+Only the standard library at module level (the CLI starts fast; `sim` is never imported).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import signal
+import sys
+import time
+
+DEFAULT_LISTEN = "udp:0.0.0.0:14560"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--listen", default=None, metavar="udp:HOST:PORT",
+                   help=f"UDP address to receive the HIL stream on (default {DEFAULT_LISTEN})")
+    p.add_argument("--replay", metavar="FILE.tlog", help="replay a .tlog as fast as possible instead of listening")
+    out = p.add_mutually_exclusive_group()
+    out.add_argument("--rrd", metavar="FILE.rrd", help="Rerun recording file (default: estimate.rrd)")
+    out.add_argument("--viewer", metavar="ADDR", help="stream to a live Rerun viewer (gRPC URL, e.g. "
+                     "rerun+http://127.0.0.1:9876/proxy) instead of a file")
+    p.add_argument("--no-rrd", action="store_true", help="no Rerun output at all")
+    p.add_argument("--summary", metavar="FILE.json", help="write the summary as JSON")
+    p.add_argument("--estimates", metavar="FILE.csv", help="per truth sample: estimate, truth, error, 3 sigma")
+    p.add_argument("--signing-key", metavar="FILE", help="accept only packets signed with this key "
+                   "(32 raw bytes, or a passphrase hashed with SHA-256)")
+    p.add_argument("--pad", metavar="LAT,LON,ALT", help="surveyed launch-pad position (deg, deg, m ellipsoidal): "
+                   "makes the GPS error observable on the rail")
+    p.add_argument("--declination", type=float, metavar="DEG", help="magnetic declination for the initial heading "
+                   "(default: WMM at the pad on the stream's date when pygeomag is available, else 0)")
+    p.add_argument("--gps-outage", metavar="START,END", help="ignore GPS fixes from START to END seconds after "
+                   "lift-off (to evaluate dead reckoning and recovery)")
+    p.add_argument("--lockstep-reply", action="store_true", help="answer each HIL_SENSOR with a disarmed "
+                   "HIL_ACTUATOR_CONTROLS (flags=1) so an emulator in --lockstep runs as fast as the estimator")
+    p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds of stream (simulation) time")
+    p.add_argument("--idle-timeout", type=float, default=None, metavar="S",
+                   help="stop when no datagram arrived for S seconds after the first (default: never)")
+    p.add_argument("--quiet", action="store_true", help="no progress lines")
+
+
+def _parse_pad(text: str | None):
+    from rockethil.errors import UserError
+
+    if text is None:
+        return None
+    try:
+        lat, lon, alt = (float(v) for v in text.split(","))
+    except ValueError:
+        raise UserError(f"--pad {text!r}: expected LAT,LON,ALT (deg, deg, m)") from None
+    if not (-90 <= lat <= 90 and -180 <= lon <= 360 and math.isfinite(alt)):
+        raise UserError(f"--pad {text!r}: latitude/longitude out of range")
+    return (lat, lon, alt)
+
+
+def _parse_udp(text: str) -> tuple[str, int]:
+    from rockethil.errors import UserError
+
+    t = text[4:] if text.startswith("udp:") else text
+    host, _, port = t.rpartition(":")
+    try:
+        port_i = int(port)
+    except ValueError:
+        raise UserError(f"--listen {text!r}: expected udp:HOST:PORT") from None
+    if not host or not 0 <= port_i <= 65535:
+        raise UserError(f"--listen {text!r}: expected udp:HOST:PORT")
+    return host, port_i
+
+
+class _Stop(Exception):
+    pass
+
+
+def main(args) -> int:
+    from rockethil.errors import UserError
+    from estimator.decode import load_signing_key
+    from estimator.pipeline import Estimator, EstimatorOptions
+
+    key = load_signing_key(args.signing_key) if args.signing_key else None
+    outage = None
+    if args.gps_outage:
+        try:
+            a, b = (float(v) for v in args.gps_outage.split(","))
+        except ValueError:
+            raise UserError(f"--gps-outage {args.gps_outage!r}: expected START,END in seconds") from None
+        if not b > a:
+            raise UserError(f"--gps-outage {args.gps_outage!r}: END must be after START")
+        outage = (a, b)
+    opts = EstimatorOptions(pad=_parse_pad(args.pad), declination_deg=args.declination, signing_key=key,
+                            gps_outage=outage)
+    sinks = []
+    if not args.no_rrd:
+        from estimator.rerun_log import RerunSink
+
+        sinks.append(RerunSink(path=None if args.viewer else (args.rrd or "estimate.rrd"), viewer=args.viewer))
+    if args.estimates:
+        from estimator.outputs import CsvSink
+
+        try:
+            sinks.append(CsvSink(args.estimates))
+        except OSError as exc:
+            raise UserError(f"--estimates {args.estimates!r}: cannot write ({exc.strerror})") from None
+    est = Estimator(opts, sinks)
+
+    def on_term(signum, frame):
+        raise _Stop()
+
+    old = signal.signal(signal.SIGTERM, on_term)
+    t0 = time.monotonic()
+    try:
+        if args.replay:
+            _replay(est, args)
+        else:
+            _listen(est, args)
+    except (_Stop, KeyboardInterrupt):
+        pass
+    finally:
+        signal.signal(signal.SIGTERM, old)
+    summary = est.finish()
+    summary["wall_s"] = time.monotonic() - t0
+    _print_summary(summary)
+    if args.summary:
+        try:
+            with open(args.summary, "w") as fh:
+                json.dump(summary, fh, indent=2, default=_json_default)
+        except OSError as exc:
+            raise UserError(f"--summary {args.summary!r}: cannot write ({exc.strerror})") from None
+    return 0
+
+
+def _json_default(o):
+    try:
+        return float(o)
+    except Exception:
+        return str(o)
+
+
+def _over(est, args) -> bool:
+    if args.duration is None or est.t_us is None or est.stream.received == 0:
+        return False
+    return est.t_us * 1e-6 >= args.duration
+
+
+def _replay(est, args) -> None:
+    from estimator import tlog
+
+    for d in tlog.datagrams(args.replay, est.opt.imu_instance):
+        est.feed(d)
+        if _over(est, args):
+            break
+
+
+def _listen(est, args) -> None:
+    import socket
+
+    from rockethil.errors import UserError
+    from estimator.decode import actuator_reply, new_sender
+
+    host, port = _parse_udp(args.listen or DEFAULT_LISTEN)
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 8 * 1024 * 1024)
+    except OSError:
+        pass
+    try:
+        sock.bind((host, port))
+    except OSError as exc:
+        raise UserError(f"--listen {args.listen!r}: cannot bind ({exc.strerror})") from None
+    if not args.quiet:
+        print(f"estimate: listening on udp:{host}:{sock.getsockname()[1]}", file=sys.stderr, flush=True)
+    sender = new_sender()
+    if est.opt.signing_key is not None:
+        sender.signing.secret_key = est.opt.signing_key
+        sender.signing.sign_outgoing = True
+        sender.signing.timestamp = int((time.time() - 1420070400) * 100_000)
+    sock.settimeout(0.5)
+    last_rx = None
+    last_progress = time.monotonic()
+    while True:
+        try:
+            data, addr = sock.recvfrom(65535)
+        except socket.timeout:
+            if args.idle_timeout is not None and last_rx is not None and time.monotonic() - last_rx > args.idle_timeout:
+                return
+            continue
+        except ConnectionResetError:
+            continue
+        last_rx = time.monotonic()
+        n = est.feed(data, last_rx)
+        if args.lockstep_reply and n:
+            for t_us in est.sensor_ticks_in_last_datagram:
+                try:
+                    sock.sendto(actuator_reply(sender, t_us), addr)
+                except OSError:
+                    pass
+        if _over(est, args):
+            return
+        if not args.quiet and last_rx - last_progress > 2.0:
+            last_progress = last_rx
+            t = est.t_us * 1e-6 if est.t_us is not None else float("nan")
+            rows = est.summary.rows
+            err = f" err={math.sqrt(float(rows[-1][2:5] @ rows[-1][2:5])):.2f}" if rows else ""
+            print(f"estimate: t={t:.1f} s received={est.stream.received} lost={est.stream.lost}{err}",
+                  file=sys.stderr, flush=True)
+
+
+def _print_summary(s: dict) -> None:
+    def f(k, unit):
+        v = s.get(k)
+        return f"{v:.3f} {unit}" if isinstance(v, float) and math.isfinite(v) else "n/a"
+
+    print("estimator summary")
+    print(f"  position RMS {f('position_rms_m', 'm')}  max {f('position_max_m', 'm')}"
+          f"  (N {f('position_n_rms_m', 'm')}, E {f('position_e_rms_m', 'm')}, D {f('position_d_rms_m', 'm')})")
+    print(f"  velocity RMS {f('velocity_rms_mps', 'm/s')}  max {f('velocity_max_mps', 'm/s')}")
+    print(f"  tilt RMS {f('tilt_rms_deg', 'deg')}  heading RMS {f('heading_rms_deg', 'deg')}")
+    print(f"  mean NEES {f('nees_mean', '')} (dof {s.get('nees_dof')})")
+    for name, c in (s.get("sensors") or {}).items():
+        print(f"  {name}: fused {c['fused']} rejected {c['rejected']} skipped {c['skipped']}")
+    link = s.get("link", {})
+    print(f"  packets: datagrams {link.get('datagrams')} messages {link.get('messages')} malformed "
+          f"{link.get('malformed')} lost {link.get('sensor_lost')} duplicated {link.get('sensor_duplicates')} "
+          f"late {link.get('sensor_late')} restarts {link.get('restarts')} rejected-signing "
+          f"{(link.get('unsigned_rejected') or 0) + (link.get('bad_signature') or 0) + (link.get('replayed') or 0)}")

@@ -1,0 +1,401 @@
+"""Error-state (multiplicative) EKF core: nominal-state propagation, covariance propagation, update.
+
+Following Sola, "Quaternion kinematics for the error-state Kalman filter" (2017): the nominal state
+integrates the IMU without noise (sec. 5.3), the error state is a small global angle plus additive
+errors (sec. 7, global angular error), the update estimates the error and injects it into the nominal
+state (sec. 6.3). As in PX4 EKF2, the nominal state is propagated at the IMU rate from delta angles and
+delta velocities while the covariance is propagated at a lower rate on the accumulated increments.
+
+Mechanisation in the Earth-fixed launch frame n0 (see `estimator.state`), ECEF-style (Groves 2013,
+sec. 5.3):  q' = Exp(-w_ie dt) (x) q (x) Exp(dtheta_b);
+            v' = v + C(q) dv_b + (g(r) - 2 w_ie x v) dt,   g = J2 gravitation + centrifugal;
+            p' = p + (v + v') dt / 2.
+The kernels are numba-compiled (``cache=True``); their array arguments are the only state.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from estimator.earth import gravity_ecef, GM_M3PS2
+from estimator.state import (
+    NE, NX, XQ, XV, XP, XBG, XBA, XMN, XMB, XBB, XGB,
+    ETH, EV, EP, EBG, EBA, EMN, EMB, EBB, EGB,
+)
+
+#: history ring length (IMU samples) for the delayed GPS measurement
+HIST_LEN = 1024
+#: columns of a history row: t_us, p(3), v(3)
+HIST_COLS = 7
+
+# accumulator layout (one array, used by imu_step and propagate_covariance)
+ACC_DV = 0  # sum of C(q) dv_b over the interval, n0, m/s (3)
+ACC_DT = 3  # sum of dt, s
+ACC_N = 4  # number of IMU samples
+ACC_WPREV = 5  # previous bias-corrected gyro, rad/s (3)
+ACC_FPREV = 8  # previous bias-corrected specific force, m/s^2 (3)
+ACC_HAVE_PREV = 11
+ACC_HIST_I = 12  # next write index into the history ring
+ACC_HIST_N = 13  # number of valid rows in the ring
+ACC_LEN = 14
+
+# packed constants (estimator.earth.LocalFrame.consts)
+C_R0 = 0
+C_CNE = 3
+C_WIE = 12
+
+# process-noise parameter vector (Ekf.qparams)
+Q_GYRO = 0  # gyro white noise density^2, rad^2/s
+Q_ACCEL = 1  # accel white noise density^2, m^2/s^3
+Q_GYRO_BIAS = 2  # gyro bias random walk^2, rad^2/s^3
+Q_ACCEL_BIAS = 3  # accel bias random walk^2, m^2/s^5
+Q_MAG_EARTH = 4  # Earth field random walk^2, uT^2/s
+Q_MAG_BIAS = 5  # mag bias random walk^2, uT^2/s
+Q_BARO_BIAS = 6  # baro bias random walk^2, m^2/s
+Q_GPS_SIG_H = 7  # GPS Gauss-Markov sigma, horizontal, m
+Q_GPS_SIG_V = 8  # vertical
+Q_GPS_TAU = 9  # correlation time, s
+Q_LEN = 10
+
+
+@njit(cache=True)
+def qmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton product a (x) b, [w, x, y, z]."""
+    out = np.empty(4)
+    out[0] = a[0] * b[0] - a[1] * b[1] - a[2] * b[2] - a[3] * b[3]
+    out[1] = a[0] * b[1] + a[1] * b[0] + a[2] * b[3] - a[3] * b[2]
+    out[2] = a[0] * b[2] - a[1] * b[3] + a[2] * b[0] + a[3] * b[1]
+    out[3] = a[0] * b[3] + a[1] * b[2] - a[2] * b[1] + a[3] * b[0]
+    return out
+
+
+@njit(cache=True)
+def qexp(v: np.ndarray) -> np.ndarray:
+    """Exp of a rotation vector (3,) rad -> unit quaternion [w, x, y, z] (Sola eq. 101)."""
+    ang = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+    out = np.empty(4)
+    if ang < 1e-9:
+        out[0] = 1.0
+        out[1] = 0.5 * v[0]
+        out[2] = 0.5 * v[1]
+        out[3] = 0.5 * v[2]
+    else:
+        s = math.sin(0.5 * ang) / ang
+        out[0] = math.cos(0.5 * ang)
+        out[1] = s * v[0]
+        out[2] = s * v[1]
+        out[3] = s * v[2]
+    n = math.sqrt(out[0] ** 2 + out[1] ** 2 + out[2] ** 2 + out[3] ** 2)
+    return out / n
+
+
+@njit(cache=True)
+def qlog(q: np.ndarray) -> np.ndarray:
+    """Log of a unit quaternion -> rotation vector (3,) rad, shortest rotation."""
+    w = q[0]
+    v = q[1:4].copy()
+    if w < 0.0:
+        w = -w
+        v = -v
+    n = math.sqrt(v[0] ** 2 + v[1] ** 2 + v[2] ** 2)
+    if n < 1e-12:
+        return 2.0 * v
+    return v * (2.0 * math.atan2(n, w) / n)
+
+
+@njit(cache=True)
+def qdcm(q: np.ndarray) -> np.ndarray:
+    """Rotation matrix of q_a_to_b: v_b = C @ v_a. Shape (3, 3)."""
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    c = np.empty((3, 3))
+    c[0, 0] = w * w + x * x - y * y - z * z
+    c[0, 1] = 2.0 * (x * y - w * z)
+    c[0, 2] = 2.0 * (x * z + w * y)
+    c[1, 0] = 2.0 * (x * y + w * z)
+    c[1, 1] = w * w - x * x + y * y - z * z
+    c[1, 2] = 2.0 * (y * z - w * x)
+    c[2, 0] = 2.0 * (x * z - w * y)
+    c[2, 1] = 2.0 * (y * z + w * x)
+    c[2, 2] = w * w - x * x - y * y + z * z
+    return c
+
+
+@njit(cache=True)
+def skew(v: np.ndarray) -> np.ndarray:
+    """[v]x such that [v]x @ u = v x u. Shape (3, 3)."""
+    s = np.zeros((3, 3))
+    s[0, 1] = -v[2]
+    s[0, 2] = v[1]
+    s[1, 0] = v[2]
+    s[1, 2] = -v[0]
+    s[2, 0] = -v[1]
+    s[2, 1] = v[0]
+    return s
+
+
+@njit(cache=True)
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    out = np.empty(3)
+    out[0] = a[1] * b[2] - a[2] * b[1]
+    out[1] = a[2] * b[0] - a[0] * b[2]
+    out[2] = a[0] * b[1] - a[1] * b[0]
+    return out
+
+
+@njit(cache=True)
+def gravity_n0(p: np.ndarray, consts: np.ndarray) -> np.ndarray:
+    """Gravity (J2 gravitation + centrifugal) at n0 position p (3,) m, expressed in n0, (3,) m/s^2."""
+    cne = consts[C_CNE:C_CNE + 9].reshape((3, 3))
+    r = consts[C_R0:C_R0 + 3] + cne.T @ p
+    return cne @ gravity_ecef(r)
+
+
+@njit(cache=True)
+def imu_step(x: np.ndarray, acc: np.ndarray, hist: np.ndarray, t_us: float, gyro: np.ndarray,
+             accel: np.ndarray, dt: float, consts: np.ndarray) -> None:
+    """Propagate the nominal state over one IMU interval (in place) and accumulate for the covariance.
+
+    x: nominal state (NX,); acc: accumulator (ACC_LEN,); hist: history ring (HIST_LEN, HIST_COLS);
+    gyro: angular rate relative to inertial space, body, rad/s (3,); accel: specific force, body, m/s^2;
+    dt: interval ending at this sample, s. Increments by the trapezoidal rule on bias-corrected samples,
+    with the first-order rotation compensation of the velocity increment (dv += dtheta x dv / 2).
+    """
+    w = gyro - x[XBG:XBG + 3]
+    f = accel - x[XBA:XBA + 3]
+    if acc[ACC_HAVE_PREV] > 0.5 and dt > 0.0:
+        dth = 0.5 * (w + acc[ACC_WPREV:ACC_WPREV + 3]) * dt
+        dvb = 0.5 * (f + acc[ACC_FPREV:ACC_FPREV + 3]) * dt
+        dvb = dvb + 0.5 * _cross(dth, dvb)
+        q = x[XQ:XQ + 4].copy()
+        c = qdcm(q)
+        dvn = c @ dvb
+        wie = consts[C_WIE:C_WIE + 3]
+        qn = qmul(qexp(-wie * dt), qmul(q, qexp(dth)))
+        x[XQ:XQ + 4] = qn / math.sqrt(qn[0] ** 2 + qn[1] ** 2 + qn[2] ** 2 + qn[3] ** 2)
+        v = x[XV:XV + 3].copy()
+        p = x[XP:XP + 3]
+        g = gravity_n0(p, consts)
+        vn = v + dvn + (g - 2.0 * _cross(wie, v)) * dt
+        x[XV:XV + 3] = vn
+        x[XP:XP + 3] = p + 0.5 * (v + vn) * dt
+        acc[ACC_DV:ACC_DV + 3] += dvn
+        acc[ACC_DT] += dt
+        acc[ACC_N] += 1.0
+    acc[ACC_WPREV:ACC_WPREV + 3] = w
+    acc[ACC_FPREV:ACC_FPREV + 3] = f
+    acc[ACC_HAVE_PREV] = 1.0
+    i = int(acc[ACC_HIST_I])
+    hist[i, 0] = t_us
+    hist[i, 1:4] = x[XP:XP + 3]
+    hist[i, 4:7] = x[XV:XV + 3]
+    acc[ACC_HIST_I] = (i + 1) % hist.shape[0]
+    acc[ACC_HIST_N] = min(acc[ACC_HIST_N] + 1.0, hist.shape[0])
+
+
+@njit(cache=True)
+def transition(x: np.ndarray, dv_n0: np.ndarray, dt: float, consts: np.ndarray, tau_gps: float) -> np.ndarray:
+    """Error-state transition matrix Phi (NE, NE) over an interval dt with accumulated dv_n0 (3,) m/s.
+
+    Continuous error dynamics (Sola sec. 7.2, global error; Groves eq. 14.63 for the Earth terms):
+      dtheta' = -[w_ie]x dtheta - C db_g
+      dv'     = -[C f]x dtheta - C db_a - 2 [w_ie]x dv + G dp,   G = GM/r^3 (3 u u^T - I)
+      dp'     = dv,   db_gps' = -db_gps / tau;  other states random walks.
+    Phi = I + F dt (+ the dt^2 terms of the position row), with [C f]x dt replaced by [dv_n0]x
+    (the accumulated increment).
+    """
+    phi = np.eye(NE)
+    q = x[XQ:XQ + 4]
+    c = qdcm(q)
+    wie = consts[C_WIE:C_WIE + 3]
+    sw = skew(wie)
+    phi[ETH:ETH + 3, ETH:ETH + 3] -= sw * dt
+    phi[ETH:ETH + 3, EBG:EBG + 3] = -c * dt
+    phi[EV:EV + 3, ETH:ETH + 3] = -skew(dv_n0)
+    phi[EV:EV + 3, EV:EV + 3] -= 2.0 * sw * dt
+    phi[EV:EV + 3, EBA:EBA + 3] = -c * dt
+    cne = consts[C_CNE:C_CNE + 9].reshape((3, 3))
+    r = cne @ consts[C_R0:C_R0 + 3] + x[XP:XP + 3]
+    rn = math.sqrt(r[0] ** 2 + r[1] ** 2 + r[2] ** 2)
+    u = r / rn
+    k = GM_M3PS2 / (rn * rn * rn)
+    for i in range(3):
+        for j in range(3):
+            gij = k * (3.0 * u[i] * u[j] - (1.0 if i == j else 0.0))
+            phi[EV + i, EP + j] = gij * dt
+    phi[EP:EP + 3, EV:EV + 3] = np.eye(3) * dt
+    # second-order terms of the position row (Phi = I + F dt + F^2 dt^2 / 2)
+    phi[EP:EP + 3, ETH:ETH + 3] = -0.5 * skew(dv_n0) * dt
+    phi[EP:EP + 3, EBA:EBA + 3] = -0.5 * c * dt * dt
+    phi[EV:EV + 3, EBG:EBG + 3] = 0.5 * skew(dv_n0) @ c * dt  # gyro bias -> attitude -> velocity
+    e = math.exp(-dt / tau_gps)
+    for i in range(3):
+        phi[EGB + i, EGB + i] = e
+    return phi
+
+
+@njit(cache=True)
+def process_noise(dt: float, qp: np.ndarray) -> np.ndarray:
+    """Discrete process noise Q (NE, NE) for an interval dt; white-noise spectral densities in qp."""
+    qd = np.zeros((NE, NE))
+    for i in range(3):
+        qd[ETH + i, ETH + i] = qp[Q_GYRO] * dt
+        qd[EV + i, EV + i] = qp[Q_ACCEL] * dt
+        qd[EP + i, EP + i] = qp[Q_ACCEL] * dt * dt * dt / 3.0
+        qd[EV + i, EP + i] = qp[Q_ACCEL] * dt * dt / 2.0
+        qd[EP + i, EV + i] = qp[Q_ACCEL] * dt * dt / 2.0
+        qd[EBG + i, EBG + i] = qp[Q_GYRO_BIAS] * dt
+        qd[EBA + i, EBA + i] = qp[Q_ACCEL_BIAS] * dt
+        qd[EMN + i, EMN + i] = qp[Q_MAG_EARTH] * dt
+        qd[EMB + i, EMB + i] = qp[Q_MAG_BIAS] * dt
+    qd[EBB, EBB] = qp[Q_BARO_BIAS] * dt
+    e2 = 1.0 - math.exp(-2.0 * dt / qp[Q_GPS_TAU])
+    qd[EGB, EGB] = qp[Q_GPS_SIG_H] ** 2 * e2
+    qd[EGB + 1, EGB + 1] = qp[Q_GPS_SIG_H] ** 2 * e2
+    qd[EGB + 2, EGB + 2] = qp[Q_GPS_SIG_V] ** 2 * e2
+    return qd
+
+
+@njit(cache=True)
+def propagate_covariance(P: np.ndarray, x: np.ndarray, acc: np.ndarray, consts: np.ndarray,
+                         qp: np.ndarray) -> None:
+    """P <- Phi P Phi^T + Q over the accumulated interval (in place); resets the accumulator."""
+    dt = acc[ACC_DT]
+    if dt <= 0.0:
+        return
+    phi = transition(x, acc[ACC_DV:ACC_DV + 3].copy(), dt, consts, qp[Q_GPS_TAU])
+    pn = phi @ P @ phi.T + process_noise(dt, qp)
+    P[:, :] = 0.5 * (pn + pn.T)
+    acc[ACC_DV:ACC_DV + 3] = 0.0
+    acc[ACC_DT] = 0.0
+    acc[ACC_N] = 0.0
+
+
+@njit(cache=True)
+def inject(x: np.ndarray, dx: np.ndarray) -> None:
+    """Inject an error-state estimate dx (NE,) into the nominal state x (NX,) in place (Sola sec. 6.3.2).
+
+    q <- Exp(dtheta) (x) q (global error); all other blocks additive.
+    """
+    q = qmul(qexp(dx[ETH:ETH + 3]), x[XQ:XQ + 4].copy())
+    x[XQ:XQ + 4] = q / math.sqrt(q[0] ** 2 + q[1] ** 2 + q[2] ** 2 + q[3] ** 2)
+    x[XV:XV + 3] += dx[EV:EV + 3]
+    x[XP:XP + 3] += dx[EP:EP + 3]
+    x[XBG:XBG + 3] += dx[EBG:EBG + 3]
+    x[XBA:XBA + 3] += dx[EBA:EBA + 3]
+    x[XMN:XMN + 3] += dx[EMN:EMN + 3]
+    x[XMB:XMB + 3] += dx[EMB:EMB + 3]
+    x[XBB] += dx[EBB]
+    x[XGB:XGB + 3] += dx[EGB:EGB + 3]
+
+
+@njit(cache=True)
+def innovation_stats(P: np.ndarray, H: np.ndarray, r: np.ndarray, R: np.ndarray) -> tuple[float, np.ndarray]:
+    """NIS = r^T S^-1 r and S = H P H^T + R for innovation r (m,), H (m, NE), R (m, m)."""
+    S = H @ P @ H.T + R
+    nis = float(r @ np.linalg.solve(S, r))
+    return nis, S
+
+
+@njit(cache=True)
+def update(x: np.ndarray, P: np.ndarray, H: np.ndarray, r: np.ndarray, R: np.ndarray,
+           hist: np.ndarray) -> None:
+    """Kalman update with the Joseph form, then error injection (in place).
+
+    K = P H^T S^-1; dx = K r; P <- (I - K H) P (I - K H)^T + K R K^T (symmetrised).
+    The position/velocity correction is also applied to the history ring, so that a later delayed
+    measurement is predicted from corrected past states (no double counting of this update).
+    """
+    S = H @ P @ H.T + R
+    K = np.linalg.solve(S, H @ P).T  # S symmetric: (S^-1 H P)^T = P H^T S^-1
+    dx = K @ r
+    a = np.eye(P.shape[0]) - K @ H
+    pn = a @ P @ a.T + K @ R @ K.T
+    P[:, :] = 0.5 * (pn + pn.T)
+    inject(x, dx)
+    for i in range(hist.shape[0]):
+        for j in range(3):
+            hist[i, 1 + j] += dx[EP + j]
+            hist[i, 4 + j] += dx[EV + j]
+
+
+@njit(cache=True)
+def history_at(hist: np.ndarray, acc: np.ndarray, t_us: float) -> np.ndarray:
+    """Nominal [p(3), v(3)] at time t_us, linearly interpolated from the history ring.
+
+    Returns 7 values [found, p(3), v(3)]; found = 0 if t_us is outside the buffered span.
+    """
+    out = np.zeros(7)
+    n = int(acc[ACC_HIST_N])
+    L = hist.shape[0]
+    i_last = (int(acc[ACC_HIST_I]) - 1) % L
+    if n == 0:
+        return out
+    newer = i_last
+    for k in range(n):
+        i = (i_last - k) % L
+        if hist[i, 0] <= t_us:
+            if k == 0:
+                out[0] = 1.0
+                out[1:7] = hist[i, 1:7]
+                return out
+            t0 = hist[i, 0]
+            t1 = hist[newer, 0]
+            a = (t_us - t0) / (t1 - t0) if t1 > t0 else 0.0
+            out[0] = 1.0
+            out[1:7] = hist[i, 1:7] + a * (hist[newer, 1:7] - hist[i, 1:7])
+            return out
+        newer = i
+    return out
+
+
+class Ekf:
+    """The filter's arrays and the Python-side entry points. All arrays float64, SI (mag in uT).
+
+    Attributes: x (NX,) nominal state; P (NE, NE) error covariance; acc accumulator; hist history
+    ring; consts packed Earth/frame constants (LocalFrame.consts()); qparams process-noise vector.
+    """
+
+    def __init__(self, consts: np.ndarray, qparams: np.ndarray, x0: np.ndarray, P0: np.ndarray):
+        assert x0.shape == (NX,) and P0.shape == (NE, NE) and qparams.shape == (Q_LEN,)
+        self.consts = np.ascontiguousarray(consts, dtype=np.float64)
+        self.qparams = np.ascontiguousarray(qparams, dtype=np.float64)
+        self.x = np.array(x0, dtype=np.float64)
+        self.P = np.array(P0, dtype=np.float64)
+        self.acc = np.zeros(ACC_LEN)
+        self.hist = np.zeros((HIST_LEN, HIST_COLS))
+
+    def imu(self, t_us: int, gyro: np.ndarray, accel: np.ndarray, dt: float) -> None:
+        """One IMU sample (body rates rad/s, specific force m/s^2) ending an interval of dt s."""
+        imu_step(self.x, self.acc, self.hist, float(t_us), gyro, accel, dt, self.consts)
+
+    def propagate_covariance(self) -> None:
+        """Bring P up to the current nominal time (call before any fusion or NEES evaluation)."""
+        if self.acc[ACC_DT] > 0.0:
+            propagate_covariance(self.P, self.x, self.acc, self.consts, self.qparams)
+
+    @property
+    def pending_dt(self) -> float:
+        """Time since the last covariance propagation, s."""
+        return float(self.acc[ACC_DT])
+
+    def history(self, t_us: int) -> np.ndarray | None:
+        """Nominal (p_n0 (3,), v_n0 (3,)) at t_us as one (6,) array, or None if not buffered."""
+        h = history_at(self.hist, self.acc, float(t_us))
+        return h[1:7] if h[0] > 0.5 else None
+
+    def warmup(self) -> None:
+        """Compile (or load from cache) every kernel once, on throw-away arrays."""
+        e = Ekf(self.consts, self.qparams, self.x, self.P)
+        z3 = np.zeros(3)
+        e.imu(0, z3, np.array([0.0, 0.0, -9.8]), 0.0)
+        e.imu(1000, z3, np.array([0.0, 0.0, -9.8]), 1e-3)
+        e.propagate_covariance()
+        H = np.zeros((1, NE))
+        H[0, EP] = 1.0
+        innovation_stats(e.P, H, np.zeros(1), np.eye(1))
+        update(e.x, e.P, H, np.zeros(1), np.eye(1), e.hist)
+        e.history(500)
+        qlog(e.x[XQ:XQ + 4].copy())

@@ -1,0 +1,81 @@
+"""Aiding-sensor fusion: one module per measurement, all reporting the same `Innovation` record.
+
+Each module separates *control* (is this measurement usable: validity, clipping, timing) from
+*fusion* (prediction, Jacobian, innovation, chi-square gate, Joseph update), as PX4 EKF2 does.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.stats import chi2
+
+from estimator import ekf as _ekf
+
+
+@dataclass(slots=True)
+class Innovation:
+    """The uniform innovation record of one (vector) measurement.
+
+    sensor: 'gps_pos', 'gps_vel', 'baro', 'mag', 'rail_vel', 'pad_pos'; t_us: time of validity;
+    observation z (m,), predicted hz (m,), innovation r = z - hz (m,), innovation variance diag(S) (m,),
+    nis = r^T S^-1 r, test_ratio = nis / gate (fused only if <= 1), fused flag. Units: the sensor's SI unit.
+    """
+
+    sensor: str
+    t_us: int
+    observation: np.ndarray
+    innovation: np.ndarray
+    variance: np.ndarray
+    nis: float
+    test_ratio: float
+    fused: bool
+
+
+class Counter:
+    """Fused / rejected counts of one sensor."""
+
+    __slots__ = ("fused", "rejected", "skipped")
+
+    def __init__(self) -> None:
+        self.fused = 0
+        self.rejected = 0  # failed the innovation gate
+        self.skipped = 0  # not usable (invalid, clipped, stale, no delayed state)
+
+    def as_dict(self) -> dict:
+        return {"fused": self.fused, "rejected": self.rejected, "skipped": self.skipped}
+
+
+_GATES: dict[tuple[int, float], float] = {}
+
+
+def chi2_gate(m: int, prob: float) -> float:
+    """Chi-square quantile for m degrees of freedom at probability prob (cached)."""
+    key = (m, prob)
+    g = _GATES.get(key)
+    if g is None:
+        g = float(chi2.ppf(prob, m))
+        _GATES[key] = g
+    return g
+
+
+def fuse(filt: _ekf.Ekf, sensor: str, t_us: int, z: np.ndarray, hz: np.ndarray, H: np.ndarray,
+         R: np.ndarray, gate_prob: float, counter: Counter, force: bool = False) -> Innovation:
+    """Gate and fuse z (m,) with prediction hz (m,), Jacobian H (m, NE) w.r.t. the error state, noise R (m, m).
+
+    The chi-square gate at probability gate_prob rejects outliers (counted); force=True fuses regardless
+    (used for a reset after an outage, where the test ratio is still reported).
+    """
+    r = np.ascontiguousarray(z - hz, dtype=np.float64)
+    H = np.ascontiguousarray(H, dtype=np.float64)
+    R = np.ascontiguousarray(R, dtype=np.float64)
+    nis, S = _ekf.innovation_stats(filt.P, H, r, R)
+    tr = nis / chi2_gate(len(r), gate_prob)
+    ok = bool(tr <= 1.0 or force) and np.isfinite(nis)
+    if ok:
+        _ekf.update(filt.x, filt.P, H, r, R, filt.hist)
+        counter.fused += 1
+    else:
+        counter.rejected += 1
+    return Innovation(sensor, t_us, np.asarray(z, dtype=np.float64), r, np.diag(S).copy(), float(nis), float(tr), ok)

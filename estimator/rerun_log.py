@@ -1,0 +1,265 @@
+"""Rerun recording (rerun-sdk 0.41) of one estimator run, logged in columns.
+
+Everything is buffered in Python lists and sent with `rr.send_columns` (integer-nanosecond
+`rr.TimeColumn("sim_time", duration=...)`) when the buffered span exceeds `flush_sim_s` (5 s) of simulation time
+or `flush_wall_s` of wall time, so logging costs a few microseconds per sample and a hard kill loses at
+most about a second. `close()` flushes and disconnects (the file's footer is written).
+
+Entities (3D in the launch-site NED frame n0, metres, float32; never ECEF):
+  world                      ViewCoordinates FRD (x north, y east, z down)
+  world/estimate/path, world/truth/path   LineStrips3D of the trajectories
+  world/rocket               Transform3D of the estimated pose (+ a box as the body)
+  world/rocket_truth         Transform3D of the true pose
+  position|velocity|attitude/{estimate,truth}   Scalars, 3 series (N, E, D or roll, pitch, yaw deg)
+  error/{position,velocity,attitude}, error/..._3sigma (+3 sigma) and error/..._minus3sigma
+  nees, innovation/<sensor>, test_ratio/<sensor>, raw/{gyro,accel,mag,baro_pa,gps_pos,gps_vel}
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+import rerun as rr
+import rerun.blueprint as rrb
+
+from estimator import state as S
+from estimator.align import quat_to_euler
+from estimator.outputs import Sink
+
+TIMELINE = "sim_time"
+AXES_NED = ["N", "E", "D"]
+AXES_XYZ = ["x", "y", "z"]
+AXES_RPY = ["roll", "pitch", "yaw"]
+
+
+def blueprint() -> rrb.Blueprint:
+    """The default layout: 3D view, states, errors with 3 sigma, innovations, raw sensors."""
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Vertical(
+                rrb.Spatial3DView(origin="/world", name="trajectory (launch NED, m)"),
+                rrb.Tabs(
+                    rrb.TimeSeriesView(origin="/raw", name="raw sensors"),
+                    rrb.TimeSeriesView(origin="/innovation", name="innovations"),
+                    rrb.TimeSeriesView(origin="/test_ratio", name="test ratios"),
+                    rrb.TimeSeriesView(origin="/nees", name="NEES"),
+                ),
+            ),
+            rrb.Vertical(
+                rrb.TimeSeriesView(origin="/position", name="position (m)"),
+                rrb.TimeSeriesView(origin="/velocity", name="velocity (m/s)"),
+                rrb.TimeSeriesView(origin="/attitude", name="attitude (deg)"),
+            ),
+            rrb.Vertical(
+                rrb.TimeSeriesView(origin="/error/position", name="position error, +-3 sigma (m)",
+                                   contents=["/error/position", "/error/position_3sigma", "/error/position_minus3sigma"]),
+                rrb.TimeSeriesView(origin="/error/velocity", name="velocity error, +-3 sigma (m/s)",
+                                   contents=["/error/velocity", "/error/velocity_3sigma", "/error/velocity_minus3sigma"]),
+                rrb.TimeSeriesView(origin="/error/attitude", name="attitude error, +-3 sigma (deg)",
+                                   contents=["/error/attitude", "/error/attitude_3sigma", "/error/attitude_minus3sigma"]),
+            ),
+        ),
+        collapse_panels=True,
+    )
+
+
+class _Stream:
+    """Rows of one buffered stream: times (int us) and values (k floats per row)."""
+
+    __slots__ = ("t", "v")
+
+    def __init__(self) -> None:
+        self.t: list[int] = []
+        self.v: list = []
+
+    def add(self, t_us: int, values) -> None:
+        self.t.append(t_us)
+        self.v.append(values)
+
+    def take(self):
+        t = np.asarray(self.t, dtype=np.int64) * 1000
+        v = np.asarray(self.v, dtype=np.float64)
+        self.t, self.v = [], []
+        return t.astype("timedelta64[ns]"), v
+
+
+class RerunSink(Sink):
+    def __init__(self, path: str | None = None, viewer: str | None = None, app_id: str = "rockethil_estimator",
+                 flush_sim_s: float = 5.0, flush_wall_s: float = 1.0, path_rate_hz: float = 10.0):
+        self.rec = rr.RecordingStream(app_id)
+        bp = blueprint()
+        if viewer:
+            self.rec.connect_grpc(viewer, default_blueprint=bp)
+        else:
+            self.rec.save(path or "estimate.rrd", default_blueprint=bp)
+        self.flush_sim_us = int(flush_sim_s * 1e6)
+        self.flush_wall_s = flush_wall_s
+        self.path_period_us = int(1e6 / path_rate_hz)
+        self.streams: dict[str, _Stream] = {}
+        self.series_sent: set[str] = set()
+        self.path_est: list = []
+        self.path_true: list = []
+        self.last_path_est = self.last_path_true = -(10**18)
+        self.first_t_us: int | None = None
+        self.last_flush_wall = time.monotonic()
+        self.last_flush_t_us: int | None = None
+        self.last_t_us = 0
+        self.closed = False
+        self.n_ticks = 0
+        self._mag, self._baro = self._s("raw/mag"), self._s("raw/baro_pa")
+        self._gyro, self._accel = self._s("raw/gyro"), self._s("raw/accel")
+        self._last_raw_t_us = -(10**18)
+        self.rec.log("world", rr.ViewCoordinates.FRD, static=True)
+        self.rec.log("world/rocket/body", rr.Boxes3D(half_sizes=[[1.5, 0.1, 0.1]], centers=[[0.0, 0.0, 0.0]]),
+                     static=True)
+        self.rec.log("world/rocket_truth/body", rr.Boxes3D(half_sizes=[[1.5, 0.1, 0.1]], colors=[[80, 200, 80]]),
+                     static=True)
+
+    # ---------------------------------------------------------------- buffering
+    def _s(self, name: str) -> _Stream:
+        s = self.streams.get(name)
+        if s is None:
+            s = self.streams[name] = _Stream()
+        return s
+
+    def _tick(self, t_us: int) -> None:
+        self.last_t_us = t_us
+        self.n_ticks += 1
+        if self.last_flush_t_us is None:
+            self.last_flush_t_us = t_us
+        elif t_us - self.last_flush_t_us >= self.flush_sim_us or (
+                not self.n_ticks & 63 and time.monotonic() - self.last_flush_wall >= self.flush_wall_s):
+            self.flush()
+
+    # ---------------------------------------------------------------- hooks
+    def new_run(self) -> None:
+        self.flush()
+        self.path_est, self.path_true = [], []
+
+    def raw_imu(self, t_us, gyro, accel, mag_uT, pressure_pa) -> None:
+        """Raw channels: mag and baro at their rates, the IMU decimated to 100 Hz (gyro/accel: 3-sequences)."""
+        if mag_uT is not None:
+            self._mag.add(t_us, mag_uT)
+        if pressure_pa is not None:
+            self._baro.add(t_us, (pressure_pa,))
+        if t_us - self._last_raw_t_us >= 10_000:
+            self._last_raw_t_us = t_us
+            self._gyro.add(t_us, gyro)
+            self._accel.add(t_us, accel)
+            self._tick(t_us)
+
+    def initialised(self, frame, t_us) -> None:
+        self.frame = frame
+        self.rec.log("world/pad", rr.Points3D([[0.0, 0.0, 0.0]], radii=[2.0], labels=["pad"]), static=True)
+
+    def raw_gps(self, fix) -> None:
+        fr = getattr(self, "frame", None)
+        if fr is None or fix.fix_type < 3:
+            return
+        self._s("raw/gps_pos").add(fix.t_us, fr.geodetic_to_n0(fix.lat_deg, fix.lon_deg, fix.alt_m))
+        if fix.v_ned_mps is not None:
+            self._s("raw/gps_vel").add(fix.t_us, fix.v_ned_mps)
+
+    def estimate(self, t_us, x, P) -> None:
+        p = x[S.XP:S.XP + 3]
+        q = x[S.XQ:S.XQ + 4]
+        self._s("est").add(t_us, np.concatenate([p, x[S.XV:S.XV + 3], q, np.degrees(quat_to_euler(q))]))
+        if t_us - self.last_path_est >= self.path_period_us:
+            self.last_path_est = t_us
+            self.path_est.append(p.astype(np.float32))
+        self._tick(t_us)
+
+    def innovations(self, records) -> None:
+        for r in records:
+            self._s(f"innovation/{r.sensor}").add(r.t_us, r.innovation)
+            self._s(f"test_ratio/{r.sensor}").add(r.t_us, (r.test_ratio,))
+
+    def truth(self, t_us, p_true, v_true, q_true_ned, q_est_ned, rec) -> None:
+        v = v_true if v_true is not None else (math.nan,) * 3
+        e_true = np.degrees(quat_to_euler(np.asarray(q_true_ned)))
+        row = np.concatenate([p_true, v, e_true, q_true_ned,
+                              rec["err_pos_ned_m"], 3 * rec["sig_pos_ned_m"],
+                              rec["err_vel_ned_mps"], 3 * rec["sig_vel_ned_mps"],
+                              np.degrees(rec["err_att_ned_rad"]), np.degrees(3 * rec["sig_att_ned_rad"]),
+                              [rec["nees"]]])
+        self._s("truth").add(t_us, row)
+        if t_us - self.last_path_true >= self.path_period_us:
+            self.last_path_true = t_us
+            self.path_true.append(np.asarray(p_true, dtype=np.float32))
+
+    # ---------------------------------------------------------------- sending
+    def _series(self, entity: str, names: list[str]) -> None:
+        if entity not in self.series_sent:
+            self.series_sent.add(entity)
+            self.rec.log(entity, rr.SeriesLines(names=names), static=True)
+
+    def _scalars(self, entity: str, t, v: np.ndarray, names: list[str]) -> None:
+        if v.ndim == 1:
+            v = v[:, None]
+        k = v.shape[1]
+        self._series(entity, names[:k] if k > 1 else [entity.rsplit("/", 1)[-1]])
+        cols = rr.Scalars.columns(scalars=v.ravel())
+        if k > 1:
+            cols = cols.partition(np.full(len(t), k))
+        self.rec.send_columns(entity, indexes=[rr.TimeColumn(TIMELINE, duration=t)], columns=cols)
+
+    def flush(self) -> None:
+        if self.closed:
+            return
+        self.last_flush_wall = time.monotonic()
+        self.last_flush_t_us = self.last_t_us
+        for name, s in self.streams.items():
+            if not s.t:
+                continue
+            t, v = s.take()
+            if name == "est":
+                self._scalars("position/estimate", t, v[:, 0:3], AXES_NED)
+                self._scalars("velocity/estimate", t, v[:, 3:6], AXES_NED)
+                self._scalars("attitude/estimate", t, v[:, 10:13], AXES_RPY)
+                qxyzw = v[:, [7, 8, 9, 6]]
+                self.rec.send_columns("world/rocket", indexes=[rr.TimeColumn(TIMELINE, duration=t)],
+                                      columns=rr.Transform3D.columns(translation=v[:, 0:3].astype(np.float32),
+                                                                     quaternion=qxyzw.astype(np.float32)))
+            elif name == "truth":
+                self._scalars("position/truth", t, v[:, 0:3], AXES_NED)
+                self._scalars("velocity/truth", t, v[:, 3:6], AXES_NED)
+                self._scalars("attitude/truth", t, v[:, 6:9], AXES_RPY)
+                self._truth_pose(t, v)
+                for j, (ent, axes) in enumerate((("position", AXES_NED), ("velocity", AXES_NED),
+                                                 ("attitude", AXES_NED))):
+                    e = v[:, 13 + 6 * j:16 + 6 * j]
+                    s3 = v[:, 16 + 6 * j:19 + 6 * j]
+                    self._scalars(f"error/{ent}", t, e, axes)
+                    self._scalars(f"error/{ent}_3sigma", t, s3, [f"+3s {a}" for a in axes])
+                    self._scalars(f"error/{ent}_minus3sigma", t, -s3, [f"-3s {a}" for a in axes])
+                self._scalars("nees", t, v[:, 31], ["nees"])
+            else:
+                names = AXES_NED if name.startswith(("innovation/gps", "raw/gps", "innovation/rail",
+                                                     "innovation/pad")) else AXES_XYZ
+                self._scalars(name, t, v, names)
+        tl = [rr.TimeColumn(TIMELINE, duration=np.array([self.last_t_us * 1000], dtype="timedelta64[ns]"))]
+        if len(self.path_est) > 1:
+            self.rec.send_columns("world/estimate/path", indexes=tl,
+                                  columns=rr.LineStrips3D.columns(strips=[np.array(self.path_est)],
+                                                                  colors=[[230, 120, 30]]))
+        if len(self.path_true) > 1:
+            self.rec.send_columns("world/truth/path", indexes=tl,
+                                  columns=rr.LineStrips3D.columns(strips=[np.array(self.path_true)],
+                                                                  colors=[[80, 200, 80]]))
+        self.rec.flush()
+
+    def _truth_pose(self, t, v) -> None:
+        # truth attitude is body-to-local-NED; near the pad that is the n0 frame (display only)
+        q = v[:, [10, 11, 12, 9]]
+        self.rec.send_columns("world/rocket_truth", indexes=[rr.TimeColumn(TIMELINE, duration=t)],
+                              columns=rr.Transform3D.columns(translation=v[:, 0:3].astype(np.float32),
+                                                             quaternion=q.astype(np.float32)))
+
+    def close(self) -> None:
+        if self.closed:
+            return
+        self.flush()
+        self.closed = True
+        self.rec.disconnect()

@@ -1,0 +1,133 @@
+"""The filter's state layout: declared once here, indexed by name everywhere else.
+
+Nominal state ``x`` (length `NX`, float64) and error state ``dx`` / covariance ``P`` (`NE` x `NE`).
+
+Frames and units
+----------------
+* ``n0``: the launch-site NED frame, a fixed Cartesian frame rigidly attached to the rotating Earth, with
+  origin at the reference point (the surveyed pad, or the first GPS fix) on the WGS-84 ellipsoid.
+  Position and velocity live in it (velocity relative to the Earth). Near the pad it coincides with the
+  local NED frame; far away the two differ by the transport rotation, which `estimator.earth` applies
+  when comparing with truth.
+* ``q_body_to_n0``: Hamilton quaternion [w, x, y, z], v_n0 = q * v_body * q^-1; body axes FRD.
+* Attitude error is the *global* small angle (Sola, "Quaternion kinematics for the error-state Kalman
+  filter", 2017, sec. 7.2 "global angular error"): q_true = Exp(dtheta) (x) q_nominal, dtheta in n0.
+
+Nominal state (NX = 26)
+-----------------------
+q(4) [-], v_n0_mps(3), p_n0_m(3), gyro bias b_g (3) rad/s, accel bias b_a (3) m/s^2,
+Earth field m_n0_uT (3) microtesla, magnetometer bias b_m (3) microtesla (body), baro bias b_baro (1) m,
+GPS position error (Gauss-Markov) b_gps (3) m in n0.
+
+The first 22 states are the thesis's insfilterMARG set (with a baro bias instead of nothing); the three
+Gauss-Markov GPS-error states model the correlated GPS error so the filter stays consistent
+(``/work/shared/reference/sensors.md``: a white-noise GPS model is inconsistent).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+
+class Block(NamedTuple):
+    """A contiguous block of a state vector: ``x[blk.idx]`` or ``x[blk.start:blk.stop]``."""
+
+    start: int
+    stop: int
+
+    @property
+    def idx(self) -> slice:
+        return slice(self.start, self.stop)
+
+    @property
+    def size(self) -> int:
+        return self.stop - self.start
+
+
+def _layout(spec: list[tuple[str, int]]) -> dict[str, Block]:
+    out: dict[str, Block] = {}
+    i = 0
+    for name, n in spec:
+        out[name] = Block(i, i + n)
+        i += n
+    return out
+
+
+#: nominal state blocks: name -> Block
+NOMINAL = _layout(
+    [
+        ("q", 4),  # q_body_to_n0 [w, x, y, z]
+        ("vel", 3),  # v_n0_mps
+        ("pos", 3),  # p_n0_m
+        ("gyro_bias", 3),  # rad/s, body
+        ("accel_bias", 3),  # m/s^2, body
+        ("mag_earth", 3),  # uT, n0
+        ("mag_bias", 3),  # uT, body
+        ("baro_bias", 1),  # m (baro altitude minus true height)
+        ("gps_bias", 3),  # m, n0 (GPS position minus true position, Gauss-Markov)
+    ]
+)
+#: error-state blocks: the quaternion becomes a 3-vector small angle, everything else is additive
+ERROR = _layout(
+    [
+        ("theta", 3),  # rad, global (n0) small angle
+        ("vel", 3),
+        ("pos", 3),
+        ("gyro_bias", 3),
+        ("accel_bias", 3),
+        ("mag_earth", 3),
+        ("mag_bias", 3),
+        ("baro_bias", 1),
+        ("gps_bias", 3),
+    ]
+)
+NX = max(b.stop for b in NOMINAL.values())
+NE = max(b.stop for b in ERROR.values())
+
+# Integer start indices for the numba kernels (they cannot take dicts). Generated from the layout above.
+XQ = NOMINAL["q"].start
+XV = NOMINAL["vel"].start
+XP = NOMINAL["pos"].start
+XBG = NOMINAL["gyro_bias"].start
+XBA = NOMINAL["accel_bias"].start
+XMN = NOMINAL["mag_earth"].start
+XMB = NOMINAL["mag_bias"].start
+XBB = NOMINAL["baro_bias"].start
+XGB = NOMINAL["gps_bias"].start
+
+ETH = ERROR["theta"].start
+EV = ERROR["vel"].start
+EP = ERROR["pos"].start
+EBG = ERROR["gyro_bias"].start
+EBA = ERROR["accel_bias"].start
+EMN = ERROR["mag_earth"].start
+EMB = ERROR["mag_bias"].start
+EBB = ERROR["baro_bias"].start
+EGB = ERROR["gps_bias"].start
+
+#: error blocks that are directly comparable with truth (used for NEES): attitude, velocity, position
+NEES_BLOCKS = ("theta", "vel", "pos")
+
+
+def nees_indices() -> np.ndarray:
+    """Indices into the error state of the NEES blocks, shape (9,)."""
+    return np.concatenate([np.arange(ERROR[b].start, ERROR[b].stop) for b in NEES_BLOCKS])
+
+
+def nominal_names() -> list[str]:
+    """One name per nominal-state component, e.g. ``vel[0]``, length NX."""
+    return [f"{k}[{i}]" for k, b in NOMINAL.items() for i in range(b.size)]
+
+
+def error_names() -> list[str]:
+    """One name per error-state component, length NE."""
+    return [f"{k}[{i}]" for k, b in ERROR.items() for i in range(b.size)]
+
+
+def initial_nominal() -> np.ndarray:
+    """A nominal state at rest, level, at the origin: identity quaternion, zeros elsewhere. Shape (NX,)."""
+    x = np.zeros(NX)
+    x[XQ] = 1.0
+    return x

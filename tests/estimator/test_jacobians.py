@@ -1,0 +1,113 @@
+"""Jacobians of the error-state EKF against finite differences of the nominal models.
+
+GIVEN a nominal state and a small error-state perturbation dx injected with `ekf.inject`,
+WHEN the measurement / one propagation step is evaluated on the perturbed state,
+THEN the change equals H dx (or Phi dx) to first order.
+"""
+
+import math
+
+import numpy as np
+
+from estimator import ekf as E
+from estimator import state as S
+from estimator.earth import LocalFrame
+from estimator.fusion import mag as magf
+from estimator.fusion.baro import BaroFusion
+
+
+def _state(rng):
+    x = S.initial_nominal()
+    q = rng.normal(size=4)
+    x[S.NOMINAL["q"].idx] = q / np.linalg.norm(q)
+    x[S.NOMINAL["vel"].idx] = [120.0, -40.0, -300.0]
+    x[S.NOMINAL["pos"].idx] = [2000.0, 500.0, -8000.0]
+    x[S.NOMINAL["gyro_bias"].idx] = [1e-3, -2e-3, 5e-4]
+    x[S.NOMINAL["accel_bias"].idx] = [0.05, 0.02, -0.03]
+    x[S.NOMINAL["mag_earth"].idx] = [20.0, 2.0, 45.0]
+    x[S.NOMINAL["mag_bias"].idx] = [1.0, -1.0, 0.5]
+    return x
+
+
+def _perturbed(x, dx):
+    y = x.copy()
+    E.inject(y, dx)
+    return y
+
+
+def test_mag_jacobian_matches_finite_differences():
+    rng = np.random.default_rng(3)
+    x = _state(rng)
+    hz, H = magf.predict(x)
+    eps = 1e-6
+    for j in range(S.NE):
+        dx = np.zeros(S.NE)
+        dx[j] = eps
+        hp, _ = magf.predict(_perturbed(x, dx))
+        dx[j] = -eps
+        hm, _ = magf.predict(_perturbed(x, dx))
+        np.testing.assert_allclose((hp - hm) / (2 * eps), H[:, j], atol=1e-5, err_msg=S.error_names()[j])
+
+
+def test_baro_jacobian_matches_finite_differences():
+    fr = LocalFrame(39.0, -104.0, 1500.0)
+    rng = np.random.default_rng(4)
+    x = _state(rng)
+
+    class F:
+        pass
+
+    filt = F()
+    b = BaroFusion(fr)
+    up = fr.up_n0(x[S.NOMINAL["pos"].idx])
+    for j in (S.EP, S.EP + 1, S.EP + 2, S.EBB):
+        dx = np.zeros(S.NE)
+        dx[j] = 1e-2
+        filt.x = _perturbed(x, dx)
+        hp = b.height_m(filt) + filt.x[S.XBB]
+        dx[j] = -1e-2
+        filt.x = _perturbed(x, dx)
+        hm = b.height_m(filt) + filt.x[S.XBB]
+        expect = 1.0 if j == S.EBB else up[j - S.EP]
+        assert math.isclose((hp - hm) / 2e-2, expect, abs_tol=1e-6)
+
+
+def test_transition_matches_finite_differences_of_the_mechanisation():
+    """Phi dx ~ prop(x + dx) - prop(x) over 10 ms of IMU samples (linearisation error O(dx^2, dt^2))."""
+    fr = LocalFrame(39.0, -104.0, 1500.0)
+    consts = fr.consts()
+    rng = np.random.default_rng(5)
+    x0 = _state(rng)
+    gyro = np.array([1.0, -0.1, 0.05])
+    accel = np.array([60.0, 1.0, -2.0])
+    n, dt = 10, 1e-3
+
+    def run(x):
+        x = x.copy()
+        acc = np.zeros(E.ACC_LEN)
+        hist = np.zeros((E.HIST_LEN, E.HIST_COLS))
+        for k in range(n + 1):
+            E.imu_step(x, acc, hist, float(k * 1000), gyro, accel, dt if k else 0.0, consts)
+        return x, acc
+
+    xr, acc = run(x0)
+    phi = E.transition(x0, acc[E.ACC_DV:E.ACC_DV + 3].copy(), acc[E.ACC_DT], consts, 1000.0)
+    scales = np.ones(S.NE)
+    scales[S.ETH:S.ETH + 3] = 1e-4
+    scales[S.EBG:S.EBG + 3] = 1e-4
+    scales[S.EBA:S.EBA + 3] = 1e-3
+    for j in list(range(S.ETH, S.ETH + 3)) + list(range(S.EV, S.EP + 3)) + list(range(S.EBG, S.EBA + 3)):
+        dx = np.zeros(S.NE)
+        dx[j] = scales[j]
+        xp, _ = run(_perturbed(x0, dx))
+        # error state of the perturbed run relative to the reference run
+        de = np.zeros(S.NE)
+        qe = E.qmul(xp[S.NOMINAL["q"].idx].copy(), xr[S.NOMINAL["q"].idx] * np.array([1, -1, -1, -1.0]))
+        de[S.ETH:S.ETH + 3] = E.qlog(qe)
+        de[S.EV:S.EV + 3] = xp[S.NOMINAL["vel"].idx] - xr[S.NOMINAL["vel"].idx]
+        de[S.EP:S.EP + 3] = xp[S.NOMINAL["pos"].idx] - xr[S.NOMINAL["pos"].idx]
+        pred = phi[:, j] * scales[j]
+        for blk in ("theta", "vel", "pos"):
+            sl = S.ERROR[blk].idx
+            tol = 0.03 * np.max(np.abs(pred[sl])) + 1e-9 + 1e-4 * scales[j]
+            np.testing.assert_allclose(de[sl], pred[sl], atol=tol, err_msg=f"{S.error_names()[j]} -> {blk}")
