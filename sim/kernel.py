@@ -51,7 +51,7 @@ from sim.layout import (
     N_EV, N_OUT, N_X, O_ALPHA, O_ALT, O_BETA, O_CG, O_EULER, O_F, O_FIN, O_G, O_GRAVITATION, O_LAT, O_LON,
     O_MACH, O_MASS, O_NED, O_PHASE, O_PS, O_Q, O_QBAR, O_RE, O_RHO, O_RI, O_SOUND, O_THRUST, O_TS, O_VAIR,
     O_VI, O_VNED, O_W, O_WDOT, P_A, P_AERO_N, P_AERO_OFF, P_ALT0, P_ATM_DH, P_ATM_H0, P_ATM_N, P_ATM_OFF,
-    P_CG_DRY, P_CG_PROP, P_CHUTE_CDA, P_CHUTE_DELAY, P_CHUTE_ON, P_DT, P_EARTH, P_F, P_FIN_N, P_FIN_OFF, P_G0,
+    P_CG_DRY, P_CG_PROP, P_CHUTE_CDA, P_CHUTE_DELAY, P_CHUTE_ON, P_DT, P_ATM_EXP, P_EARTH, P_F, P_FIN_N, P_FIN_OFF, P_G0,
     P_GM, P_GRAIN_L, P_GRAIN_R, P_GROUND_ALT, P_I_DRY, P_I_TOTAL, P_J2, P_LREF_B, P_LREF_C,
     P_M_DRY, P_M_PROP, P_OMEGA, P_Q_RAIL, P_R0E, P_RAIL_LEN, P_RAIL_U, P_SC0, P_SHEAR, P_SHEAR_H0, P_SREF,
     P_STOP_IMPACT, P_T_BURN, P_T_END, P_T_IGN, P_THR_N, P_THR_OFF, P_VMIN, P_WIND, X_Q, X_R, X_V, X_W,
@@ -87,7 +87,15 @@ A_FE = 64  # (3) specific force including any rail/ground reaction, body axes
 A_XR = 67  # (13) scratch state (rail)
 A_C9 = 80  # (9) scratch DCM
 A_SC = 89  # (4) sin lat, cos lat, sin lon, cos lon (geodetic, at the vehicle)
-N_AUX = 93
+# reference point of the linearised geodetic conversion (`forces` with lin=True), written by every
+# exact evaluation (lin=False): ECEF position (3), h, sin/cos lat/lon (4), 1/(M+h), 1/((N+h) cos lat),
+# -tan(lat) / (2 (M+h) (N+h))
+A_GREF = 93
+A_GREF_OK = 104  # 1.0 when the reference is usable (|latitude| < 84 deg)
+A_DXS = 105  # (13) scratch derivative (rail and ground: `forces` is reached only through `deriv`)
+A_TH = 118  # (4) Earth rotation angle omega t, its cosine and sine, 1.0 when valid: RK4 stages 2 and 3
+# share their time, and so do stage 4 and the tick's final evaluation, so each pair calls sincos once
+N_AUX = 122
 # tick work array: RK4 stages, trial state, aux
 W_K1 = 0
 W_K2 = 13
@@ -101,7 +109,7 @@ N_WK = W_CFIN + 3
 
 
 # ====================================================================== small vector helpers
-@njit(cache=True, inline="always")
+@njit(cache=True, error_model="numpy", inline="always")
 def quat_mul(a0, a1, a2, a3, b0, b1, b2, b3):
     """Hamilton product a * b of quaternions [w, x, y, z]."""
     return (
@@ -112,7 +120,7 @@ def quat_mul(a0, a1, a2, a3, b0, b1, b2, b3):
     )
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def quat_to_dcm(q0, q1, q2, q3, C):
     """Fill C (9, row-major) with the rotation matrix of unit quaternion q: v_to = C v_from."""
     C[0] = q0 * q0 + q1 * q1 - q2 * q2 - q3 * q3
@@ -126,7 +134,7 @@ def quat_to_dcm(q0, q1, q2, q3, C):
     C[8] = q0 * q0 - q1 * q1 - q2 * q2 + q3 * q3
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def q_ned_to_ecef(lat, lon):
     """Quaternion of the NED-to-ECEF rotation at (lat, lon) rad: Rz(lon) * Ry(-lat - pi/2)."""
     hz = 0.5 * lon
@@ -134,7 +142,7 @@ def q_ned_to_ecef(lat, lon):
     return quat_mul(math.cos(hz), 0.0, 0.0, math.sin(hz), math.cos(hy), 0.0, math.sin(hy), 0.0)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", inline="always")
 def geodetic_sc(P, x, y, z):
     """ECEF (m) -> (h m, sin lat, cos lat, sin lon, cos lon) on the model's ellipsoid.
 
@@ -179,7 +187,62 @@ def geodetic_sc(P, x, y, z):
     return p * cl + z * sl - a * math.sqrt(1.0 - e2 * sl * sl), sl, cl, so, co
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", inline="always")
+def geodetic_ref(P, aux, x, y, z, h, sl, cl, so, co):
+    """Store (x, y, z) ECEF and its geodetic position as the reference of `geodetic_lin`."""
+    e2 = P[P_F] * (2.0 - P[P_F])
+    w2 = 1.0 - e2 * sl * sl
+    rn = P[P_A] / math.sqrt(w2)  # prime-vertical radius N
+    rm = rn * (1.0 - e2) / w2  # meridian radius M
+    aux[A_GREF] = x
+    aux[A_GREF + 1] = y
+    aux[A_GREF + 2] = z
+    aux[A_GREF + 3] = h
+    aux[A_GREF + 4] = sl
+    aux[A_GREF + 5] = cl
+    aux[A_GREF + 6] = so
+    aux[A_GREF + 7] = co
+    ok = cl > 0.1 and rn + h > 0.0 and rm + h > 0.0
+    if ok:
+        aux[A_GREF + 8] = 1.0 / (rm + h)
+        aux[A_GREF + 9] = 1.0 / ((rn + h) * cl)
+        aux[A_GREF + 10] = -0.5 * sl / (cl * (rm + h) * (rn + h))
+    aux[A_GREF_OK] = 1.0 if ok else 0.0
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def geodetic_lin(aux, x, y, z):
+    """(h, sin lat, cos lat, sin lon, cos lon) at ECEF (x, y, z) near the `geodetic_ref` point.
+
+    With d = r - r_ref resolved in the reference NED axes (dn, de, dd):
+    dlat = dn/(M+h) - tan(lat) de^2 / (2 (M+h)(N+h)) (an eastward straight line leaves the parallel),
+    dh = -dd + dn^2/(2(M+h)) + de^2/(2(N+h)) (the surface curving away), sin/cos of latitude to
+    second order in dlat; longitude exactly (it depends on x, y only). Used only below 84 deg of
+    latitude (`geodetic_ref`), where the neglected terms are < 1e-12 rad and 1e-8 m for |d| < 2 m.
+    """
+    dx = x - aux[A_GREF]
+    dy = y - aux[A_GREF + 1]
+    dz = z - aux[A_GREF + 2]
+    sl = aux[A_GREF + 4]
+    cl = aux[A_GREF + 5]
+    so = aux[A_GREF + 6]
+    co = aux[A_GREF + 7]
+    kl = aux[A_GREF + 8]
+    ko = aux[A_GREF + 9]
+    t = co * dx + so * dy  # component along the meridian plane's horizontal
+    dn = -sl * t + cl * dz
+    de = -so * dx + co * dy
+    dd = -cl * t - sl * dz
+    h = aux[A_GREF + 3] - dd + 0.5 * (dn * dn * kl + de * de * ko * cl)
+    dlat = dn * kl + aux[A_GREF + 10] * de * de
+    c2 = 1.0 - 0.5 * dlat * dlat
+    sl1 = sl * c2 + cl * dlat
+    cl1 = cl * c2 - sl * dlat
+    p = math.sqrt(x * x + y * y)
+    return h, sl1, cl1, y / p, x / p
+
+
+@njit(cache=True, error_model="numpy")
 def q_ned_to_ecef_sc(sl, cl, so, co):
     """`q_ned_to_ecef` from sin/cos of latitude and longitude (half-angle formulas, no trig calls).
 
@@ -204,14 +267,14 @@ def q_ned_to_ecef_sc(sl, cl, so, co):
     return quat_mul(cz, 0.0, 0.0, sz, cy, 0.0, sy, 0.0)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def ecef_to_geodetic(P, x, y, z):
     """ECEF (m) -> (lat rad, lon rad, h m) on the model's ellipsoid (see `geodetic_sc`)."""
     h, sl, cl, so, co = geodetic_sc(P, x, y, z)
     return math.atan2(sl, cl), math.atan2(so, co), h
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def geodetic_to_ecef(P, lat, lon, h):
     """(lat rad, lon rad, h m) -> ECEF (m) on the model's ellipsoid (sphere when P[P_F] == 0)."""
     a = P[P_A]
@@ -222,7 +285,7 @@ def geodetic_to_ecef(P, lat, lon, h):
     return (n + h) * cl * math.cos(lon), (n + h) * cl * math.sin(lon), (n * (1.0 - e2) + h) * sl
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", inline="always")
 def gravitation(P, x, y, z):
     """Gravitation (m/s^2) at (x, y, z) m, in the same Earth-centred axes (z = spin axis).
 
@@ -232,21 +295,26 @@ def gravitation(P, x, y, z):
     The field is symmetric about z, so ECI coordinates may be used directly.
     """
     r2 = x * x + y * y + z * z
-    r = math.sqrt(r2)
-    k = -P[P_GM] / (r2 * r)
-    j = 1.5 * P[P_J2] * P[P_A] * P[P_A] / r2
-    zz = 5.0 * z * z / r2
+    ir2 = 1.0 / r2
+    k = -P[P_GM] * ir2 / math.sqrt(r2)
+    j = 1.5 * P[P_J2] * P[P_A] * P[P_A] * ir2
+    zz = 5.0 * z * z * ir2
     kxy = k * (1.0 + j * (1.0 - zz))
     return kxy * x, kxy * y, k * (1.0 + j * (3.0 - zz)) * z
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", inline="always")
 def atmosphere(P, TB, h):
     """US Standard Atmosphere 1976 at geometric height h (m): (p Pa, rho kg/m^3, T K, a m/s).
 
     Interpolates the table built from `ambiance` on a geopotential-height grid (sim.atmosphere):
     H = r0 h / (r0 + h) with r0 = 6356766 m (US 1976); log-linear in pressure and density, linear in
     temperature; extrapolated beyond the ends.
+
+    When P[P_ATM_EXP] is set, the table is followed by the nodes' pressure and density themselves
+    (`sim.simulation.build_params`) and, inside the table, exp(lp) = p_i exp(w dlp) with the
+    exponential of the small step (|w dlp| < 2.5e-3 on the 10 m grid) from its degree-5 Taylor
+    polynomial (remainder < 4e-19, below double rounding): no exp() calls.
     """
     off = int(P[P_ATM_OFF])
     n = int(P[P_ATM_N])
@@ -258,15 +326,22 @@ def atmosphere(P, TB, h):
     elif i > n - 2:
         i = n - 2
     w = u - i
-    lp = TB[off + i] + w * (TB[off + i + 1] - TB[off + i])
-    lr = TB[off + n + i] + w * (TB[off + n + i + 1] - TB[off + n + i])
     T = TB[off + 2 * n + i] + w * (TB[off + 2 * n + i + 1] - TB[off + 2 * n + i])
     if T < 100.0:
         T = 100.0
-    return math.exp(lp), math.exp(lr), T, math.sqrt(GAMMA_AIR * R_AIR * T)
+    a = math.sqrt(GAMMA_AIR * R_AIR * T)
+    dlp = TB[off + i + 1] - TB[off + i]
+    dlr = TB[off + n + i + 1] - TB[off + n + i]
+    if P[P_ATM_EXP] > 0.0 and 0.0 <= w <= 1.0:
+        y = w * dlp
+        ep = 1.0 + y * (1.0 + y * 0.5 * (1.0 + y * (1.0 / 3.0) * (1.0 + y * 0.25 * (1.0 + y * 0.2))))
+        y = w * dlr
+        er = 1.0 + y * (1.0 + y * 0.5 * (1.0 + y * (1.0 / 3.0) * (1.0 + y * 0.25 * (1.0 + y * 0.2))))
+        return TB[off + 3 * n + i] * ep, TB[off + 4 * n + i] * er, T, a
+    return math.exp(TB[off + i] + w * dlp), math.exp(TB[off + n + i] + w * dlr), T, a
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", inline="always")
 def motor(P, TB, t, ts):
     """Thrust (N) and burnt fraction of the propellant at run time t (s).
 
@@ -298,7 +373,7 @@ def motor(P, TB, t, ts):
     return thrust, min(max(frac, 0.0), 1.0)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", inline="always")
 def mass_properties(P, frac):
     """Mass (kg), CG (m aft of the nose) and principal inertia (kg m^2, body axes, about the CG).
 
@@ -321,7 +396,7 @@ def mass_properties(P, frac):
     return m, cg, P[P_I_DRY] + 0.5 * mp * r * r, P[P_I_DRY + 1] + trans, P[P_I_DRY + 2] + trans
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", inline="always")
 def mach_index(P, TB, mach):
     """(i, w): interval and weight of `mach` on the coefficient Mach grid (clamped at the ends)."""
     off = int(P[P_AERO_OFF])
@@ -336,7 +411,7 @@ def mach_index(P, TB, mach):
     return i, (mach - TB[off + i]) / (TB[off + i + 1] - TB[off + i])
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, error_model="numpy", inline="always")
 def coef_at(P, TB, i, w, k):
     """Coefficient row k (sim.layout C_*) at Mach interval i, weight w (from `mach_index`)."""
     n = int(P[P_AERO_N])
@@ -346,14 +421,14 @@ def coef_at(P, TB, i, w, k):
     return TB[row] + w * (TB[row + 1] - TB[row])
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def coef(P, TB, mach, k):
     """Aerodynamic coefficient row k at Mach number `mach` (linear in Mach, clamped at the ends)."""
     i, w = mach_index(P, TB, mach)
     return coef_at(P, TB, i, w, k)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def fin_schedule(P, TB, t):
     """Scheduled fin deflection (roll, pitch, yaw) rad at run time t s (zero outside segments)."""
     off = int(P[P_FIN_OFF])
@@ -370,10 +445,17 @@ def fin_schedule(P, TB, t):
 
 
 # ====================================================================== forces and derivative
-@njit(cache=True)
-def forces(t, ts, X, fin, P, TB, t_chute, aux):
+@njit(cache=True, error_model="numpy", inline="always")
+def forces(t, ts, X, fin, P, TB, t_chute, aux, lin):
     """Forces and moments on the vehicle in state X (inertial, see sim.layout) at run time t s
     (ts: the time that selects the thrust-curve segment, see `motor`).
+
+    lin: take the geodetic position (height, sin/cos of latitude and longitude) from a second-order
+    expansion about the reference point stored by the last exact call (lin=False) instead of the
+    Bowring solve. `tick` uses it for the RK4 stages 2-4, which lie within one tick's travel (< 1 m
+    at 1 ms) of the exact evaluation at the start of the tick: the neglected terms are of order
+    |d|^3/R^2 in height and |d|^2/R^2 in latitude (~1e-14 m and ~1e-14 rad for d = 1 m), far below
+    the NESC tolerances (tests/sim/test_geodesy_atmosphere.py checks the expansion).
 
     Fills `aux` (A_* indices): specific force of thrust + aero + parachute (body, m/s^2), moment
     about the CG (body, N m), gravitation (inertial, m/s^2), mass properties, air data, position and
@@ -428,8 +510,16 @@ def forces(t, ts, X, fin, P, TB, t_chute, aux):
         aux[A_RE + 2] = rz
     else:
         th = w_e * t
-        c = math.cos(th)
-        s = math.sin(th)
+        if aux[A_TH + 3] == 1.0 and aux[A_TH] == th:
+            c = aux[A_TH + 1]
+            s = aux[A_TH + 2]
+        else:
+            c = math.cos(th)
+            s = math.sin(th)
+            aux[A_TH] = th
+            aux[A_TH + 1] = c
+            aux[A_TH + 2] = s
+            aux[A_TH + 3] = 1.0
         # ECEF = Rz(theta) ECI, theta = omega t
         xe = c * rx + s * ry
         ye = -s * rx + c * ry
@@ -437,7 +527,11 @@ def forces(t, ts, X, fin, P, TB, t_chute, aux):
         aux[A_RE] = xe
         aux[A_RE + 1] = ye
         aux[A_RE + 2] = ze
-        alt, sl, cl, so, co = geodetic_sc(P, xe, ye, ze)
+        if lin and aux[A_GREF_OK] == 1.0:
+            alt, sl, cl, so, co = geodetic_lin(aux, xe, ye, ze)
+        else:
+            alt, sl, cl, so, co = geodetic_sc(P, xe, ye, ze)
+            geodetic_ref(P, aux, xe, ye, ze, alt, sl, cl, so, co)
         # velocity relative to Earth in ECI: v - omega x r, then ECEF axes
         vxi = X[X_V] + w_e * ry
         vyi = X[X_V + 1] - w_e * rx
@@ -510,13 +604,15 @@ def forces(t, ts, X, fin, P, TB, t_chute, aux):
     qbar = 0.5 * rho * V * V
     # alpha = atan2(w, u), beta = asin(v / V); their sines and cosines straight from (u, v, w)
     if V > 1e-9:
+        iV = 1.0 / V  # one division, then products (the divisions sat on the critical path)
         alpha = math.atan2(w, u)
-        beta = math.asin(min(max(v / V, -1.0), 1.0))
-        sb = v / V
-        cb = uw / V
+        sb = v * iV
+        cb = uw * iV
+        beta = math.asin(min(max(sb, -1.0), 1.0))
         if uw > 0.0:
-            ca = u / uw
-            sa = w / uw
+            iuw = 1.0 / uw
+            ca = u * iuw
+            sa = w * iuw
         else:
             ca = 1.0
             sa = 0.0
@@ -549,21 +645,22 @@ def forces(t, ts, X, fin, P, TB, t_chute, aux):
     b = P[P_LREF_B]
     cref = P[P_LREF_C]
     Vd = max(V, P[P_VMIN])
+    h2V = 0.5 / Vd  # d/(2V) = d h2V
     # damping uses body rates relative to the air mass (the Earth): w_b - C_b2i^T w_ie
     pe = X[X_W] - b20 * w_e
     qe = X[X_W + 1] - b21 * w_e
     re = X[X_W + 2] - b22 * w_e
     # eq. 2.59: L = Q S d [Cl_delta delta_r + (d / 2V) Cl_p p]
-    L_m = qS * b * (coef_at(P, TB, mi, mw, C_CL_DELTA) * fin[0] + coef_at(P, TB, mi, mw, C_CL_P) * pe * b / (2.0 * Vd))
+    L_m = qS * b * (coef_at(P, TB, mi, mw, C_CL_DELTA) * fin[0] + coef_at(P, TB, mi, mw, C_CL_P) * pe * b * h2V)
     # eq. 2.60: M = Q S d [Cm_alpha alpha + Cm_delta delta_p + (d / 2V) Cm_q q]
     M_m = -rcp * faz + qS * cref * (
         coef_at(P, TB, mi, mw, C_CM_ALPHA) * alpha + coef_at(P, TB, mi, mw, C_CM_DELTA) * fin[1]
-        + coef_at(P, TB, mi, mw, C_CM_Q) * qe * cref / (2.0 * Vd)
+        + coef_at(P, TB, mi, mw, C_CM_Q) * qe * cref * h2V
     )
     # eq. 2.61: N = Q S d [Cn_beta beta + Cn_delta delta_y + (d / 2V) Cn_r r]
     N_m = rcp * fay + qS * b * (
         coef_at(P, TB, mi, mw, C_CN_BETA) * beta + coef_at(P, TB, mi, mw, C_CN_DELTA) * fin[2]
-        + coef_at(P, TB, mi, mw, C_CN_R) * re * b / (2.0 * Vd)
+        + coef_at(P, TB, mi, mw, C_CN_R) * re * b * h2V
     )
     # ---------------- thrust along body x through the CG (thesis 2.1); parachute drag through the CG
     fx = fax + thrust
@@ -574,9 +671,10 @@ def forces(t, ts, X, fin, P, TB, t_chute, aux):
         fx += k * u
         fy += k * v
         fz += k * w
-    aux[A_FB] = fx / m
-    aux[A_FB + 1] = fy / m
-    aux[A_FB + 2] = fz / m
+    im = 1.0 / m
+    aux[A_FB] = fx * im
+    aux[A_FB + 1] = fy * im
+    aux[A_FB + 2] = fz * im
     aux[A_MB] = L_m
     aux[A_MB + 1] = M_m
     aux[A_MB + 2] = N_m
@@ -597,10 +695,10 @@ def forces(t, ts, X, fin, P, TB, t_chute, aux):
     aux[A_SOUND] = a_snd
 
 
-@njit(cache=True)
-def deriv(t, ts, X, fin, P, TB, t_chute, aux, dX):
-    """Time derivative dX of the free-flight state X (inertial frame) at run time t."""
-    forces(t, ts, X, fin, P, TB, t_chute, aux)
+@njit(cache=True, error_model="numpy")
+def deriv(t, ts, X, fin, P, TB, t_chute, aux, dX, lin):
+    """Time derivative dX of the free-flight state X (inertial frame) at run time t (lin: `forces`)."""
+    forces(t, ts, X, fin, P, TB, t_chute, aux, lin)
     fx = aux[A_FB]
     fy = aux[A_FB + 1]
     fz = aux[A_FB + 2]
@@ -634,7 +732,7 @@ def deriv(t, ts, X, fin, P, TB, t_chute, aux, dX):
 
 
 # ====================================================================== rail
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def rail_state(P, t, s, sdot, X, C9):
     """Fill the inertial state X of a vehicle at distance s (m), speed sdot (m/s) along the rail.
 
@@ -673,7 +771,7 @@ def rail_state(P, t, s, sdot, X, C9):
     X[X_W + 2] = C9[8] * w_e
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def rail_accel(t, ts, s, sdot, fin, P, TB, aux):
     """Acceleration along the rail (m/s^2, relative to the Earth) at distance s, speed sdot.
 
@@ -686,7 +784,7 @@ def rail_accel(t, ts, s, sdot, fin, P, TB, aux):
     Xr = aux[A_XR:A_XR + N_X]
     C = aux[A_C9:A_C9 + 9]
     rail_state(P, t, s, sdot, Xr, C)
-    forces(t, ts, Xr, fin, P, TB, math.inf, aux)
+    deriv(t, ts, Xr, fin, P, TB, math.inf, aux, aux[A_DXS:A_DXS + N_X], False)
     w_e = P[P_OMEGA]
     # specific force from thrust + aero, ECEF axes: C_b2e f_b  (C = C_b2e from rail_state)
     fbx = aux[A_FB]
@@ -727,7 +825,7 @@ def rail_accel(t, ts, s, sdot, fin, P, TB, aux):
 
 
 # ====================================================================== ground
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _land(P, X, EV, aux, t):
     """Freeze the vehicle on the ground: store its ECEF position and body-to-ECEF attitude."""
     EV[E_MODE] = MODE_LANDED
@@ -743,7 +841,7 @@ def _land(P, X, EV, aux, t):
     EV[E_LAND_Q + 3] = a3
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _landed_state(P, EV, t, X, C9):
     """Inertial state of a vehicle fixed to the Earth at the stored landing point."""
     w_e = P[P_OMEGA] if int(P[P_EARTH]) != EARTH_FLAT else 0.0
@@ -772,7 +870,7 @@ def _landed_state(P, EV, t, X, C9):
 
 
 # ====================================================================== physics at a tick
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def post(t, X, EV, fin, P, TB, aux):
     """Physics at the tick (for output and events): fills aux incl. A_FE (specific force, body, with
     any rail or ground reaction) and A_DX (derivative; omega_dot in A_DX + X_W)."""
@@ -785,7 +883,7 @@ def post(t, X, EV, fin, P, TB, aux):
     if mode == MODE_RAIL:
         rail_accel(t, ts, EV[E_S], EV[E_SDOT], fin, P, TB, aux)
     elif mode == MODE_LANDED:
-        forces(t, ts, X, fin, P, TB, EV[E_T_CHUTE], aux)
+        deriv(t, ts, X, fin, P, TB, EV[E_T_CHUTE], aux, aux[A_DXS:A_DXS + N_X], False)
         # at rest on the ground: specific force = -(gravitation + centrifugal), body axes
         Cbi = aux[A_CBI:A_CBI + 9]
         w_e = P[P_OMEGA] if int(P[P_EARTH]) != EARTH_FLAT else 0.0
@@ -796,16 +894,17 @@ def post(t, X, EV, fin, P, TB, aux):
         aux[A_FE + 1] = Cbi[1] * ax + Cbi[4] * ay + Cbi[7] * az
         aux[A_FE + 2] = Cbi[2] * ax + Cbi[5] * ay + Cbi[8] * az
     else:
-        deriv(t, ts, X, fin, P, TB, EV[E_T_CHUTE], aux, aux[A_DX:A_DX + N_X])
+        deriv(t, ts, X, fin, P, TB, EV[E_T_CHUTE], aux, aux[A_DX:A_DX + N_X], False)
         aux[A_FE] = aux[A_FB]
         aux[A_FE + 1] = aux[A_FB + 1]
         aux[A_FE + 2] = aux[A_FB + 2]
 
 
 # ====================================================================== one tick
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def tick(n, X, EV, fin_cmd, use_schedule, P, TB, OUT, WK):
-    """Advance the state by one tick, from t = n dt to (n + 1) dt; fill OUT at the new time.
+    """Advance the state by one tick, from t = n dt to (n + 1) dt; the physics at the new time is left
+    in WK's aux record for `output` (called by `run_packed` only for the rows it needs; OUT unused).
 
     X: (13,) inertial state (updated), EV: event state (updated), fin_cmd: (3,) rad (roll, pitch,
     yaw), used unless `use_schedule`; the fin deflection is held over the tick. WK: (N_WK,) scratch.
@@ -871,16 +970,16 @@ def tick(n, X, EV, fin_cmd, use_schedule, P, TB, OUT, WK):
             for i in range(N_X):
                 k1[i] = aux[A_DX + i]
         else:
-            deriv(t0, tm, X, fin, P, TB, tc, aux, k1)
+            deriv(t0, tm, X, fin, P, TB, tc, aux, k1, False)
         for i in range(N_X):
             Xt[i] = X[i] + 0.5 * dt * k1[i]
-        deriv(t0 + 0.5 * dt, tm, Xt, fin, P, TB, tc, aux, k2)
+        deriv(t0 + 0.5 * dt, tm, Xt, fin, P, TB, tc, aux, k2, True)
         for i in range(N_X):
             Xt[i] = X[i] + 0.5 * dt * k2[i]
-        deriv(t0 + 0.5 * dt, tm, Xt, fin, P, TB, tc, aux, k3)
+        deriv(t0 + 0.5 * dt, tm, Xt, fin, P, TB, tc, aux, k3, True)
         for i in range(N_X):
             Xt[i] = X[i] + dt * k3[i]
-        deriv(t1, tm, Xt, fin, P, TB, tc, aux, k4)
+        deriv(t1, tm, Xt, fin, P, TB, tc, aux, k4, True)
         for i in range(N_X):
             X[i] = X[i] + dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
         qn = math.sqrt(X[X_Q] ** 2 + X[X_Q + 1] ** 2 + X[X_Q + 2] ** 2 + X[X_Q + 3] ** 2)
@@ -924,12 +1023,11 @@ def tick(n, X, EV, fin_cmd, use_schedule, P, TB, OUT, WK):
     WK[W_CFIN] = fin[0]
     WK[W_CFIN + 1] = fin[1]
     WK[W_CFIN + 2] = fin[2]
-    output(t1, X, EV, fin, P, aux, OUT)
     return bits
 
 
 # ====================================================================== output row
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def output(t, X, EV, fin, P, aux, OUT):
     """Fill OUT (sim.layout.O_*) at run time t from the state and the physics in aux (`post`)."""
     mode = int(EV[E_MODE])
@@ -1057,7 +1155,7 @@ def output(t, X, EV, fin, P, aux, OUT):
     OUT[O_EULER + 2] = math.atan2(2.0 * (qb0 * qb3 + qb1 * qb2), 1.0 - 2.0 * (qb2 * qb2 + qb3 * qb3))
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def initial_output(X, EV, fin, P, TB, OUT, WK):
     """OUT at t = 0 (before the first tick); primes the event state."""
     aux = WK[W_AUX:W_AUX + N_AUX]
@@ -1067,14 +1165,15 @@ def initial_output(X, EV, fin, P, TB, OUT, WK):
     output(0.0, X, EV, fin, P, aux, OUT)
 
 
-@njit(cache=True)
-def run_packed(n0, n_max, every, S, PT, n_p, use_schedule, OUT_ROWS, EVBITS, stop_when_done):
+@njit(cache=True, error_model="numpy")
+def run_packed(n0, n_max, every, S, PT, n_p, use_schedule, OUT_ROWS, k0, EVBITS, stop_when_done):
     """The one compiled entry point used from Python: run up to n_max ticks from tick n0.
 
     S = [X (N_X), EV (N_EV), fin_cmd (3), OUT (N_OUT), WK (N_WK)] (updated), PT = [P (n_p), TB].
     n_max == 0 only fills OUT for the initial state (t = 0). Otherwise ticks run with the fin
     schedule (`use_schedule`) or the held fin_cmd; OUT_ROWS (K, N_OUT) receives the rows of ticks n
-    with n % every == 0 (and the final tick when the run ends; K may be 0), EVBITS (n_max,) the event
+    with n % every == 0 from row k0 on (and the final tick when the run ends; rows that do not fit are
+    dropped, K may be 0), EVBITS (n_max,) the event
     bits of each tick. Stops after a tick that ends the run (impact with stop-at-impact, or end time)
     when `stop_when_done`. Returns (ticks run, rows written). One entry point keeps the numba
     compile time short (every entry point compiles its own copy of the physics).
@@ -1101,10 +1200,14 @@ def run_packed(n0, n_max, every, S, PT, n_p, use_schedule, OUT_ROWS, EVBITS, sto
         EVBITS[i] = bits
         i += 1
         done = (bits & EV_END) != 0 or ((bits & EV_IMPACT) != 0 and P[P_STOP_IMPACT] > 0.0)
-        if (n + 1) % every == 0 or (done and stop_when_done):
-            if k < OUT_ROWS.shape[0]:
+        emit = (n + 1) % every == 0 or (done and stop_when_done)
+        if emit or i == n_max or (done and stop_when_done):
+            # the output row only where it is used (emitted, or the state's row at the end of the call)
+            output((n + 1) * P[P_DT], X, EV, EV[E_FIN:E_FIN + 3], P, wk[W_AUX:W_AUX + N_AUX], out)
+        if emit:
+            if k0 + k < OUT_ROWS.shape[0]:
                 for j in range(N_OUT):
-                    OUT_ROWS[k, j] = out[j]
+                    OUT_ROWS[k0 + k, j] = out[j]
                 k += 1
         if done and stop_when_done:
             break

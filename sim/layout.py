@@ -91,6 +91,7 @@ P_ATM_OFF = next(_i)
 P_ATM_N = next(_i)
 P_ATM_H0 = next(_i)  # first height of the table, m
 P_ATM_DH = next(_i)  # table step, m
+P_ATM_EXP = next(_i)  # 1: the table is followed by exp(ln p) and exp(ln rho) at the nodes (sim.kernel.atmosphere)
 # rail
 P_RAIL_LEN = next(_i)  # distance the CG travels along the rail before leaving it, m
 P_RAIL_U = next(_i); next(_i); next(_i)  # noqa: E702  rail direction (up the rail), Earth-fixed frame

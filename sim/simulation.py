@@ -136,7 +136,10 @@ def build_params(cfg: SimConfig) -> tuple[np.ndarray, np.ndarray]:
     # atmosphere
     atm, h0, dh = atmosphere_table()
     P[L.P_ATM_OFF] = add(atm)
-    P[L.P_ATM_N] = atm.size // 3
+    n_atm = atm.size // 3
+    P[L.P_ATM_N] = n_atm
+    add(np.exp(atm[:2 * n_atm]))  # node pressure and density (exp-free interpolation in the kernel)
+    P[L.P_ATM_EXP] = 1.0
     P[L.P_ATM_H0] = h0
     P[L.P_ATM_DH] = dh
     # rail: direction and attitude, in NED (flat) or ECEF (round Earths)
@@ -310,13 +313,27 @@ def trajectory_from_rows(t_us: np.ndarray, rows: np.ndarray, events: list[Event]
 
 # ---------------------------------------------------------------------- the stepping interface
 _run = kernel.run_packed
+_BLOCK_ROWS = 512  # output rows per block of `Simulation.step` truths
+_STEP_N_MAX = 64  # most ticks per `Simulation.step_n` call
+
+
+def _entry_point(*args):
+    """The compiled `run_packed` for the argument types of `args` (as `Simulation.step` passes them:
+    Python ints and bools, C-contiguous float64/int64 arrays), skipping the dispatcher's type
+    resolution (~0.6 us per `step`); the dispatcher if that signature is not compiled."""
+    from numba import typeof
+
+    cres = _run.overloads.get(tuple(typeof(a) for a in args))
+    return cres.entry_point if cres is not None else _run
 
 class Simulation:
     """The 6-DOF flight, advanced one tick at a time (the real-time emulator's interface).
 
     Attributes: `dt_us` (int tick, us), `t_us` (current time), `done` (impact with stop-at-impact, or
     end time reached), `events` (list of `sim.truth.Event` so far), `meta` (run-level facts).
-    `step()` costs a few microseconds: the physics is one call of the compiled kernel.
+    `step()` costs a few microseconds: the physics is one call of the compiled kernel, and the
+    returned `Truth`'s arrays are views of a preallocated block of rows (made up front, written once).
+    `step_n(n)` runs n ticks with one command in one kernel call (same trajectory as n `step`s).
     """
 
     def __init__(self, cfg: SimConfig):
@@ -345,9 +362,13 @@ class Simulation:
         self._n = 0
         self._stop_at_impact = cfg.simulation.stop_at_impact
         self._no_rows = np.empty((0, L.N_OUT))
-        self._bits = np.zeros(1, dtype=np.int64)
-        _run(0, 0, 1, self._S, self._PT, self._np, True, self._no_rows, self._bits, False)  # t = 0 row
+        self._bits = np.zeros(_STEP_N_MAX, dtype=np.int64)
+        _run(0, 0, 1, self._S, self._PT, self._np, True, self._no_rows, 0, self._bits, False)  # t = 0 row
+        self._step_run = _entry_point(0, 0, 1, self._S, self._PT, self._np, True, self._no_rows, 0, self._bits, False)
         self._truth: Truth | None = None
+        self._blk = self._no_rows  # rows of the `Truth`s handed out by step (see _new_block)
+        self._blk_views: list = []
+        self._blk_j = _BLOCK_ROWS  # no block yet: the first step makes one
 
     @property
     def t_us(self) -> int:
@@ -370,27 +391,82 @@ class Simulation:
         v.flags.writeable = False
         return v
 
+    def _new_block(self) -> None:
+        """A fresh block of output rows for `step`, with the `Truth` array fields of every row made
+        up front (iterating a 2-D view makes the row views in C, ~10x cheaper than slicing per tick).
+        Each row is written once, so a returned `Truth` stays a snapshot; a block lives as long as
+        any `Truth` of it does."""
+        blk = np.empty((_BLOCK_ROWS, L.N_OUT))
+        self._blk = blk
+        self._blk_views = [list(blk[:, i:i + n]) for _name, i, n in _SLICES]
+        self._blk_j = 0
+
+    def _truth_at(self, j: int, t_us: int, v: list) -> Truth:
+        """The `Truth` of block row j (v: that row as a list of floats)."""
+        re, ned, vned, q, w, wdot, f, g, fin = self._blk_views
+        return Truth(
+            t_us, int(v[L.O_PHASE]), v[L.O_LAT], v[L.O_LON], v[L.O_ALT],
+            re[j], ned[j], vned[j], q[j], w[j], wdot[j], f[j], g[j],
+            v[L.O_CG], v[L.O_MASS], v[L.O_MACH], v[L.O_ALPHA], v[L.O_BETA], v[L.O_QBAR], v[L.O_PS], v[L.O_TS],
+            v[L.O_RHO], fin[j],
+        )
+
     def step(self, fin_cmd_rad: np.ndarray | None = None) -> Truth:
         """Advance exactly one tick and return the new truth.
 
         fin_cmd_rad: (3,) roll, pitch, yaw fin deflection, rad, already through the servo model, held
         over the tick; None applies the configured fin schedule.
         """
+        j = self._blk_j
+        if j >= _BLOCK_ROWS:
+            self._new_block()
+            j = 0
         if fin_cmd_rad is None:
-            _run(self._n, 1, 1, self._S, self._PT, self._np, True, self._no_rows, self._bits, False)
+            self._step_run(self._n, 1, 1, self._S, self._PT, self._np, True, self._blk, j, self._bits, False)
         else:
             cmd = self._cmd
             cmd[0], cmd[1], cmd[2] = fin_cmd_rad[0], fin_cmd_rad[1], fin_cmd_rad[2]
-            _run(self._n, 1, 1, self._S, self._PT, self._np, False, self._no_rows, self._bits, False)
-        bits = int(self._bits[0])
+            self._step_run(self._n, 1, 1, self._S, self._PT, self._np, False, self._blk, j, self._bits, False)
+        self._blk_j = j + 1
         self._n += 1
-        self._truth = None
+        bits = int(self._bits[0])
         if bits:
             self.events.extend(events_from_bits(bits, self._n - 1, self.EV, self.P))
             if bits & L.EV_END or (bits & L.EV_IMPACT and self._stop_at_impact):
                 self.done = True
-        self._truth = t = truth_from_row(self._n * self.dt_us, self._out)
+        self._truth = t = self._truth_at(j, self._n * self.dt_us, self._out.tolist())
         return t
+
+    def step_n(self, n: int, fin_cmd_rad: np.ndarray | None = None) -> list[Truth]:
+        """Advance n ticks (1 <= n <= 64) with the same fin command in one kernel call; return their
+        truths. Same result as n calls of `step(fin_cmd_rad)` (bit for bit), cheaper per tick: e.g. the
+        PX4 lockstep profile's 4 ticks per HIL_ACTUATOR_CONTROLS. Like `step`, it does not stop early
+        when the run ends within the n ticks (`done` is set; later ticks stay on the ground)."""
+        n = int(n)
+        if not 1 <= n <= _STEP_N_MAX:
+            raise ValueError(f"step_n: n = {n}: expected 1..{_STEP_N_MAX}")
+        j = self._blk_j
+        if j + n > _BLOCK_ROWS:
+            self._new_block()
+            j = 0
+        use_schedule = fin_cmd_rad is None
+        if not use_schedule:
+            cmd = self._cmd
+            cmd[0], cmd[1], cmd[2] = fin_cmd_rad[0], fin_cmd_rad[1], fin_cmd_rad[2]
+        n0 = self._n
+        self._step_run(n0, n, 1, self._S, self._PT, self._np, use_schedule, self._blk, j, self._bits, False)
+        self._blk_j = j + n
+        self._n = n0 + n
+        for i, bits in enumerate(self._bits[:n].tolist()):
+            if bits:
+                self.events.extend(events_from_bits(bits, n0 + i, self.EV, self.P))
+                if bits & L.EV_END or (bits & L.EV_IMPACT and self._stop_at_impact):
+                    self.done = True
+        dt = self.dt_us
+        rows = self._blk[j:j + n].tolist()
+        out = [self._truth_at(j + i, (n0 + i + 1) * dt, rows[i]) for i in range(n)]
+        self._truth = out[-1]
+        return out
 
     def event_time(self, name: str) -> float | None:
         for e in self.events:
@@ -433,7 +509,7 @@ def simulate(cfg: SimConfig, rate_hz: float | None = None, chunk_ticks: int = 50
         n_run = min(chunk_ticks, max(n_total - n, 1))
         buf = np.empty((n_run // every + 2, L.N_OUT))
         evbits = np.zeros(n_run, dtype=np.int64)
-        ran, k = _run(n, n_run, every, S, PT, n_p, True, buf, evbits, True)
+        ran, k = _run(n, n_run, every, S, PT, n_p, True, buf, 0, evbits, True)
         idx = np.flatnonzero(evbits[:ran])
         for i in idx:
             events.extend(events_from_bits(int(evbits[i]), n + int(i), EV, P))
