@@ -84,7 +84,15 @@ def receiver(portfile: str, idle_s: float = 2.0) -> int:
 
 
 def autopilot(hostport: str) -> int:
-    """Minimal lockstep autopilot over TCP: one HIL_ACTUATOR_CONTROLS per id-0 HIL_SENSOR, at once."""
+    """Minimal lockstep autopilot over TCP: one HIL_ACTUATOR_CONTROLS per id-0 HIL_SENSOR, at once.
+
+    Minimal as PX4's own lockstep loop is (compiled code, a few microseconds a step): it walks the
+    MAVLink 2 frames of the stream by their length byte and reads only the HIL_SENSOR `time_usec` and
+    `id` (no full pymavlink decode, which would cost ~100 us of Python per step and dominate what the
+    benchmark measures: the emulator). Its own CPU time per step is reported alongside.
+    """
+    import struct
+
     mavlink = _mav()
     host, port = hostport.rsplit(":", 1)
     sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
@@ -101,6 +109,9 @@ def autopilot(hostport: str) -> int:
     mav = mavlink.MAVLink(None, 1, 1)
     zeros = [0.0] * 16
     replies = 0
+    buf = b""
+    head = struct.Struct("<Q")
+    c0 = time.process_time()
     while True:
         try:
             data = sock.recv(65536)
@@ -108,15 +119,33 @@ def autopilot(hostport: str) -> int:
             break
         if not data:
             break
-        for m in mav.parse_buffer(data) or []:
-            if m.get_type() == "HIL_SENSOR" and m.id == 0:
-                msg = mavlink.MAVLink_hil_actuator_controls_message(m.time_usec, zeros, 1, 1)
-                try:
-                    sock.sendall(msg.pack(mav))
-                except OSError:
-                    break
-                replies += 1
-    print(json.dumps({"replies": replies}))
+        buf = buf + data if buf else data
+        i, n = 0, len(buf)
+        while True:
+            j = buf.find(b"\xfd", i)  # MAVLink 2 start marker (the emulator's stream has only v2 frames)
+            if j < 0 or j + 10 > n:
+                i = n if j < 0 else j
+                break
+            plen = buf[j + 1]
+            end = j + 12 + plen + (13 if buf[j + 2] & 1 else 0)
+            if end > n:
+                i = j
+                break
+            msg_id = buf[j + 7] | (buf[j + 8] << 8) | (buf[j + 9] << 16)
+            if msg_id == 107:  # HIL_SENSOR: time_usec at payload 0, id at payload 64 (0 when truncated)
+                payload = buf[j + 10:j + 10 + plen]
+                sensor_id = payload[64] if plen > 64 else 0
+                if sensor_id == 0:
+                    t_usec = head.unpack(payload[:8].ljust(8, b"\0"))[0]
+                    msg = mavlink.MAVLink_hil_actuator_controls_message(t_usec, zeros, 1, 1)
+                    try:
+                        sock.sendall(msg.pack(mav))
+                    except OSError:
+                        break
+                    replies += 1
+            i = end
+        buf = buf[i:]
+    print(json.dumps({"replies": replies, "cpu_s": time.process_time() - c0}))
     return 0
 
 
@@ -140,11 +169,13 @@ def stage_costs(raw, seconds: float = 3.0) -> dict:
     emu = Emulator(raw, seed=0, transport=CallbackTransport(lambda b: None), speed=None, duration_s=seconds)
     sim_step, sens_step, enc = emu.sim.step, emu.sensors.step, emu._encode
     acc = {"sim": 0, "sensors": 0, "encode": 0}
+    cpu = {"sim": 0, "sensors": 0, "encode": 0}
 
     def timed(name, fn):
         def run(*a, **k):
-            t = time.perf_counter_ns()
+            t, c = time.perf_counter_ns(), time.thread_time_ns()
             r = fn(*a, **k)
+            cpu[name] += time.thread_time_ns() - c
             acc[name] += time.perf_counter_ns() - t
             return r
         return run
@@ -152,12 +183,14 @@ def stage_costs(raw, seconds: float = 3.0) -> dict:
     emu.sim.step = timed("sim", sim_step)
     emu.sensors.step = timed("sensors", sens_step)
     emu._encode = timed("encode", enc)
-    t0 = time.perf_counter_ns()
+    t0, c0 = time.perf_counter_ns(), time.thread_time_ns()
     s = emu.run()
-    total = time.perf_counter_ns() - t0
+    total, total_cpu = time.perf_counter_ns() - t0, time.thread_time_ns() - c0
     n = s["ticks"]
     out = {k: v / n / 1000 for k, v in acc.items()}
     out["total"] = total / n / 1000
+    out["cpu"] = {k: v / n / 1000 for k, v in cpu.items()}
+    out["cpu"]["total"] = total_cpu / n / 1000
     return out
 
 
@@ -227,6 +260,10 @@ def main(argv: list[str]) -> int:
     c = stage_costs(raw)
     print(f"  per-tick cost, unpaced: sim {c['sim']:.1f} us, sensors {c['sensors']:.1f} us, "
           f"encode {c['encode']:.1f} us, whole tick {c['total']:.1f} us (budget at 1 kHz: 1000 us)")
+    cc = c["cpu"]
+    print(f"  per-tick CPU time (fair under load): sim {cc['sim']:.1f} us, sensors {cc['sensors']:.1f} us, "
+          f"encode {cc['encode']:.1f} us, whole tick {cc['total']:.1f} us "
+          f"(link loop without sim and sensors: {cc['total'] - cc['sim'] - cc['sensors']:.1f} us)")
     if not a.skip_stream:
         r = stream_bench(raw, a.duration, a.rt_priority)
         e, rx = r["emulator"], r["receiver"]
@@ -238,6 +275,9 @@ def main(argv: list[str]) -> int:
         rates = e["rate_wall_hz"]
         print(f"    rates (wall): HIL_SENSOR {rates.get('HIL_SENSOR', 0):.1f}/s (2 IMUs), HIL_GPS {rates.get('HIL_GPS', 0):.2f}/s, "
               f"SIM_STATE {rates.get('SIM_STATE', 0):.2f}/s; wall {e['wall_time_s']:.2f} s for {e['sim_time_s']:.2f} s of flight")
+        work_us = 1e6 * (e["cpu_time_s"] - p_.get("spin_s", 0.0)) / max(e["ticks"], 1)
+        print(f"    emulator CPU per tick {1e6 * e['cpu_time_s'] / max(e['ticks'], 1):.1f} us, of which work "
+              f"(without the pacing spin) {work_us:.1f} us = {work_us / 10:.1f} % of the 1 ms tick")
         print(f"    emulator CPU share {100 * e['cpu_share']:.1f} % of one core (includes the pacing spin); "
               f"pacing: {p_['late_ticks']} late ticks of {p_['ticks']} (> {p_['late_threshold_us']:g} us), "
               f"lateness p99 {p_['lateness_p99_us']:.1f} us, max {p_['lateness_max_us']:.1f} us")
@@ -248,9 +288,16 @@ def main(argv: list[str]) -> int:
         sps = steps / e["wall_time_s"] if e["wall_time_s"] > 0 else 0.0
         print(f"  lockstep over TCP (PX4 profile, 250 Hz): {steps} steps in {e['wall_time_s']:.2f} s = {sps:.0f} steps/s "
               f"= {sps / 250:.1f}x real time (target >= 20x); autopilot replies {r['autopilot']['replies']}")
+        emu_cpu = 1e6 * e["cpu_time_s"] / steps
+        ap_cpu = 1e6 * r["autopilot"].get("cpu_s", float("nan")) / max(r["autopilot"]["replies"], 1)
+        print(f"    CPU per step: emulator {emu_cpu:.0f} us (4 sim ticks, sensors, encode, TCP send/receive incl. kernel), "
+              f"autopilot {ap_cpu:.0f} us; the emulator's own CPU limit 1 / {emu_cpu:.0f} us = {1e6 / emu_cpu:.0f} steps/s "
+              f"= {4e3 / emu_cpu:.1f}x real time (the steps in flight let emulator and autopilot overlap on 2 cores)")
         w = e["lockstep"]["wait_s"]
         print(f"    per step: {1e6 * (e['wall_time_s'] - w) / steps:.0f} us emulator work (4 sim ticks, sensors, encode, send), "
               f"{1e6 * w / steps:.0f} us waiting for the autopilot's reply (its decode + reply + 2 context switches)")
+    load = os.getloadavg()
+    print(f"  load average at the end: {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}")
     return 0
 
 

@@ -286,30 +286,36 @@ class Emulator:
                 gpss.append(s)
         out: list[bytes] = []
         pack = self.packer.pack
+        pack_fields = self.packer.pack_fields
         has_id0 = False
         if imus:
             if len(imus) > 1:
                 imus.sort(key=_instance)
-            ids = [s.instance for s in imus]
-            # a mag/baro rides with the HIL_SENSOR of its instance, else with the first one of the tick
-            lone_mag = next((m for i, m in mags.items() if i not in ids), None)
-            lone_baro = next((b for i, b in baros.items() if i not in ids), None)
+            lone_mag = lone_baro = None
+            if mags or baros:
+                ids = [s.instance for s in imus]
+                # a mag/baro rides with the HIL_SENSOR of its instance, else with the first one of the tick
+                lone_mag = next((m for i, m in mags.items() if i not in ids), None)
+                lone_baro = next((b for i, b in baros.items() if i not in ids), None)
             for k, imu in enumerate(imus):
                 inst = imu.instance
                 last = self._last_imu_t.get(inst)
                 if last is not None and imu.t_us <= last:
                     raise RuntimeError(f"IMU {inst}: t_us {imu.t_us} not after {last} (sensor contract)")
                 self._last_imu_t[inst] = imu.t_us
-                mag = mags.get(inst) or (lone_mag if k == 0 else None)
-                baro = baros.get(inst) or (lone_baro if k == 0 else None)
+                if mags or baros:
+                    mag = mags.get(inst) or (lone_mag if k == 0 else None)
+                    baro = baros.get(inst) or (lone_baro if k == 0 else None)
+                else:
+                    mag = baro = None
                 reset = inst not in self._reset_sent
                 if reset:
                     self._reset_sent.add(inst)
-                out.append(pack(enc.hil_sensor(imu, mag, baro, reset=reset, sat=self.sat)))
+                out.append(pack_fields(enc.HIL_SENSOR, enc.hil_sensor_fields(imu, mag, baro, reset)))
                 if inst == 0:
                     has_id0 = True
             if self.truth_every.due(truth.t_us):
-                out.append(pack(enc.sim_state(truth)))
+                out.append(pack_fields(enc.SIM_STATE, enc.sim_state_fields(truth)))
         if self.hsq_every.due(truth.t_us):
             out.append(pack(enc.hil_state_quaternion(truth, sat=self.sat)))
         for g in gpss:
@@ -353,15 +359,18 @@ class Emulator:
         if not ls.engaged or ls.pending:  # engaged lockstep between steps: nothing can change the next tick
             self._take(0.0)
         waited = False
-        if self.lockstep.blocked:
-            self._wait_reply()
-            waited = True
-        self.lockstep.release()
-        dt_s = self.sim.dt_us * 1e-6
-        truth = self.sim.step(self._fin_command(dt_s))
+        if ls.enabled:
+            if ls.blocked:
+                self._wait_reply()
+                waited = True
+            ls.release()
+        if self.armed:
+            truth = self.sim.step(self.servo.step(self.sim.dt_us * 1e-6).copy())
+        else:
+            truth = self.sim.step(None)
+            fin = truth.fin_rad
+            self.servo.state_rad = fin.copy() if type(fin) is np.ndarray and fin.dtype == np.float64 else np.asarray(fin, dtype=float).copy()
         self.truth = truth
-        if not self.armed:
-            self.servo.state_rad = np.asarray(truth.fin_rad, dtype=float).copy()
         samples = self.sensors.step(truth)
         packets, has_id0 = self._encode(truth, samples)
         if packets:

@@ -15,6 +15,7 @@ definitions prescribe (common.xml), following the wire conventions of docs/ARCHI
 from __future__ import annotations
 
 import math
+import struct
 from collections import Counter
 from datetime import datetime, timezone
 
@@ -139,13 +140,8 @@ def utc_unix_us(start: datetime, t_us: int) -> int:
 
 
 # ------------------------------------------------------------------ messages
-def hil_sensor(imu, mag, baro, *, reset: bool, sat: Saturation):
-    """HIL_SENSOR (#107) from one `ImuSample` plus the tick's new `MagSample`/`BaroSample` (or None).
-
-    Units on the wire: m/s^2 (specific force), rad/s, gauss, hPa, degC, m. `fields_updated` carries
-    accel always, gyro unless the part has none (``has_gyro`` False, NaN readings), mag only with `mag`, baro (abs_pressure, pressure_alt, temperature) only with
-    a valid `baro`, and bit 31 when `reset`. `id` is the IMU instance.
-    """
+def hil_sensor_fields(imu, mag, baro, reset: bool) -> tuple:
+    """The HIL_SENSOR field values of `hil_sensor`, in wire order (time_usec .. id), as a tuple."""
     ax, ay, az = imu.accel_mps2.tolist()  # tolist(): Python floats in one call (hot path, 1-2 kHz)
     gx, gy, gz = imu.gyro_radps.tolist()
     bits = ACCEL_BITS
@@ -155,7 +151,10 @@ def hil_sensor(imu, mag, baro, *, reset: bool, sat: Saturation):
         gx = gy = gz = 0.0
     if mag is not None:
         bits |= MAG_BITS
-        bx, by, bz = (v * T_TO_GAUSS for v in mag.field_T.tolist())
+        bx, by, bz = mag.field_T.tolist()
+        bx *= T_TO_GAUSS
+        by *= T_TO_GAUSS
+        bz *= T_TO_GAUSS
     else:
         bx = by = bz = 0.0
     temperature = float(imu.temperature_degc)
@@ -168,15 +167,17 @@ def hil_sensor(imu, mag, baro, *, reset: bool, sat: Saturation):
         temperature = float(baro.temperature_degc)
     if reset:
         bits |= RESET_BIT
-    return mavlink.MAVLink_hil_sensor_message(
-        int(imu.t_us),
-        ax, ay, az,
-        gx, gy, gz,
-        bx, by, bz,
-        abs_hpa, 0.0, p_alt, temperature,
-        bits,
-        int(imu.instance),
-    )
+    return (int(imu.t_us), ax, ay, az, gx, gy, gz, bx, by, bz, abs_hpa, 0.0, p_alt, temperature, bits, int(imu.instance))
+
+
+def hil_sensor(imu, mag, baro, *, reset: bool, sat: Saturation):
+    """HIL_SENSOR (#107) from one `ImuSample` plus the tick's new `MagSample`/`BaroSample` (or None).
+
+    Units on the wire: m/s^2 (specific force), rad/s, gauss, hPa, degC, m. `fields_updated` carries
+    accel always, gyro unless the part has none (``has_gyro`` False, NaN readings), mag only with `mag`, baro (abs_pressure, pressure_alt, temperature) only with
+    a valid `baro`, and bit 31 when `reset`. `id` is the IMU instance.
+    """
+    return mavlink.MAVLink_hil_sensor_message(*hil_sensor_fields(imu, mag, baro, reset))
 
 
 def _gps_has_fix(gps) -> bool:
@@ -256,28 +257,25 @@ def gps_input(gps, utc_start: datetime, *, sat: Saturation):
     )
 
 
+def sim_state_fields(truth) -> tuple:
+    """The SIM_STATE field values of `sim_state`, in wire order (q1 .. lon_int), as a tuple."""
+    q = truth.q_body_to_ned.tolist()
+    roll, pitch, yaw = quat_to_euler_rad(q)
+    f0, f1, f2 = truth.f_body_mps2.tolist()
+    w0, w1, w2 = truth.omega_body_radps.tolist()
+    v0, v1, v2 = truth.v_ned_mps.tolist()
+    lat_deg = math.degrees(float(truth.lat_rad))
+    lon_deg = math.degrees(float(truth.lon_rad))
+    return (q[0], q[1], q[2], q[3], roll, pitch, yaw, f0, f1, f2, w0, w1, w2, lat_deg, lon_deg, float(truth.alt_m),
+            0.0, 0.0, v0, v1, v2, int(round(lat_deg * 1e7)), int(round(lon_deg * 1e7)))
+
+
 def sim_state(truth):
     """SIM_STATE (#108) truth in floats: attitude (quaternion and ZYX Euler, rad), specific force in
     body FRD (m/s^2), body rate (rad/s), lat/lon (deg, float32 on the wire, plus lat_int/lon_int degE7),
     alt (m, geodetic height), NED velocity (m/s). No time field: it rides after its tick's HIL_SENSOR.
     """
-    q = truth.q_body_to_ned
-    roll, pitch, yaw = quat_to_euler_rad(q)
-    f = truth.f_body_mps2
-    w = truth.omega_body_radps
-    v = truth.v_ned_mps
-    lat_deg = math.degrees(float(truth.lat_rad))
-    lon_deg = math.degrees(float(truth.lon_rad))
-    return mavlink.MAVLink_sim_state_message(
-        float(q[0]), float(q[1]), float(q[2]), float(q[3]),
-        roll, pitch, yaw,
-        float(f[0]), float(f[1]), float(f[2]),
-        float(w[0]), float(w[1]), float(w[2]),
-        lat_deg, lon_deg, float(truth.alt_m),
-        0.0, 0.0,
-        float(v[0]), float(v[1]), float(v[2]),
-        int(round(lat_deg * 1e7)), int(round(lon_deg * 1e7)),
-    )
+    return mavlink.MAVLink_sim_state_message(*sim_state_fields(truth))
 
 
 def hil_state_quaternion(truth, *, sat: Saturation):
@@ -334,16 +332,57 @@ def parse_utc(text: str) -> datetime:
     return dt if dt.tzinfo else dt.replace(tzinfo=timezone.utc)
 
 
+_MCRF4XX = getattr(mavlink, "mcrf4xx", None)  # fastcrc's CRC-16/MCRF4XX (pymavlink uses it when installed)
+_HEADER_V2 = struct.Struct("<BBBBBBBHB")
+_CRC = struct.Struct("<H")
+
+
+def _direct_ok(cls) -> bool:
+    """Whether `cls` packs its constructor arguments in wire order with scalar fields only."""
+    return list(cls.fieldnames) == list(cls.ordered_fieldnames) and not any(cls.array_lengths)
+
+
+HIL_SENSOR = mavlink.MAVLink_hil_sensor_message
+SIM_STATE = mavlink.MAVLink_sim_state_message
+
+
 class Packer:
     """Packs messages with one MAVLink 2 sender identity (sequence numbers, optional signing) and
-    counts what it packed per message type."""
+    counts what it packed per message type.
+
+    `pack(msg)` packs a pymavlink message object. `pack_fields(cls, fields)` packs the field values of
+    a message class directly (the hot path: HIL_SENSOR and SIM_STATE at 1 kHz / 50 Hz), byte for byte
+    the frame `pack(cls(*fields))` gives, without building the message object (unsigned links with
+    fastcrc; otherwise it falls back to `pack`).
+    """
 
     def __init__(self, mav):
         self.mav = mav
         self.counts: Counter = Counter()
+        self._direct: dict = {}
 
     def pack(self, msg) -> bytes:
         buf = msg.pack(self.mav)
         self.mav.seq = (self.mav.seq + 1) % 256
         self.counts[msg.get_type()] += 1
         return buf
+
+    def pack_fields(self, cls, fields: tuple) -> bytes:
+        mav = self.mav
+        ok = self._direct.get(cls)
+        if ok is None:
+            ok = self._direct[cls] = _MCRF4XX is not None and _direct_ok(cls)
+        if not ok or mav.signing.sign_outgoing:
+            return self.pack(cls(*fields))
+        payload = cls.unpacker.pack(*fields)
+        plen = len(payload)
+        while plen > 1 and payload[plen - 1] == 0:  # MAVLink 2 trailing-zero truncation
+            plen -= 1
+        msg_id = cls.id
+        seq = mav.seq
+        frame = _HEADER_V2.pack(253, plen, 0, 0, seq, mav.srcSystem, mav.srcComponent, msg_id & 0xFFFF, msg_id >> 16)
+        frame += payload[:plen]
+        crc = _MCRF4XX(frame[1:] + bytes((cls.crc_extra,)), 0xFFFF)
+        mav.seq = (seq + 1) % 256
+        self.counts[cls.msgname] += 1
+        return frame + _CRC.pack(crc)

@@ -198,9 +198,25 @@ class TcpServerTransport(Transport):
                 raise LinkClosed("autopilot closed the TCP connection")
             out.append(data)
 
+    #: at close, how long to keep reading what the autopilot still sends (its replies to the steps in flight)
+    close_drain_s = 0.5
+
     def close(self) -> None:
+        """Graceful close: send FIN, then read (and drop) what the autopilot still sends until it closes too
+        (at most `close_drain_s`). Closing with its replies to the steps in flight unread would answer them
+        with a TCP reset, which the autopilot sees as an error instead of the end of the simulation."""
         if self.conn is not None:
-            self.conn.close()
+            conn, self.conn = self.conn, None
+            try:
+                conn.shutdown(socket.SHUT_WR)
+                t_end = time.monotonic() + self.close_drain_s
+                while (left := t_end - time.monotonic()) > 0:
+                    ready, _, _ = select.select([conn], [], [], left)
+                    if ready and not conn.recv(65536):
+                        break
+            except OSError:
+                pass
+            conn.close()
         self.srv.close()
 
 

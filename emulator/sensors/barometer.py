@@ -20,7 +20,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from emulator.sensors._util import G0_MPS2, ar1, rotate_body_to_ned, sensor_streams
+from emulator.sensors._util import G0_MPS2, NormalStream, ar1, rotate_body_to_ned, sensor_streams
+from emulator.sensors.samples import BaroSample
+
+
+def _clip(v: float, lo: float, hi: float) -> float:
+    """np.clip of one float (NaN stays NaN)."""
+    return lo if v < lo else (hi if v > hi else v)
 
 
 @dataclass(frozen=True)
@@ -53,6 +59,32 @@ class BaroModel:
         self.offset = cfg.turn_on_offset_pa * float(rng_on.standard_normal())
         self.s_drift = cfg.drift_rw_pa_per_sqrt_s * math.sqrt(dt_s)
         self.drift = 0.0
+        self.noise = NormalStream(self.rng, self.columns)  # one row [white, drift drive] per sample
+
+    def tick(self, truth, t_us: int) -> BaroSample:
+        """One sample from one truth tick in scalar arithmetic: bit for bit the row `measure` gives."""
+        cfg = self.cfg
+        w, x, y, z = truth.q_body_to_ned.tolist()
+        a = float(truth.cg_from_nose_m) - cfg.position_m[0]
+        b = float(cfg.position_m[1])
+        c = float(cfg.position_m[2])
+        d_down = 2.0 * (x * z - w * y) * a + 2.0 * (y * z + w * x) * b + (w * w - x * x - y * y + z * z) * c
+        p_true = float(truth.p_static_pa) + float(truth.rho_kgpm3) * G0_MPS2 * d_down
+        n0, n1 = self.noise.take(1)[0].tolist()
+        self.drift = self.s_drift * n1 + 1.0 * self.drift  # ar1 with a = 1, one row
+        p = p_true + self.offset + self.drift + cfg.noise_rms_pa * n0
+        lo, hi = cfg.p_min_pa, cfg.p_max_pa
+        valid = p >= lo and p <= hi
+        p = _clip(p, lo, hi)
+        if cfg.resolution_pa > 0:
+            v = p / cfg.resolution_pa + 0.5
+            p = _clip(math.floor(v) * cfg.resolution_pa if math.isfinite(v) else v * cfg.resolution_pa, lo, hi)
+        temp = float(truth.t_static_k) - 273.15 + cfg.self_heating_degc
+        res = cfg.temperature_resolution_degc
+        if res > 0:
+            v = temp / res + 0.5
+            temp = math.floor(v) * res if math.isfinite(v) else v * res
+        return BaroSample(t_us, cfg.instance, p, temp, valid)
 
     def measure(self, cols: dict) -> dict:
         """cols: ``t_us``, ``p_static_pa``, ``t_static_k``, ``rho_kgpm3``, ``cg_from_nose_m`` (N,),
@@ -66,7 +98,7 @@ class BaroModel:
         )
         d_down = rotate_body_to_ned(cols["q_body_to_ned"], r_body)[:, 2]
         p_true = cols["p_static_pa"] + cols["rho_kgpm3"] * G0_MPS2 * d_down
-        noise = self.rng.standard_normal((n, self.columns))
+        noise = self.noise.take(n)
         drift, self.drift = ar1(self.s_drift * noise[:, 1], 1.0, self.drift)
         p = p_true + self.offset + drift + cfg.noise_rms_pa * noise[:, 0]
         valid = (p >= cfg.p_min_pa) & (p <= cfg.p_max_pa)

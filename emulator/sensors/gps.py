@@ -29,7 +29,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from emulator.sensors._util import ar1, rotate_body_to_ned, sensor_streams
+from emulator.sensors._util import NormalStream, ar1, rotate_body_to_ned, sensor_streams
+from emulator.sensors.samples import GpsSample
 
 WGS84_A_M = 6378137.0
 WGS84_E2 = 6.69437999014e-3
@@ -81,6 +82,69 @@ class GpsModel:
         self.err = self.sigma * rng_on.standard_normal(3)  # stationary start
         self.fixed = True
         self.clear_since_us: int | None = None
+        self.noise = NormalStream(self.rng, self.columns)  # one row of 6 normals per epoch
+        self._s_gm = tuple(float(x) for x in self.sigma * math.sqrt(1.0 - self.kf * self.kf))
+
+    def _fix_state(self, bad: bool, t_us: int, reacq_us: int) -> bool:
+        """One step of the fix state machine (see the module docstring)."""
+        if bad:
+            self.fixed = False
+            self.clear_since_us = None
+        elif not self.fixed:
+            if self.clear_since_us is None:
+                self.clear_since_us = t_us
+            if t_us - self.clear_since_us >= reacq_us:
+                self.fixed = True
+                self.clear_since_us = None
+        return self.fixed
+
+    def tick(self, truth, t_us: int) -> GpsSample:
+        """One epoch from one truth tick in scalar arithmetic: bit for bit the row `measure` gives."""
+        cfg = self.cfg
+        n0, n1, n2, n3, n4, n5 = self.noise.take(1)[0].tolist()
+        k = self.kf
+        e_prev = self.err.tolist()
+        s0, s1, s2 = self._s_gm
+        e0 = s0 * n0 + k * e_prev[0]  # ar1, one row: drive + a * y_prev
+        e1 = s1 * n1 + k * e_prev[1]
+        e2 = s2 * n2 + k * e_prev[2]
+        self.err = np.array([e0, e1, e2])
+        vt0, vt1, vt2 = truth.v_ned_mps.tolist()
+        va = cfg.velocity_accuracy_mps
+        v0, v1, v2 = vt0 + va * n3, vt1 + va * n4, vt2 + va * n5
+        w, x, y, z = truth.q_body_to_ned.tolist()
+        a, b, c = truth.f_body_mps2.tolist()
+        g0, g1, g2 = truth.g_ned_mps2.tolist()
+        a0 = (w * w + x * x - y * y - z * z) * a + 2.0 * (x * y - w * z) * b + 2.0 * (x * z + w * y) * c + g0
+        a1 = 2.0 * (x * y + w * z) * a + (w * w - x * x + y * y - z * z) * b + 2.0 * (y * z - w * x) * c + g1
+        a2 = 2.0 * (x * z - w * y) * a + 2.0 * (y * z + w * x) * b + (w * w - x * x - y * y + z * z) * c + g2
+        a_mag = math.sqrt(a0 * a0 + a1 * a1 + a2 * a2)
+        v_h = math.sqrt(vt0 * vt0 + vt1 * vt1)
+        speed = math.sqrt(vt0 * vt0 + vt1 * vt1 + vt2 * vt2)
+        alt = float(truth.alt_m)
+        bad = (a_mag > cfg.max_accel_mps2) or (v_h > cfg.max_horizontal_speed_mps) or (abs(vt2) > cfg.max_vertical_speed_mps)
+        bad = bad or alt > cfg.max_altitude_m
+        if cfg.export_limit:
+            if cfg.export_logic == "and":
+                bad = bad or ((speed > cfg.export_speed_mps) and (alt > cfg.export_altitude_m))
+            else:
+                bad = bad or (speed > cfg.export_speed_mps) or (alt > cfg.export_altitude_m)
+        fixed = self._fix_state(bad, int(t_us), int(round(cfg.reacquisition_s * 1e6)))
+        lat = float(truth.lat_rad)
+        sin_lat, cos_lat = math.sin(lat), math.cos(lat)
+        den = 1.0 - WGS84_E2 * sin_lat * sin_lat
+        r_n = WGS84_A_M / math.sqrt(den)
+        r_m = r_n * (1.0 - WGS84_E2) / den
+        lat_deg = (lat + e0 / (r_m + alt)) * (180.0 / math.pi)
+        lon_deg = (float(truth.lon_rad) + e1 / ((r_n + alt) * cos_lat)) * (180.0 / math.pi)
+        alt_m = alt - e2
+        nan = 1.0 if fixed else math.nan
+        return GpsSample(
+            t_us=t_us, t_deliver_us=t_us + self.latency_us, instance=cfg.instance, fix_type=3 if fixed else 0,
+            lat_deg=lat_deg * nan, lon_deg=lon_deg * nan, alt_m=alt_m * nan,
+            v_ned_mps=np.array([v0 * nan, v1 * nan, v2 * nan]), eph_m=cfg.horizontal_accuracy_m * nan,
+            epv_m=cfg.vertical_accuracy_m * nan, sacc_mps=cfg.velocity_accuracy_mps * nan,
+            satellites=cfg.satellites if fixed else 0)
 
     def measure(self, cols: dict) -> dict:
         """cols: ``t_us``, ``lat_rad``, ``lon_rad``, ``alt_m`` (N,), ``v_ned_mps``, ``f_body_mps2``,
@@ -93,7 +157,7 @@ class GpsModel:
         cfg = self.cfg
         t_us = np.asarray(cols["t_us"], dtype=np.int64)
         n = len(t_us)
-        noise = self.rng.standard_normal((n, self.columns))
+        noise = self.noise.take(n)
         k = self.kf
         err, self.err = ar1(self.sigma * math.sqrt(1.0 - k * k) * noise[:, 0:3], k, self.err)
         v = cols["v_ned_mps"] + cfg.velocity_accuracy_mps * noise[:, 3:6]
@@ -113,17 +177,8 @@ class GpsModel:
                 bad |= (speed > cfg.export_speed_mps) | (alt > cfg.export_altitude_m)
         reacq_us = int(round(cfg.reacquisition_s * 1e6))
         fixed = np.empty(n, bool)
-        for i in range(n):  # the fix state machine (cheap: booleans only)
-            if bad[i]:
-                self.fixed = False
-                self.clear_since_us = None
-            elif not self.fixed:
-                if self.clear_since_us is None:
-                    self.clear_since_us = int(t_us[i])
-                if int(t_us[i]) - self.clear_since_us >= reacq_us:
-                    self.fixed = True
-                    self.clear_since_us = None
-            fixed[i] = self.fixed
+        for i, (b, t) in enumerate(zip(bad.tolist(), t_us.tolist())):  # the fix state machine (booleans only)
+            fixed[i] = self._fix_state(b, t, reacq_us)
         # NED error -> geodetic (per-sample math.* so one epoch and a batch compute identical values)
         lat = np.asarray(cols["lat_rad"], float)
         sin_lat = np.array([math.sin(x) for x in lat.tolist()])

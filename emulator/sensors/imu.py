@@ -62,6 +62,7 @@ import numpy as np
 from numba import njit
 
 from emulator.sensors._util import NormalStream, dcm_body_to_sensor, sensor_streams
+from emulator.sensors.samples import ImuSample
 
 T_REF_DEGC = 25.0  # reference temperature of the temperature coefficients
 #: sigma_gm / B: the Gauss-Markov sigma giving an Allan-deviation peak of 0.664 B (see module docstring).
@@ -275,6 +276,49 @@ class ImuModel:
         self._b_gm = np.stack([t.b_gm for t in tri])
         self._b_rw = np.stack([t.b_rw for t in tri])
         self._temp = np.array([np.nan])
+        self._tick_setup()
+
+    def _tick_setup(self) -> None:
+        """Buffers of the one-row tick path (`tick`), allocated once."""
+        f64 = np.float64
+        self._t_cg = np.empty(1, f64)
+        self._t_amb = np.empty(1, f64)
+        self._t_temp = np.empty(1, f64)
+        self._t_clip = np.zeros((1, 2), np.bool_)
+        self._t_noknots = np.zeros((0, 2 * self.columns))
+        self._t_zeroknot = np.zeros((1, 2 * self.columns))
+        self._t_has_gyro = self.gyro is not None
+        self._t_heat = float(self.cfg.self_heating_degc)
+        self._t_res = float(self.cfg.temperature_resolution_degc)
+
+    def tick(self, truth, t_us: int) -> ImuSample:
+        """The reading of one truth tick (a `sim.truth.Truth`) as an `ImuSample`: the tick-mode fast path,
+        bit for bit the row `measure` gives for the same tick (same kernel, same draws, no per-call dicts)."""
+        f64 = np.float64
+        self._t_cg[0] = truth.cg_from_nose_m
+        self._t_amb[0] = (float(truth.t_static_k) - 273.15) + self._t_heat
+        noise = self.noise.take(1)
+        k0 = self.count
+        if k0 % self.div == 0:
+            knots = self.knots.take(1) if self.has_bias_process else self._t_zeroknot
+        else:
+            knots = self._t_noknots
+        self.count = k0 + 1
+        acc = np.empty((1, 3))
+        gyr = np.empty((1, 3))
+        clip = self._t_clip
+        _imu_kernel(
+            np.asarray(truth.f_body_mps2, f64)[None], np.asarray(truth.omega_body_radps, f64)[None],
+            np.asarray(truth.omega_dot_body_radps2, f64)[None], self._t_cg,
+            self._t_amb, noise, knots, k0, self.div, *self._par, self._t_has_gyro, self._b_gm, self._b_rw, self._temp,
+            acc, gyr, self._t_temp, clip)
+        temp = float(self._t_temp[0])
+        res = self._t_res
+        if res > 0:
+            v = temp / res + 0.5
+            temp = math.floor(v) * res if math.isfinite(v) else v * res
+        c = clip[0]
+        return ImuSample(t_us, self.cfg.instance, acc[0], gyr[0], temp, bool(c[0]), bool(c[1]), self._t_has_gyro)
 
     def measure(self, cols: dict) -> dict:
         """Readings for N truth rows.

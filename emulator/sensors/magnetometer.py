@@ -23,10 +23,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from emulator.sensors._util import dcm_body_to_sensor, mat3_apply, rotate_ned_to_body, saturate_quantize, sensor_streams
+from emulator.sensors._util import (
+    NormalStream, dcm_body_to_sensor, grid_top, mat3_apply, rotate_ned_to_body, saturate_quantize, sensor_streams,
+)
+from emulator.sensors.samples import MagSample
 from rockethil.errors import ConfigError
 
 NT_TO_T = 1e-9
+PREBUILD_ALT_M = 30000.0  # WMM nodes evaluated up front up to this height above the launch point
+_NODE_CACHE: dict[tuple, dict] = {}  # grid parameters -> {node index: field (3,)}
 
 
 def decimal_year(date_iso: str) -> float:
@@ -48,7 +53,7 @@ class WmmField:
     """
 
     def __init__(self, date_iso: str, lat0_deg: float, lon0_deg: float, alt0_m: float,
-                 dlat_deg: float = 0.1, dlon_deg: float = 0.1, dalt_m: float = 5000.0):
+                 dlat_deg: float = 0.1, dlon_deg: float = 0.1, dalt_m: float = 5000.0, prebuild: bool = True):
         from pygeomag import GeoMag
 
         self.year = decimal_year(date_iso)
@@ -59,7 +64,25 @@ class WmmField:
                               "(pygeomag ships 2010-2029)") from None
         self.lat0, self.lon0, self.alt0 = float(lat0_deg), float(lon0_deg), float(alt0_m)
         self.dlat, self.dlon, self.dalt = float(dlat_deg), float(dlon_deg), float(dalt_m)
-        self._nodes: dict[tuple[int, int, int], np.ndarray] = {}
+        # Nodes are a pure function of these parameters: shared by every field of this process with the
+        # same grid (Monte Carlo runs, repeated suites), so each node is evaluated once per process.
+        grid = (self.year, self.lat0, self.lon0, self.alt0, self.dlat, self.dlon, self.dalt)
+        self._nodes: dict[tuple[int, int, int], np.ndarray] = _NODE_CACHE.setdefault(grid, {})
+        #: per-cell corner tuples for the scalar tick path (`field_ned_T_one`)
+        self._cells: dict[tuple[int, int, int], tuple] = {}
+        if prebuild:
+            self.prebuild()
+
+    def prebuild(self, alt_above_m: float = PREBUILD_ALT_M, cells_around: int = 1) -> None:
+        """Evaluate, now, the nodes of the cells within `cells_around` cells of the launch point in
+        latitude and longitude, from one cell below it to `alt_above_m` above it, so that a flight
+        there never pays a node's ~0.2-1 ms pygeomag evaluation in the middle of a real-time tick."""
+        top = int(math.ceil(max(alt_above_m, 0.0) / self.dalt)) + 1
+        r = int(cells_around)
+        for i in range(-r, r + 2):
+            for j in range(-r, r + 2):
+                for k in range(-1, top + 1):
+                    self._node((i, j, k))
 
     def exact_ned_T(self, lat_deg: float, lon_deg: float, alt_m: float) -> np.ndarray:
         """WMM field (3,) [north, east, down] in tesla at one geodetic point (height above the ellipsoid)."""
@@ -75,6 +98,30 @@ class WmmField:
             v = self.exact_ned_T(self.lat0 + i * self.dlat, self.lon0 + j * self.dlon, self.alt0 + k * self.dalt)
             self._nodes[key] = v
         return v
+
+    def field_ned_T_one(self, lat_deg: float, lon_deg: float, alt_m: float) -> tuple[float, float, float]:
+        """`field_ned_T` of one point in scalar arithmetic (the tick path): the same operations in the
+        same order on IEEE doubles, so the value is bit for bit the batch row."""
+        u = (lat_deg - self.lat0) / self.dlat
+        v = (lon_deg - self.lon0) / self.dlon
+        w = (alt_m - self.alt0) / self.dalt
+        fi, fj, fk = float(math.floor(u)), float(math.floor(v)), float(math.floor(w))
+        fu, fv, fw = u - fi, v - fj, w - fk
+        key = (int(fi), int(fj), int(fk))
+        corners = self._cells.get(key)
+        if corners is None:
+            ci, cj, ck = key
+            corners = tuple((di, dj, dk, *(float(x) for x in self._node((ci + di, cj + dj, ck + dk))))
+                            for di, dj, dk in _CORNERS)
+            self._cells[key] = corners
+        gu, gv, gw = 1.0 - fu, 1.0 - fv, 1.0 - fw
+        x = y = z = 0.0
+        for di, dj, dk, cx, cy, cz in corners:
+            wgt = (fu if di else gu) * (fv if dj else gv) * (fw if dk else gw)
+            x = x + wgt * cx
+            y = y + wgt * cy
+            z = z + wgt * cz
+        return x, y, z
 
     def field_ned_T(self, lat_deg: np.ndarray, lon_deg: np.ndarray, alt_m: np.ndarray) -> np.ndarray:
         u = (np.asarray(lat_deg, float) - self.lat0) / self.dlat
@@ -130,6 +177,56 @@ class MagModel:
         self.c_s_b = dcm_body_to_sensor(cfg.orientation_deg)
         self.soft = np.asarray(cfg.soft_iron, float)
         self.offset = np.asarray(cfg.hard_iron_T, float) + cfg.turn_on_offset_T * rng_on.standard_normal(3)
+        self.noise = NormalStream(self.rng, 3)  # one row of 3 normals per sample, drawn ahead in blocks
+        # scalar copies for the tick path
+        self._csb = tuple(tuple(float(x) for x in row) for row in self.c_s_b)
+        self._soft = tuple(tuple(float(x) for x in row) for row in self.soft)
+        self._off = tuple(float(x) for x in self.offset)
+        self._top = grid_top(cfg.range_T, cfg.resolution_T) if cfg.resolution_T > 0.0 else cfg.range_T
+
+    def tick(self, truth, t_us: int) -> MagSample:
+        """One sample from one truth tick in scalar arithmetic: bit for bit the row `measure` gives."""
+        cfg = self.cfg
+        r2d = 180.0 / math.pi
+        n_, e_, d_ = self.wmm.field_ned_T_one(float(truth.lat_rad) * r2d, float(truth.lon_rad) * r2d, float(truth.alt_m))
+        w, x, y, z = truth.q_body_to_ned.tolist()
+        # rotate_ned_to_body
+        c00 = w * w + x * x - y * y - z * z
+        c01 = 2.0 * (x * y - w * z)
+        c02 = 2.0 * (x * z + w * y)
+        c10 = 2.0 * (x * y + w * z)
+        c11 = w * w - x * x + y * y - z * z
+        c12 = 2.0 * (y * z - w * x)
+        c20 = 2.0 * (x * z - w * y)
+        c21 = 2.0 * (y * z + w * x)
+        c22 = w * w - x * x - y * y + z * z
+        b0 = c00 * n_ + c10 * e_ + c20 * d_
+        b1 = c01 * n_ + c11 * e_ + c21 * d_
+        b2 = c02 * n_ + c12 * e_ + c22 * d_
+        m = self._csb
+        s0 = m[0][0] * b0 + m[0][1] * b1 + m[0][2] * b2
+        s1 = m[1][0] * b0 + m[1][1] * b1 + m[1][2] * b2
+        s2 = m[2][0] * b0 + m[2][1] * b1 + m[2][2] * b2
+        m = self._soft
+        o = self._off
+        nz = self.noise.take(1)[0].tolist()
+        sig = cfg.noise_rms_T
+        ys = (m[0][0] * s0 + m[0][1] * s1 + m[0][2] * s2 + o[0] + sig * nz[0],
+              m[1][0] * s0 + m[1][1] * s1 + m[1][2] * s2 + o[1] + sig * nz[1],
+              m[2][0] * s0 + m[2][1] * s1 + m[2][2] * s2 + o[2] + sig * nz[2])
+        rng_, res, top = cfg.range_T, cfg.resolution_T, self._top
+        clipped = False
+        out = np.empty(3)
+        for i, v in enumerate(ys):
+            if abs(v) >= rng_:  # saturate_quantize, one value
+                clipped = True
+                out[i] = math.copysign(top, v)
+            elif res > 0.0:
+                q = math.floor(v / res + 0.5) * res if math.isfinite(v) else v
+                out[i] = -top if q < -top else (top if q > top else q)
+            else:
+                out[i] = v
+        return MagSample(t_us, cfg.instance, out, clipped)
 
     def measure(self, cols: dict) -> dict:
         """cols: ``t_us``, ``lat_rad``, ``lon_rad``, ``alt_m`` (N,), ``q_body_to_ned`` (N, 4).
@@ -141,7 +238,7 @@ class MagModel:
         n = len(cols["t_us"])
         b_ned = self.wmm.field_ned_T(cols["lat_rad"] * (180.0 / math.pi), cols["lon_rad"] * (180.0 / math.pi), cols["alt_m"])
         b_s = mat3_apply(self.c_s_b, rotate_ned_to_body(cols["q_body_to_ned"], b_ned))
-        noise = self.rng.standard_normal((n, 3))
+        noise = self.noise.take(n)
         y = mat3_apply(self.soft, b_s) + self.offset + cfg.noise_rms_T * noise
         y, clipped = saturate_quantize(y, cfg.range_T, cfg.resolution_T)
         return {"t_us": np.asarray(cols["t_us"], dtype=np.int64), "field_T": y, "clipped": clipped, "field_true_T": b_s}

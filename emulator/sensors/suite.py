@@ -79,6 +79,11 @@ class SensorSuite:
             self.sensors.append((f"gps{c.instance}", "gps", GpsModel(c, self.seed, lat_us), p))
         self._pending: list[GpsSample] = []
         self._used = False
+        #: tick mode: (period_us, model.tick, is_gps) per sensor, in `sensors` order
+        self._tickers = [(period, model.tick, kind == "gps")
+                         for name, kind, model, period in self.sensors]
+        self._periods = [period for _, _, _, period in self.sensors]
+        self._any_every = math.gcd(*self._periods) if self._periods else 0
 
     # ------------------------------------------------------------ tick mode
     def step(self, truth) -> list:
@@ -86,33 +91,19 @@ class SensorSuite:
         delivery time is now (measured `latency` earlier). Call once per simulation tick, in time order."""
         t = int(truth.t_us)
         out: list = []
-        for name, kind, model, period in self.sensors:
-            if t % period:
-                continue
-            cols = {k: np.asarray(getattr(truth, k))[None, ...] for k in NEEDS[kind]}
-            r = model.measure(cols)
-            if kind == "imu":
-                out.append(ImuSample(t_us=t, instance=model.cfg.instance, accel_mps2=r["accel_mps2"][0],
-                                     gyro_radps=r["gyro_radps"][0], temperature_degc=float(r["temperature_degc"][0]),
-                                     accel_clipped=bool(r["accel_clipped"][0]), gyro_clipped=bool(r["gyro_clipped"][0]),
-                                     has_gyro=model.gyro is not None))
-            elif kind == "mag":
-                out.append(MagSample(t_us=t, instance=model.cfg.instance, field_T=r["field_T"][0],
-                                     clipped=bool(r["clipped"][0])))
-            elif kind == "baro":
-                out.append(BaroSample(t_us=t, instance=model.cfg.instance, pressure_pa=float(r["pressure_pa"][0]),
-                                      temperature_degc=float(r["temperature_degc"][0]), valid=bool(r["valid"][0])))
-            else:
-                self._pending.append(GpsSample(
-                    t_us=t, t_deliver_us=int(r["t_deliver_us"][0]), instance=model.cfg.instance,
-                    fix_type=int(r["fix_type"][0]), lat_deg=float(r["lat_deg"][0]), lon_deg=float(r["lon_deg"][0]),
-                    alt_m=float(r["alt_m"][0]), v_ned_mps=r["v_ned_mps"][0], eph_m=float(r["eph_m"][0]),
-                    epv_m=float(r["epv_m"][0]), sacc_mps=float(r["sacc_mps"][0]), satellites=int(r["satellites"][0])))
+        if self._any_every and t % self._any_every == 0:  # else no sensor is due: nothing to do
+            for period, tick, is_gps in self._tickers:
+                if t % period:
+                    continue
+                if is_gps:
+                    self._pending.append(tick(truth, t))
+                else:
+                    out.append(tick(truth, t))
         if self._pending:
-            due = [g for g in self._pending if g.t_deliver_us <= t]
-            if due:
-                self._pending = [g for g in self._pending if g.t_deliver_us > t]
-                out.extend(due)
+            pend = self._pending
+            if pend[0].t_deliver_us <= t or any(g.t_deliver_us <= t for g in pend):
+                out.extend(g for g in pend if g.t_deliver_us <= t)
+                self._pending = [g for g in pend if g.t_deliver_us > t]
         return out
 
     # ------------------------------------------------------------ batch mode
