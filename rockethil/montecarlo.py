@@ -1,0 +1,255 @@
+"""`rockethil montecarlo`: dispersed offline runs on dask.distributed; table, summary and plots.
+
+    rockethil montecarlo --runs N [--config FILE] [--workers K | --scheduler tcp://HOST:8786] --out DIR [--seed S]
+
+Each run disperses the configuration with the `[montecarlo]` table (see `rockethil.dispersion`)
+and flies it offline in one worker process (`rockethil.offline.run_dispersed`: simulator,
+sensors, MAVLink encoding and the estimator, no sockets). Runs go to a dask.distributed cluster:
+a `LocalCluster` of K single-threaded worker processes by default, or an existing scheduler. Run
+`i` of base seed `S` is a function of (S, i) only, so it comes out the same on any worker.
+
+Output folder:
+- ``runs.parquet``: one row per run (run, seed, status, error, worker, wall_s, ``in.*`` dispersed
+  inputs, apogee, impact point, maximum speed, navigation errors, NEES);
+- ``summary.json``: percentiles, the 95 % impact ellipse, the NEES consistency check, failures;
+- ``impact.png``, ``apogee.png``, ``errors.png``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import sys
+import time
+from pathlib import Path
+
+from rockethil.errors import UserError
+
+DEFAULT_RUNS = 20
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--runs", metavar="N", type=int, default=None,
+                        help=f"number of runs (default: montecarlo.runs of the configuration, else {DEFAULT_RUNS})")
+    parser.add_argument("--config", metavar="FILE", default=None, help="configuration (default: the built-in thesis rocket)")
+    where = parser.add_mutually_exclusive_group()
+    where.add_argument("--workers", metavar="K", type=int, default=None,
+                       help="local cluster of K worker processes, one thread each (default: the CPU count)")
+    where.add_argument("--scheduler", metavar="ADDR", default=None, help="existing dask scheduler, e.g. tcp://HOST:8786")
+    parser.add_argument("--out", metavar="DIR", required=True, help="output folder")
+    parser.add_argument("--seed", metavar="S", type=int, default=None, help="base seed (default: montecarlo.seed, else 0)")
+    parser.add_argument("--first", metavar="I", type=int, default=0, help="index of the first run (to extend a study)")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def prepare(config: str | None, runs: int | None, seed: int | None):
+    """Load and check everything before any worker starts: (raw config, montecarlo config, runs, seed).
+
+    Run 0's dispersed configuration is built and read by the simulator's and the sensors' loaders, so a
+    bad key path or a dispersion that produces an invalid value is a one-line error now, not N failed runs.
+    """
+    from rockethil import dispersion
+    from rockethil.config import RawConfig, load_config
+
+    raw = load_config(config)
+    mc = dispersion.load_montecarlo_config(raw)
+    n = runs if runs is not None else (mc.runs or DEFAULT_RUNS)
+    if n < 1:
+        raise UserError(f"--runs {n}: expected an integer >= 1")
+    base = seed if seed is not None else mc.seed
+    if base < 0:
+        raise UserError(f"--seed {base}: expected an integer >= 0")
+    values = dispersion.sample_run(mc.dispersions, base, 0)
+    trial = RawConfig(data=dispersion.apply_values(raw.data, mc.dispersions, values), path=raw.path, directory=raw.directory)
+    check_config(trial)
+    return raw, mc, n, base
+
+
+def check_config(raw) -> None:
+    """Read `raw` with the owners' loaders (those installed); raise their ConfigError."""
+    loaders = (("sim.config", "load_sim_config"), ("emulator.sensors.config", "load_sensor_config"),
+               ("emulator.link.config", "load_link_config"))
+    import importlib
+
+    for module_name, fn in loaders:
+        try:
+            module = importlib.import_module(module_name)
+        except ImportError:
+            continue
+        getattr(module, fn)(raw)
+
+
+def _client(workers: int | None, scheduler: str | None):
+    """(client, cluster or None). Local cluster: processes, one thread each, no dashboard."""
+    import logging
+
+    from distributed import Client, LocalCluster
+
+    if scheduler is not None:
+        try:
+            return Client(scheduler, timeout="10s"), None
+        except (OSError, TimeoutError) as exc:
+            raise UserError(f"--scheduler {scheduler}: cannot connect ({exc})") from None
+        except ValueError as exc:
+            raise UserError(f"--scheduler {scheduler}: not a scheduler address ({exc}); expected tcp://HOST:PORT") from None
+    import os
+
+    k = workers if workers is not None else max(1, os.cpu_count() or 1)
+    if k < 1:
+        raise UserError(f"--workers {k}: expected an integer >= 1")
+    import warnings
+
+    with warnings.catch_warnings():  # "Port 8787 is already in use": another cluster on this machine; harmless
+        warnings.filterwarnings("ignore", message="Port .* is already in use", category=UserWarning)
+        cluster = LocalCluster(n_workers=k, threads_per_worker=1, processes=True, dashboard_address=None,
+                               host="127.0.0.1", silence_logs=logging.ERROR)
+    return Client(cluster), cluster
+
+
+def run_study(raw, mc, runs: int, base: int, client, *, first: int = 0, progress: bool = True,
+              interrupted=None) -> list[dict]:
+    """Submit runs first..first+runs-1 and collect one row per run (errors included).
+
+    `interrupted()` (optional) is polled between results: when it turns true the runs still pending are
+    cancelled and the rows collected so far are returned.
+    """
+    from distributed import as_completed
+
+    from rockethil.offline import run_dispersed
+
+    data = raw.data
+    directory = str(raw.directory)
+    futures = {}
+    for i in range(first, first + runs):
+        f = client.submit(run_dispersed, data, directory, base, i, key=f"rockethil-run-{base}-{i}-{time.time_ns()}", pure=False)
+        futures[f] = i
+    rows = []
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=runs, unit="run", desc="monte carlo", file=sys.stderr, dynamic_ncols=True)
+    failed = 0
+    done = as_completed(futures)
+    try:
+        while not done.is_empty():
+            if interrupted is not None and interrupted():
+                break
+            if not done.has_ready():
+                time.sleep(0.1)
+                continue
+            for fut in done.next_batch(block=False):
+                i = futures[fut]
+                try:
+                    row = fut.result()
+                except Exception as exc:  # noqa: BLE001 - a worker lost mid-run, etc.
+                    row = {"run": i, "status": "error", "error": f"{type(exc).__name__}: {exc}".replace("\n", " ")[:500]}
+                if row.get("status") != "ok":
+                    failed += 1
+                rows.append(row)
+                if bar is not None:
+                    bar.set_postfix(failed=failed)
+                    bar.update(1)
+    finally:
+        if bar is not None:
+            bar.close()
+        pending = [f for f in futures if not f.done()]
+        if pending:
+            client.cancel(pending)
+    return rows
+
+
+def write_outputs(rows: list[dict], out: Path, meta: dict) -> dict:
+    """runs.parquet, summary.json and the plots; returns the summary."""
+    from rockethil import study
+
+    out.mkdir(parents=True, exist_ok=True)
+    study.write_table(rows, out / "runs.parquet", metadata={"rockethil.study": json.dumps(meta)})
+    summary = study.summarize(rows, meta=meta)
+    tmp = out / "summary.json.part"
+    tmp.write_text(json.dumps(summary, indent=2, default=float) + "\n")
+    tmp.replace(out / "summary.json")
+    study.plot_impacts(rows, summary["impact_ellipse"], out / "impact.png")
+    study.plot_apogee(rows, out / "apogee.png")
+    study.plot_errors(rows, summary["nees_consistency"], out / "errors.png")
+    return summary
+
+
+def _print_summary(summary: dict, out: Path) -> None:
+    print(f"runs: {summary['runs']}  succeeded: {summary['succeeded']}  failed: {summary['failed']}")
+    for f in summary["failures"][:5]:
+        print(f"  run {f['run']} failed: {f['error']}")
+    o = summary["outputs"]
+    for key, label, unit in (("apogee_m", "apogee", "m"), ("max_speed_mps", "max speed", "m/s"),
+                             ("impact_range_m", "impact range", "m"), ("position_rms_m", "position RMS", "m"),
+                             ("velocity_rms_mps", "velocity RMS", "m/s"), ("nees_mean", "mean NEES", "")):
+        if key in o:
+            d = o[key]
+            print(f"  {label:<13} p5 {d['p5']:10.2f}  p50 {d['p50']:10.2f}  p95 {d['p95']:10.2f} {unit}")
+    e = summary["impact_ellipse"]
+    if e:
+        print(f"  {'impact' if e['points'] == 'impact' else 'end-point (no run landed)'} 95 % ellipse: {e['semi_major_m']:.1f} x {e['semi_minor_m']:.1f} m, major axis azimuth "
+              f"{e['major_axis_azimuth_deg']:.1f} deg, centre N {e['mean_ne_m'][0]:.1f} E {e['mean_ne_m'][1]:.1f} m")
+    n = summary["nees_consistency"]
+    if n.get("available"):
+        print(f"  NEES: mean {n['mean_nees']:.3f}, 95 % band [{n['band'][0]:.3f}, {n['band'][1]:.3f}] "
+              f"(dof {n['dof']}, {n['runs']} runs): {n['verdict']}")
+    print(f"output: {out}/ (runs.parquet, summary.json, impact.png, apogee.png, errors.png)")
+
+
+def main(args) -> int:
+    if args.runs is not None and args.runs < 1:
+        raise UserError(f"--runs {args.runs}: expected an integer >= 1")
+    if args.workers is not None and args.workers < 1:
+        raise UserError(f"--workers {args.workers}: expected an integer >= 1")
+    if args.first < 0:
+        raise UserError(f"--first {args.first}: expected an integer >= 0")
+    if args.config is not None and not Path(args.config).is_file():
+        raise UserError(f"--config {args.config}: no such file")
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise UserError(f"--out {out}: exists and is not a folder")
+    raw, mc, runs, base = prepare(args.config, args.runs, args.seed)
+    client, cluster = _client(args.workers, args.scheduler)
+    # Ctrl-C / SIGTERM: stop collecting, cancel what is pending, write what has finished
+    stop: list[int] = []
+    old = {sig: signal.signal(sig, lambda signum, _f: stop.append(signum)) for sig in (signal.SIGINT, signal.SIGTERM)}
+    t0 = time.perf_counter()
+    try:
+        n_workers = len(client.scheduler_info().get("workers", {}))
+        where = args.scheduler or f"local cluster of {n_workers} worker processes"
+        print(f"rockethil montecarlo: {runs} runs, base seed {base}, {len(mc.dispersions)} dispersions, on {where}",
+              file=sys.stderr)
+        rows = run_study(raw, mc, runs, base, client, first=args.first, progress=not args.no_progress,
+                         interrupted=lambda: bool(stop))
+    finally:
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
+        client.close()
+        if cluster is not None:
+            cluster.close()
+    if stop:
+        print(f"rockethil montecarlo: {signal.Signals(stop[0]).name}: stopped after {len(rows)} of {runs} runs; "
+              f"writing those", file=sys.stderr)
+    wall = time.perf_counter() - t0
+    meta = {
+        "config": str(raw.path) if raw.path else "built-in thesis",
+        "base_seed": base,
+        "first_run": args.first,
+        "runs_requested": runs,
+        "scheduler": args.scheduler,
+        "workers": n_workers,
+        "dispersions": [d.name for d in mc.dispersions],
+        "default_dispersions_skipped": list(mc.skipped),
+        "wall_s": wall,
+        "runs_per_minute": 60.0 * len(rows) / wall if wall > 0 else None,
+    }
+    meta["interrupted"] = bool(stop)
+    if not rows:
+        return 128 + stop[0] if stop else 1
+    summary = write_outputs(rows, out, meta)
+    _print_summary(summary, out)
+    if stop:
+        return 128 + stop[0]
+    return 0 if summary["succeeded"] > 0 else 1

@@ -1,0 +1,189 @@
+"""One whole flight in one process, without sockets: simulator -> sensors -> link -> estimator.
+
+The same code paths as `rockethil run`, only the transport differs: the emulator
+(`emulator.link.emulator.Emulator`) encodes every tick's MAVLink datagrams exactly as it would for
+UDP, and an in-process transport hands each datagram to the estimator's `feed` (the estimator's
+decoder, filter and summary are the ones `rockethil estimate` runs). No pacing: as fast as the
+CPU goes.
+
+`run_dispersed` is the Monte Carlo task a dask worker executes: it rebuilds run `index`'s
+configuration from (nominal data, base seed, index) alone, so any worker reproduces any run.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import socket
+import time
+import traceback
+from pathlib import Path
+from typing import Any
+
+from rockethil.config import RawConfig
+
+
+# ---------------------------------------------------------------------------- adapters to the pieces
+def launch_pad(raw: RawConfig) -> tuple[float, float, float]:
+    """The configured launch pad: (geodetic latitude deg, longitude deg, ellipsoidal height m)."""
+    from sim.config import load_sim_config
+
+    launch = load_sim_config(raw).launch
+    return float(launch.lat_deg), float(launch.lon_deg), float(launch.alt_m)
+
+
+def make_estimator(raw: RawConfig, pad: tuple[float, float, float] | None):
+    """The estimator pipeline as `rockethil estimate` builds it, without output sinks (no Rerun, no CSV).
+
+    `pad`: the surveyed launch pad (lat deg, lon deg, ellipsoidal alt m), as `rockethil run` passes it.
+    """
+    from estimator.pipeline import Estimator, EstimatorOptions
+
+    return Estimator(EstimatorOptions(pad=pad))
+
+
+def make_emulator(raw: RawConfig, seed: int, sink, truth_sink=None):
+    """The emulator, unpaced, with the in-process transport delivering each datagram (bytes) to `sink`."""
+    from emulator.link.emulator import Emulator
+    from emulator.link.transport import CallbackTransport
+
+    return Emulator(raw, seed=seed, transport=CallbackTransport(sink), speed=None, lockstep=False,
+                    truth_sink=truth_sink)
+
+
+class TruthFigures:
+    """Flight figures accumulated tick by tick from the emulator's `truth_sink` (`sim.truth.Truth`).
+
+    Heights are above the launch point (-down of the launch-point NED frame). The impact point
+    (``impact_*``: NED north/east in m from the pad, geodetic position, time) is the first tick on
+    the ground, present only when the flight landed (``landed`` = 1); ``end_*`` is the last tick
+    simulated either way (a flight cut short by `simulation.t_end_s`).
+    """
+
+    def __init__(self):
+        self.h_max = -math.inf
+        self.t_apogee = math.nan
+        self.v2_max = 0.0
+        self.mach_max = 0.0
+        self.last = None
+        self.at_impact = None
+        self.phase_impact = None
+
+    def __call__(self, truth) -> None:
+        ned = truth.ned_m
+        h = -float(ned[2])
+        if h > self.h_max:
+            self.h_max = h
+            self.t_apogee = truth.t_us * 1e-6
+        v = truth.v_ned_mps
+        v2 = float(v[0]) ** 2 + float(v[1]) ** 2 + float(v[2]) ** 2
+        if v2 > self.v2_max:
+            self.v2_max = v2
+        if truth.mach > self.mach_max:
+            self.mach_max = float(truth.mach)
+        self.last = truth
+        if self.at_impact is None and int(truth.phase) == 5:  # FlightPhase.LANDED
+            self.at_impact = truth
+
+    def result(self, events=()) -> dict[str, float]:
+        out = {
+            "apogee_m": self.h_max,
+            "apogee_t_s": self.t_apogee,
+            "max_speed_mps": math.sqrt(self.v2_max),
+            "max_mach": self.mach_max,
+        }
+        end = self.last
+        if end is not None:
+            out.update({
+                "end_n_m": float(end.ned_m[0]),
+                "end_e_m": float(end.ned_m[1]),
+                "end_alt_m": -float(end.ned_m[2]),
+                "flight_time_s": end.t_us * 1e-6,
+            })
+        imp = self.at_impact
+        if imp is not None:
+            out.update({
+                "impact_n_m": float(imp.ned_m[0]),
+                "impact_e_m": float(imp.ned_m[1]),
+                "impact_range_m": float(math.hypot(imp.ned_m[0], imp.ned_m[1])),
+                "impact_t_s": imp.t_us * 1e-6,
+                "impact_lat_deg": math.degrees(imp.lat_rad),
+                "impact_lon_deg": math.degrees(imp.lon_rad),
+            })
+        out["landed"] = 1.0 if self.at_impact is not None else 0.0
+        for e in events:
+            name = getattr(e, "name", None)
+            if name in ("rail_exit", "burnout", "apogee", "impact") and f"{name}_event_t_s" not in out:
+                out[f"{name}_event_t_s"] = float(e.t_s)
+        return out
+
+
+#: estimator summary keys copied into a run's row (numbers only)
+SUMMARY_KEYS = ("position_rms_m", "position_max_m", "velocity_rms_mps", "tilt_rms_deg", "heading_rms_deg",
+                "nees_mean", "nees_dof", "position_n_rms_m", "position_e_rms_m", "position_d_rms_m",
+                "velocity_max_mps", "tilt_max_deg", "heading_max_deg", "flight_position_rms_m",
+                "flight_position_max_m", "flight_nees_mean", "samples")
+
+
+def run_flight(raw: RawConfig, seed: int) -> tuple[dict[str, Any], dict[str, float]]:
+    """Fly `raw` once through emulator and estimator in this process.
+
+    Returns (estimator summary with ``datagrams``/``bytes`` counts added, truth figures of
+    `TruthFigures`).
+    """
+    pad = launch_pad(raw)
+    est = make_estimator(raw, pad)
+    counts = {"datagrams": 0, "bytes": 0}
+
+    def sink(datagram: bytes) -> None:
+        counts["datagrams"] += 1
+        counts["bytes"] += len(datagram)
+        est.feed(datagram)
+
+    figures = TruthFigures()
+    emu = make_emulator(raw, seed, sink, truth_sink=figures)
+    emu.run()
+    summary = dict(est.finish() or {})
+    summary.update(counts)
+    return summary, figures.result(getattr(emu.sim, "events", ()))
+
+
+def _flat_numbers(summary: dict[str, Any]) -> dict[str, float]:
+    out = {}
+    for k in SUMMARY_KEYS:
+        v = summary.get(k)
+        if isinstance(v, (int, float)) and not isinstance(v, bool):
+            out[k] = float(v)
+    return out
+
+
+def run_dispersed(data: dict[str, Any], directory: str, base_seed: int, index: int) -> dict[str, Any]:
+    """Monte Carlo task: run `index` of the study on configuration `data` (with its `[montecarlo]`).
+
+    Always returns a row (dict); an exception becomes ``status = "error"`` with its text, so one
+    failed run never stops a study.
+    """
+    from rockethil import dispersion
+
+    t0 = time.perf_counter()
+    c0 = time.process_time()
+    row: dict[str, Any] = {"run": int(index), "worker": f"{socket.gethostname()}:{os.getpid()}"}
+    try:
+        row["seed"] = dispersion.run_seed(base_seed, index)
+        nominal = RawConfig(data=data, path=None, directory=Path(directory))
+        mc = dispersion.load_montecarlo_config(nominal)
+        values = dispersion.sample_run(mc.dispersions, base_seed, index)
+        row.update(dispersion.flat_inputs(mc.dispersions, values))
+        raw = RawConfig(data=dispersion.apply_values(data, mc.dispersions, values), path=None, directory=Path(directory))
+        summary, figures = run_flight(raw, row["seed"])
+        row.update(figures)
+        row.update(_flat_numbers(summary))
+        row["status"] = "ok"
+    except Exception as exc:  # noqa: BLE001 - a failed run is a result, not a crash
+        row["status"] = "error"
+        tb = traceback.extract_tb(exc.__traceback__)
+        where = f" at {Path(tb[-1].filename).name}:{tb[-1].lineno}" if tb else ""
+        row["error"] = f"{type(exc).__name__}: {exc}{where}".replace("\n", " ")[:500]
+    row["wall_s"] = time.perf_counter() - t0
+    row["cpu_s"] = time.process_time() - c0
+    return row

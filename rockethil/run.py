@@ -1,0 +1,523 @@
+"""`rockethil run`: the emulator and the estimator as two processes over UDP on 127.0.0.1.
+
+The main job. It
+
+1. reads the configuration once (to fail early with a one-line error and to find the launch pad),
+2. picks a free UDP port on 127.0.0.1 and starts ``rockethil estimate`` listening on it, writing
+   ``flight.rrd``, ``summary.json`` (and ``estimates.csv``) into the output folder,
+3. starts ``rockethil emulate`` sending to that port, recording ``flight.tlog`` (and ``truth.csv``),
+4. shows one progress line (sim time, flight phase, current position error) from the children's
+   status lines on stderr,
+5. when the emulator has flown the whole flight, lets the estimator drain and stop, then prints the
+   estimator's summary; the exit status is non-zero when either process failed.
+
+Real time by default (HIL); ``--speed N`` runs N times faster; ``--lockstep`` paces the emulator by the
+estimator (one sensor step per reply, as fast as the estimator goes).
+
+Ctrl-C / SIGTERM: both children run in their own process group (so the terminal's Ctrl-C reaches only
+this process); the signal is forwarded first to the emulator, then to the estimator, which completes
+its recording and summary; a child that does not stop within its grace period is terminated, then killed.
+Every file written up to then stays readable.
+
+Which options the two subcommands accept is read from their own argument parsers (their `cli`
+modules import only the standard library), so optional features (pad position, lockstep reply,
+truth and estimate CSVs) are passed only when the installed pieces support them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import os
+import re
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections import deque
+from datetime import datetime
+from pathlib import Path
+
+from rockethil.errors import UserError
+
+EMULATE_MODULE = "emulator.link.cli"
+ESTIMATE_MODULE = "estimator.cli"
+
+#: how long each child gets to stop after a forwarded signal, before SIGTERM, then SIGKILL (s)
+STOP_GRACE_S = 10.0
+#: after the emulator has finished, the estimator is told to stop once it has been quiet (no new
+#: output line) for DRAIN_QUIET_S, or after DRAIN_MAX_S at the latest; with `--idle-timeout` it stops itself
+DRAIN_QUIET_S = 1.5
+DRAIN_MAX_S = 120.0
+IDLE_TIMEOUT_S = 2.0
+#: lockstep: how long the emulator waits for the estimator's reply before giving up (s)
+LOCKSTEP_TIMEOUT_S = 60.0
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--config", metavar="FILE", default=None, help="configuration (default: the built-in thesis rocket)")
+    parser.add_argument("--out", metavar="DIR", default=None, help="output folder (default: out/run-YYYYmmdd-HHMMSS)")
+    pace = parser.add_mutually_exclusive_group()
+    pace.add_argument("--speed", metavar="N", type=float, default=None, help="run N times faster than real time")
+    pace.add_argument("--lockstep", action="store_true",
+                      help="lockstep between the two processes: as fast as the estimator goes, nothing dropped")
+    parser.add_argument("--seed", metavar="N", type=int, default=None, help="sensor noise seed (default: the emulator's)")
+    parser.add_argument("--duration", metavar="S", type=float, default=None,
+                        help="stop the flight after S seconds of simulation time (default: the whole flight)")
+    parser.add_argument("--port", metavar="PORT", type=int, default=None, help="UDP port on 127.0.0.1 (default: a free one)")
+    parser.add_argument("--quiet", action="store_true", help="no progress line")
+
+
+# ---------------------------------------------------------------------------- children's options
+def cli_options(module_name: str) -> set[str]:
+    """The option strings a subcommand's parser accepts (read from its `add_arguments`)."""
+    try:
+        module = importlib.import_module(module_name)
+    except ModuleNotFoundError as exc:
+        raise UserError(f"{module_name}: not available in this build ({exc.name} missing)") from None
+    parser = argparse.ArgumentParser(add_help=False)
+    module.add_arguments(parser)
+    return {s for action in parser._actions for s in action.option_strings}
+
+
+def free_udp_port(host: str = "127.0.0.1") -> int:
+    """A UDP port on `host` nobody holds now (the OS's ephemeral choice)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind((host, 0))
+        return s.getsockname()[1]
+
+
+def udp_port_taken(port: int, host: str = "127.0.0.1") -> bool:
+    """True when some socket holds UDP `port` on `host` or on any address (the estimator has bound it).
+
+    On Linux read from /proc/net/udp (no socket of ours can collide with the estimator's bind);
+    elsewhere probe by binding.
+    """
+    try:
+        with open("/proc/net/udp") as fh:
+            lines = fh.read().splitlines()[1:]
+    except OSError:
+        lines = None
+    if lines is not None:
+        want = {f"{_hex_ip(host)}:{port:04X}", f"00000000:{port:04X}"}
+        return any(line.split()[1] in want for line in lines if len(line.split()) > 1)
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        try:
+            s.bind((host, port))
+        except OSError:
+            return True
+        return False
+
+
+def _hex_ip(host: str) -> str:
+    """'127.0.0.1' -> '0100007F' (the little-endian hex of /proc/net/udp)."""
+    return "".join(f"{int(b):02X}" for b in reversed(host.split(".")))
+
+
+def default_out_dir() -> Path:
+    return Path("out") / datetime.now().strftime("run-%Y%m%d-%H%M%S")
+
+
+def _pad_of(config_path: str | None) -> tuple[float, float, float]:
+    """Check the configuration (the simulator's, the sensors' and the link's tables, before any process
+    starts: a mistake is a one-line error, exit 2); return its launch pad (lat deg, lon deg, alt m)."""
+    from rockethil.config import load_config
+    from rockethil.montecarlo import check_config
+    from rockethil.offline import launch_pad
+
+    raw = load_config(config_path)
+    check_config(raw)
+    return launch_pad(raw)
+
+
+# ---------------------------------------------------------------------------- processes
+class Child:
+    """A subprocess in its own process group whose stderr is read line by line on a thread."""
+
+    def __init__(self, name: str, argv: list[str], log_path: Path, on_line):
+        self.name = name
+        self.argv = argv
+        self.log = open(log_path, "w", buffering=1)
+        self.tail: deque[str] = deque(maxlen=20)
+        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        self.proc = subprocess.Popen(
+            argv,
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+            bufsize=1,
+            start_new_session=True,  # Ctrl-C in the terminal reaches only us; we forward it
+            env=env,
+        )
+        self.signalled = False
+        self.last_line = time.monotonic()
+        self._thread = threading.Thread(target=self._pump, args=(on_line,), daemon=True)
+        self._thread.start()
+
+    def _pump(self, on_line) -> None:
+        assert self.proc.stdout is not None
+        for raw in self.proc.stdout:
+            for line in raw.replace("\r", "\n").splitlines():
+                line = line.rstrip()
+                if not line:
+                    continue
+                self.log.write(line + "\n")
+                self.tail.append(line)
+                self.last_line = time.monotonic()
+                on_line(self.name, line)
+
+    def poll(self) -> int | None:
+        return self.proc.poll()
+
+    def send(self, sig: int) -> None:
+        if self.proc.poll() is None:
+            self.signalled = True
+            try:
+                os.killpg(self.proc.pid, sig)
+            except ProcessLookupError:
+                pass
+
+    def stop(self, sig: int = signal.SIGINT, grace_s: float = STOP_GRACE_S) -> int:
+        """Forward `sig`, wait `grace_s`, then SIGTERM, then SIGKILL. Returns the exit status."""
+        if self.proc.poll() is None:
+            self.send(sig)
+            for follow in (signal.SIGTERM, signal.SIGKILL):
+                try:
+                    self.proc.wait(timeout=grace_s)
+                    break
+                except subprocess.TimeoutExpired:
+                    print(f"rockethil run: {self.name} did not stop, sending {signal.Signals(follow).name}", file=sys.stderr)
+                    self.send(follow)
+                    grace_s = 3.0
+        rc = self.proc.wait()
+        self.close()
+        return rc
+
+    def close(self) -> None:
+        self._thread.join(timeout=2.0)
+        if not self.log.closed:
+            self.log.close()
+
+
+# ---------------------------------------------------------------------------- progress
+_NUM = r"[-+]?\d+(?:\.\d*)?(?:[eE][-+]?\d+)?"
+_T_RE = re.compile(rf"\b(?:t|sim_t|t_s|sim_time)\s*[=:]\s*({_NUM})")
+_PHASE_RE = re.compile(r"\bphase\s*[=:]\s*([A-Za-z_]+)")
+_ERR_RE = re.compile(rf"\b(?:err|pos_err|pos_err_m|err_m|error_m|position_error_m)\s*[=:]\s*({_NUM})")
+
+
+class ErrorTail:
+    """The estimator's current 3D position error, read from the growing end of its estimates CSV.
+
+    Used when the estimator's status lines carry no ``err=``: the CSV (one row per truth sample, columns
+    ``t_s`` and ``err_pos_{n,e,d}_m``) is read incrementally from where the last read stopped.
+    """
+
+    COLS = ("err_pos_n_m", "err_pos_e_m", "err_pos_d_m")
+
+    def __init__(self, path: Path):
+        self.path = path
+        self.offset = 0
+        self.index: list[int] | None = None
+        self.t_s: float | None = None
+        self.err_m: float | None = None
+
+    def poll(self) -> None:
+        try:
+            with open(self.path, "rb") as fh:
+                fh.seek(self.offset)
+                chunk = fh.read()
+        except OSError:
+            return
+        end = chunk.rfind(b"\n")
+        if end < 0:
+            return
+        self.offset += end + 1
+        lines = chunk[:end].decode("utf-8", "replace").splitlines()
+        if self.index is None and lines:
+            header = lines.pop(0).split(",")
+            try:
+                self.index = [header.index("t_s")] + [header.index(c) for c in self.COLS]
+            except ValueError:
+                self.index = []
+        if not self.index or not lines:
+            return
+        cells = lines[-1].split(",")
+        try:
+            t, n, e, d = (float(cells[i]) for i in self.index)
+        except (ValueError, IndexError):
+            return
+        if all(v == v for v in (n, e, d)):  # not NaN
+            self.t_s = t
+            self.err_m = (n * n + e * e + d * d) ** 0.5
+
+
+class Progress:
+    """The run's progress from the children's status lines.
+
+    The emulator prints ``emulate: t=12.345 phase=POWERED ...`` and the estimator ``estimate: t=12.3 s
+    ... [err=1.23]`` (key=value tokens; any of t=, phase=, err= makes a line a status line). The current
+    position error comes from ``err=`` when the estimator prints it, else from its estimates CSV.
+    On a terminal: one status line redrawn in place. Otherwise (a pipe, a log): the children's other
+    lines are passed through with a prefix, and the status at most every `every_s` seconds.
+    """
+
+    def __init__(self, enabled: bool, every_s: float = 5.0, error_tail: ErrorTail | None = None):
+        self.enabled = enabled
+        self.tty = sys.stderr.isatty()
+        self.every_s = every_s
+        self.t_s: dict[str, float] = {}
+        self.phase: str | None = None
+        self.err_m: float | None = None
+        self.error_tail = error_tail
+        self._last_draw = 0.0
+        self._last_tail = 0.0
+        self._lock = threading.Lock()
+
+    def feed(self, name: str, line: str) -> None:
+        with self._lock:
+            status = False
+            m = _T_RE.search(line)
+            if m:
+                self.t_s[name] = float(m.group(1))
+                status = True
+            m = _PHASE_RE.search(line)
+            if m:
+                self.phase = m.group(1)
+                status = True
+            m = _ERR_RE.search(line)
+            if m and name == "estimate":
+                self.err_m = float(m.group(1))
+                self.error_tail = None  # the estimator says it itself
+                status = True
+            if self.enabled and not status:
+                if self.tty:
+                    sys.stderr.write("\r\033[K")
+                    self._last_draw = 0.0  # redraw the status line below the passed-through one
+                print(f"[{name}] {line}", file=sys.stderr, flush=True)
+        self.draw()
+
+    def text(self) -> str:
+        t = self.t_s.get("emulate", self.t_s.get("estimate"))
+        parts = [f"sim t = {t:7.2f} s" if t is not None else "sim t = -"]
+        parts.append(f"phase {self.phase}" if self.phase else "phase -")
+        parts.append(f"position error {self.err_m:.2f} m" if self.err_m is not None else "position error -")
+        return "   ".join(parts)
+
+    def draw(self, force: bool = False) -> None:
+        if not self.enabled:
+            return
+        with self._lock:
+            now = time.monotonic()
+            if self.error_tail is not None and now - self._last_tail > 1.0:
+                self._last_tail = now
+                self.error_tail.poll()
+                if self.error_tail.err_m is not None:
+                    self.err_m = self.error_tail.err_m
+            if not force and now - self._last_draw < (0.2 if self.tty else self.every_s):
+                return
+            if not self.t_s and self.phase is None and self.err_m is None:
+                return
+            self._last_draw = now
+            if self.tty:
+                sys.stderr.write("\r\033[K" + self.text())
+            else:
+                sys.stderr.write("rockethil run: " + self.text() + "\n")
+            sys.stderr.flush()
+
+    def end(self) -> None:
+        if self.enabled and self.tty:
+            self.draw(force=True)
+            sys.stderr.write("\n")
+            sys.stderr.flush()
+
+
+# ---------------------------------------------------------------------------- the job
+def _fmt_summary(summary: dict) -> str:
+    keys = [
+        ("position_rms_m", "position RMS", "m"),
+        ("position_max_m", "position max", "m"),
+        ("velocity_rms_mps", "velocity RMS", "m/s"),
+        ("tilt_rms_deg", "tilt RMS", "deg"),
+        ("heading_rms_deg", "heading RMS", "deg"),
+        ("nees_mean", "mean NEES", ""),
+    ]
+    lines = []
+    for k, label, unit in keys:
+        v = summary.get(k)
+        if isinstance(v, (int, float)):
+            lines.append(f"  {label:<14} {v:10.3f} {unit}")
+    return "\n".join(lines)
+
+
+def build_commands(args, out: Path, port: int, emu_opts: set[str], est_opts: set[str],
+                   pad: tuple[float, float, float] | None) -> tuple[list[str], list[str]]:
+    """argv of the estimator and of the emulator for this run."""
+    py = [sys.executable, "-m", "rockethil.cli"]
+    est = py + ["estimate", "--listen", f"udp:127.0.0.1:{port}", "--rrd", str(out / "flight.rrd"),
+                "--summary", str(out / "summary.json")]
+    if "--estimates" in est_opts:
+        est += ["--estimates", str(out / "estimates.csv")]
+    if pad is not None and "--pad" in est_opts:
+        est += ["--pad", f"{pad[0]:.9f},{pad[1]:.9f},{pad[2]:.3f}"]
+    if args.config and "--config" in est_opts:
+        est += ["--config", str(args.config)]
+    emu = py + ["emulate", "--target", f"udp:127.0.0.1:{port}", "--tlog", str(out / "flight.tlog")]
+    if args.config:
+        emu += ["--config", str(args.config)]
+    if args.seed is not None:
+        emu += ["--seed", str(args.seed)]
+    if args.speed is not None:
+        emu += ["--speed", repr(float(args.speed))]
+    elif args.lockstep:
+        emu += ["--speed", "max"] if "--speed" in emu_opts else []
+    if args.duration is not None:
+        emu += ["--duration", repr(float(args.duration))]
+    if args.lockstep:
+        if "--lockstep" not in emu_opts:
+            raise UserError("--lockstep: this build's `rockethil emulate` has no UDP lockstep (--lockstep)")
+        reply = next((o for o in ("--lockstep-reply", "--lockstep") if o in est_opts), None)
+        if reply is None:
+            raise UserError("--lockstep: this build's `rockethil estimate` cannot reply in lockstep (--lockstep-reply)")
+        emu += ["--lockstep"]
+        if "--lockstep-timeout" in emu_opts:  # the estimator may pause (numba compilation at alignment)
+            emu += ["--lockstep-timeout", repr(LOCKSTEP_TIMEOUT_S)]
+        est += [reply]
+    if "--idle-timeout" in est_opts:
+        est += ["--idle-timeout", repr(IDLE_TIMEOUT_S)]
+    if "--truth-csv" in emu_opts:
+        emu += ["--truth-csv", str(out / "truth.csv")]
+    return est, emu
+
+
+def main(args) -> int:
+    if args.speed is not None and not args.speed > 0:
+        raise UserError(f"--speed {args.speed:g}: expected a number > 0")
+    if args.duration is not None and not args.duration > 0:
+        raise UserError(f"--duration {args.duration:g}: expected a number > 0")
+    if args.seed is not None and args.seed < 0:
+        raise UserError(f"--seed {args.seed}: expected an integer >= 0")
+    if args.config is not None and not Path(args.config).is_file():
+        raise UserError(f"--config {args.config}: no such file")
+    pad = _pad_of(args.config)
+    emu_opts = cli_options(EMULATE_MODULE)
+    est_opts = cli_options(ESTIMATE_MODULE)
+
+    out = Path(args.out) if args.out else default_out_dir()
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UserError(f"--out {out}: cannot create the folder ({exc.strerror})") from None
+    if args.port is not None:
+        if not 1 <= args.port <= 65535:
+            raise UserError(f"--port {args.port}: expected 1..65535")
+        if udp_port_taken(args.port):
+            raise UserError(f"--port {args.port}: UDP port 127.0.0.1:{args.port} is in use")
+        port = args.port
+    else:
+        port = free_udp_port()
+    est_argv, emu_argv = build_commands(args, out, port, emu_opts, est_opts, pad)
+    (out / "commands.txt").write_text(" ".join(est_argv) + "\n" + " ".join(emu_argv) + "\n")
+
+    tail = ErrorTail(out / "estimates.csv") if "--estimates" in est_opts else None
+    progress = Progress(enabled=not args.quiet, error_tail=tail)
+    interrupted: list[int] = []
+
+    def on_signal(signum, _frame):
+        interrupted.append(signum)
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    estimator = emulator = None
+    try:
+        print(f"rockethil run: output {out}/  (UDP 127.0.0.1:{port}, "
+              f"{'lockstep' if args.lockstep else f'speed x{args.speed:g}' if args.speed else 'real time'})",
+              file=sys.stderr)
+        estimator = Child("estimate", est_argv, out / "estimate.log", progress.feed)
+        # wait until the estimator holds the port (or dies)
+        deadline = time.monotonic() + 60.0
+        while not udp_port_taken(port):
+            if estimator.poll() is not None or interrupted:
+                break
+            if time.monotonic() > deadline:
+                raise UserError(f"estimator did not open UDP 127.0.0.1:{port} within 60 s")
+            time.sleep(0.05)
+        if estimator.poll() is None and not interrupted:
+            emulator = Child("emulate", emu_argv, out / "emulate.log", progress.feed)
+
+        # supervise
+        while True:
+            if interrupted:
+                break
+            if emulator is None or emulator.poll() is not None:
+                break
+            if estimator.poll() is not None:
+                break
+            time.sleep(0.05)
+            progress.draw()
+
+        if interrupted:
+            sig = interrupted[0]
+            progress.end()
+            print(f"rockethil run: {signal.Signals(sig).name}: stopping the emulator and the estimator", file=sys.stderr)
+            emu_rc = emulator.stop(signal.SIGINT) if emulator else None
+            est_rc = estimator.stop(signal.SIGINT)
+        else:
+            emu_rc = emulator.proc.wait() if emulator and emulator.poll() is not None else None
+            if emulator is not None and emu_rc is None:  # the estimator died first
+                emu_rc = emulator.stop(signal.SIGINT)
+            # the emulator has finished: let the estimator drain its socket, then tell it to finish
+            t_end = time.monotonic() + DRAIN_MAX_S
+            while estimator.poll() is None and time.monotonic() < t_end and not interrupted:
+                if time.monotonic() - estimator.last_line > DRAIN_QUIET_S + (IDLE_TIMEOUT_S if "--idle-timeout" in est_opts else 0):
+                    break
+                time.sleep(0.05)
+            est_rc = estimator.stop(signal.SIGINT)
+            if emulator is not None:
+                emulator.close()
+        progress.end()
+    finally:
+        for child in (emulator, estimator):
+            if child is not None and child.poll() is None:
+                child.stop(signal.SIGTERM, grace_s=3.0)
+        for s, h in old.items():
+            signal.signal(s, h)
+
+    summary_path = out / "summary.json"
+    summary = None
+    if summary_path.is_file():
+        try:
+            summary = json.loads(summary_path.read_text())
+        except (OSError, ValueError):
+            summary = None
+
+    def ok(child: Child | None, rc: int | None) -> bool:
+        if child is None or rc is None:
+            return False
+        if rc == 0:
+            return True
+        # stopped at our request: SIGINT handled (130) or died of it
+        return child.signalled and rc in (128 + signal.SIGINT, -signal.SIGINT, 128 + signal.SIGTERM, -signal.SIGTERM)
+
+    emu_ok = ok(emulator, emu_rc)
+    est_ok = ok(estimator, est_rc) and summary is not None
+    for child, good, rc in ((emulator, emu_ok, emu_rc), (estimator, est_ok, est_rc)):
+        if child is not None and not good:
+            print(f"rockethil run: {child.name} failed (exit status {rc}); last lines of {out / (child.name + '.log')}:",
+                  file=sys.stderr)
+            for line in list(child.tail)[-8:]:
+                print(f"  | {line}", file=sys.stderr)
+    if emulator is None and not interrupted:
+        print("rockethil run: the estimator exited before the emulator could start", file=sys.stderr)
+
+    files = [p for p in ("flight.rrd", "flight.tlog", "summary.json", "estimates.csv", "truth.csv") if (out / p).exists()]
+    print(f"output: {out}/  ({', '.join(files) or 'no files'})")
+    if summary is not None:
+        print("summary:")
+        print(_fmt_summary(summary) or json.dumps(summary, indent=2))
+    if interrupted:
+        return 128 + interrupted[0]
+    return 0 if (emu_ok and est_ok) else 1
