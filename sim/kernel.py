@@ -87,15 +87,18 @@ A_FE = 64  # (3) specific force including any rail/ground reaction, body axes
 A_XR = 67  # (13) scratch state (rail)
 A_C9 = 80  # (9) scratch DCM
 A_SC = 89  # (4) sin lat, cos lat, sin lon, cos lon (geodetic, at the vehicle)
-# reference point of the linearised geodetic conversion (`forces` with lin=True), written by every
-# exact evaluation (lin=False): ECEF position (3), h, sin/cos lat/lon (4), 1/(M+h), 1/((N+h) cos lat),
+# reference point of the linearised geodetic conversion (`forces` with lin=1 or 2), written by every
+# exact evaluation (lin=0, or 2 beyond 0.5 m): ECEF position (3), h, sin/cos lat/lon (4), 1/(M+h), 1/((N+h) cos lat),
 # -tan(lat) / (2 (M+h) (N+h))
 A_GREF = 93
 A_GREF_OK = 104  # 1.0 when the reference is usable (|latitude| < 84 deg)
 A_DXS = 105  # (13) scratch derivative (rail and ground: `forces` is reached only through `deriv`)
 A_TH = 118  # (4) Earth rotation angle omega t, its cosine and sine, 1.0 when valid: RK4 stages 2 and 3
 # share their time, and so do stage 4 and the tick's final evaluation, so each pair calls sincos once
-N_AUX = 122
+A_REST = 122  # 1.0 when `post` found the vehicle held at rest on the rail before ignition (see `tick`)
+A_RFIN = 123  # (3) the fin deflection of that evaluation
+N_AUX = 126
+LIN_R2_POST = 0.25  # m^2: `forces` with lin=2 uses the geodetic expansion within 0.5 m of its reference
 # tick work array: RK4 stages, trial state, aux
 W_K1 = 0
 W_K2 = 13
@@ -265,6 +268,48 @@ def q_ned_to_ecef_sc(sl, cl, so, co):
         cy = math.sqrt(0.5 * (1.0 - sl))
         sy = -cl / (2.0 * cy)
     return quat_mul(cz, 0.0, 0.0, sz, cy, 0.0, sy, 0.0)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def dcm_to_quat(C, o):
+    """Unit quaternion [w, x, y, z] with w >= 0 of the rotation matrix C[o:o + 9] (row-major,
+    v_to = C v_from; the inverse of `quat_to_dcm`). Shepperd's method: the largest of 4w^2, 4x^2,
+    4y^2, 4z^2 is taken from the diagonal, the others from the off-diagonal sums and differences."""
+    c00 = C[o]
+    c11 = C[o + 4]
+    c22 = C[o + 8]
+    tr = c00 + c11 + c22
+    if tr >= c00 and tr >= c11 and tr >= c22:
+        w4 = 2.0 * math.sqrt(1.0 + tr)  # 4 w
+        k = 1.0 / w4
+        q0 = 0.25 * w4
+        q1 = (C[o + 7] - C[o + 5]) * k
+        q2 = (C[o + 2] - C[o + 6]) * k
+        q3 = (C[o + 3] - C[o + 1]) * k
+    elif c00 >= c11 and c00 >= c22:
+        x4 = 2.0 * math.sqrt(1.0 + 2.0 * c00 - tr)
+        k = 1.0 / x4
+        q0 = (C[o + 7] - C[o + 5]) * k
+        q1 = 0.25 * x4
+        q2 = (C[o + 1] + C[o + 3]) * k
+        q3 = (C[o + 2] + C[o + 6]) * k
+    elif c11 >= c22:
+        y4 = 2.0 * math.sqrt(1.0 + 2.0 * c11 - tr)
+        k = 1.0 / y4
+        q0 = (C[o + 2] - C[o + 6]) * k
+        q1 = (C[o + 1] + C[o + 3]) * k
+        q2 = 0.25 * y4
+        q3 = (C[o + 5] + C[o + 7]) * k
+    else:
+        z4 = 2.0 * math.sqrt(1.0 + 2.0 * c22 - tr)
+        k = 1.0 / z4
+        q0 = (C[o + 3] - C[o + 1]) * k
+        q1 = (C[o + 2] + C[o + 6]) * k
+        q2 = (C[o + 5] + C[o + 7]) * k
+        q3 = 0.25 * z4
+    if q0 < 0.0:
+        return -q0, -q1, -q2, -q3
+    return q0, q1, q2, q3
 
 
 @njit(cache=True, error_model="numpy")
@@ -450,12 +495,16 @@ def forces(t, ts, X, fin, P, TB, t_chute, aux, lin):
     """Forces and moments on the vehicle in state X (inertial, see sim.layout) at run time t s
     (ts: the time that selects the thrust-curve segment, see `motor`).
 
-    lin: take the geodetic position (height, sin/cos of latitude and longitude) from a second-order
-    expansion about the reference point stored by the last exact call (lin=False) instead of the
+    lin: 1: take the geodetic position (height, sin/cos of latitude and longitude) from a second-order
+    expansion about the reference point stored by the last exact call (lin=0) instead of the
     Bowring solve. `tick` uses it for the RK4 stages 2-4, which lie within one tick's travel (< 1 m
     at 1 ms) of the exact evaluation at the start of the tick: the neglected terms are of order
     |d|^3/R^2 in height and |d|^2/R^2 in latitude (~1e-14 m and ~1e-14 rad for d = 1 m), far below
-    the NESC tolerances (tests/sim/test_geodesy_atmosphere.py checks the expansion).
+    the NESC tolerances (tests/sim/test_kernel_fastpaths.py checks the expansion). 2 (`post` in
+    free flight): the expansion while the position is within sqrt(LIN_R2_POST) = 0.5 m of the
+    reference, else the exact solve (which becomes the new reference): a slow vehicle refreshes the
+    reference every few ticks instead of every tick, and the stages stay within 0.5 m plus one
+    tick's travel of it.
 
     Fills `aux` (A_* indices): specific force of thrust + aero + parachute (body, m/s^2), moment
     about the CG (body, N m), gravitation (inertial, m/s^2), mass properties, air data, position and
@@ -527,7 +576,13 @@ def forces(t, ts, X, fin, P, TB, t_chute, aux, lin):
         aux[A_RE] = xe
         aux[A_RE + 1] = ye
         aux[A_RE + 2] = ze
-        if lin and aux[A_GREF_OK] == 1.0:
+        use_lin = lin != 0 and aux[A_GREF_OK] == 1.0
+        if use_lin and lin == 2:
+            ddx = xe - aux[A_GREF]
+            ddy = ye - aux[A_GREF + 1]
+            ddz = ze - aux[A_GREF + 2]
+            use_lin = ddx * ddx + ddy * ddy + ddz * ddz < LIN_R2_POST
+        if use_lin:
             alt, sl, cl, so, co = geodetic_lin(aux, xe, ye, ze)
         else:
             alt, sl, cl, so, co = geodetic_sc(P, xe, ye, ze)
@@ -697,7 +752,8 @@ def forces(t, ts, X, fin, P, TB, t_chute, aux, lin):
 
 @njit(cache=True, error_model="numpy")
 def deriv(t, ts, X, fin, P, TB, t_chute, aux, dX, lin):
-    """Time derivative dX of the free-flight state X (inertial frame) at run time t (lin: `forces`)."""
+    """Time derivative dX of the free-flight state X (inertial frame) at run time t (lin: 0, 1 or 2,
+    see `forces`)."""
     forces(t, ts, X, fin, P, TB, t_chute, aux, lin)
     fx = aux[A_FB]
     fy = aux[A_FB + 1]
@@ -784,7 +840,7 @@ def rail_accel(t, ts, s, sdot, fin, P, TB, aux):
     Xr = aux[A_XR:A_XR + N_X]
     C = aux[A_C9:A_C9 + 9]
     rail_state(P, t, s, sdot, Xr, C)
-    deriv(t, ts, Xr, fin, P, TB, math.inf, aux, aux[A_DXS:A_DXS + N_X], False)
+    deriv(t, ts, Xr, fin, P, TB, math.inf, aux, aux[A_DXS:A_DXS + N_X], 0)
     w_e = P[P_OMEGA]
     # specific force from thrust + aero, ECEF axes: C_b2e f_b  (C = C_b2e from rail_state)
     fbx = aux[A_FB]
@@ -880,10 +936,21 @@ def post(t, X, EV, fin, P, TB, aux):
     ts = t + 0.5 * P[P_DT]
     for i in range(N_X):
         aux[A_DX + i] = 0.0
+    aux[A_REST] = 0.0
     if mode == MODE_RAIL:
-        rail_accel(t, ts, EV[E_S], EV[E_SDOT], fin, P, TB, aux)
+        s = EV[E_S]
+        sd = EV[E_SDOT]
+        acc = rail_accel(t, ts, s, sd, fin, P, TB, aux)
+        if s == 0.0 and sd == 0.0 and acc == 0.0 and ts < P[P_T_IGN] and aux[A_THRUST] == 0.0:
+            # held at rest against the rail's stop, no thrust yet: everything in aux except the
+            # inertial-frame quantities (A_CBI, A_GI, A_XR) is Earth-fixed and stays valid while
+            # the vehicle keeps resting (`tick`'s rest path)
+            aux[A_REST] = 1.0
+            aux[A_RFIN] = fin[0]
+            aux[A_RFIN + 1] = fin[1]
+            aux[A_RFIN + 2] = fin[2]
     elif mode == MODE_LANDED:
-        deriv(t, ts, X, fin, P, TB, EV[E_T_CHUTE], aux, aux[A_DXS:A_DXS + N_X], False)
+        deriv(t, ts, X, fin, P, TB, EV[E_T_CHUTE], aux, aux[A_DXS:A_DXS + N_X], 0)
         # at rest on the ground: specific force = -(gravitation + centrifugal), body axes
         Cbi = aux[A_CBI:A_CBI + 9]
         w_e = P[P_OMEGA] if int(P[P_EARTH]) != EARTH_FLAT else 0.0
@@ -894,7 +961,7 @@ def post(t, X, EV, fin, P, TB, aux):
         aux[A_FE + 1] = Cbi[1] * ax + Cbi[4] * ay + Cbi[7] * az
         aux[A_FE + 2] = Cbi[2] * ax + Cbi[5] * ay + Cbi[8] * az
     else:
-        deriv(t, ts, X, fin, P, TB, EV[E_T_CHUTE], aux, aux[A_DX:A_DX + N_X], False)
+        deriv(t, ts, X, fin, P, TB, EV[E_T_CHUTE], aux, aux[A_DX:A_DX + N_X], 2)
         aux[A_FE] = aux[A_FB]
         aux[A_FE + 1] = aux[A_FB + 1]
         aux[A_FE + 2] = aux[A_FB + 2]
@@ -931,7 +998,17 @@ def tick(n, X, EV, fin_cmd, use_schedule, P, TB, OUT, WK):
     t_ign = P[P_T_IGN]
     if (flags & EV_IGNITION) == 0 and P[P_THR_N] >= 2 and (t0 <= t_ign < t1 or (n == 0 and t_ign < 0.0)):
         bits |= EV_IGNITION
-    if mode == MODE_RAIL:
+    rest = (mode == MODE_RAIL and aux[A_REST] == 1.0 and t1 + 0.5 * dt < t_ign and aux[A_RFIN] == fin[0]
+            and aux[A_RFIN + 1] == fin[1] and aux[A_RFIN + 2] == fin[2] and EV[E_S] == 0.0 and EV[E_SDOT] == 0.0)
+    if rest:
+        # waiting on the rail before ignition, held by the stop (the last `post` found the net
+        # acceleration along the rail <= 0, no thrust, same fins): the vehicle stays fixed to the
+        # Earth over the whole tick (thrust starts only after t1 + dt/2). Gravity, the wind and the
+        # rail are Earth-fixed, so every Earth-relative quantity of `post` (air data, specific force
+        # with the rail reaction in body axes, NED velocity, omega_dot, mass) is the one already in
+        # aux; only the inertial state moves, analytically with the Earth's rotation.
+        rail_state(P, t1, 0.0, 0.0, X, aux[A_C9:A_C9 + 9])
+    elif mode == MODE_RAIL:
         # RK4 on (s, sdot) along the rail
         s = EV[E_S]
         sd = EV[E_SDOT]
@@ -970,16 +1047,16 @@ def tick(n, X, EV, fin_cmd, use_schedule, P, TB, OUT, WK):
             for i in range(N_X):
                 k1[i] = aux[A_DX + i]
         else:
-            deriv(t0, tm, X, fin, P, TB, tc, aux, k1, False)
+            deriv(t0, tm, X, fin, P, TB, tc, aux, k1, 0)
         for i in range(N_X):
             Xt[i] = X[i] + 0.5 * dt * k1[i]
-        deriv(t0 + 0.5 * dt, tm, Xt, fin, P, TB, tc, aux, k2, True)
+        deriv(t0 + 0.5 * dt, tm, Xt, fin, P, TB, tc, aux, k2, 1)
         for i in range(N_X):
             Xt[i] = X[i] + 0.5 * dt * k2[i]
-        deriv(t0 + 0.5 * dt, tm, Xt, fin, P, TB, tc, aux, k3, True)
+        deriv(t0 + 0.5 * dt, tm, Xt, fin, P, TB, tc, aux, k3, 1)
         for i in range(N_X):
             Xt[i] = X[i] + dt * k3[i]
-        deriv(t1, tm, Xt, fin, P, TB, tc, aux, k4, True)
+        deriv(t1, tm, Xt, fin, P, TB, tc, aux, k4, 1)
         for i in range(N_X):
             X[i] = X[i] + dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
         qn = math.sqrt(X[X_Q] ** 2 + X[X_Q + 1] ** 2 + X[X_Q + 2] ** 2 + X[X_Q + 3] ** 2)
@@ -988,7 +1065,8 @@ def tick(n, X, EV, fin_cmd, use_schedule, P, TB, OUT, WK):
     else:
         _landed_state(P, EV, t1, X, aux[A_C9:A_C9 + 9])
     # ---------------- physics at the new time, then the events that need it
-    post(t1, X, EV, fin, P, TB, aux)
+    if not rest:
+        post(t1, X, EV, fin, P, TB, aux)
     mode = int(EV[E_MODE])
     t_bo = t_ign + P[P_T_BURN]
     if (flags & EV_BURNOUT) == 0 and P[P_THR_N] >= 2 and t0 < t_bo <= t1 + 1e-12:
@@ -1065,10 +1143,8 @@ def output(t, X, EV, fin, P, aux, OUT):
         g_d = P[P_G0]
         grav = P[P_G0]
     else:
-        hq = 0.5 * w_e * t
-        a0, a1, a2, a3 = q_ned_to_ecef_sc(aux[A_SC], aux[A_SC + 1], aux[A_SC + 2], aux[A_SC + 3])
-        n0, n1, n2, n3 = quat_mul(math.cos(hq), 0.0, 0.0, math.sin(hq), a0, a1, a2, a3)
-        qb0, qb1, qb2, qb3 = quat_mul(n0, -n1, -n2, -n3, X[X_Q], X[X_Q + 1], X[X_Q + 2], X[X_Q + 3])
+        # q_body_to_ned from the body-to-NED DCM `forces` computed for this state (`dcm_to_quat`)
+        qb0, qb1, qb2, qb3 = dcm_to_quat(aux, A_CBN)
         xe = aux[A_RE]
         ye = aux[A_RE + 1]
         ze = aux[A_RE + 2]
@@ -1086,9 +1162,16 @@ def output(t, X, EV, fin, P, aux, OUT):
         OUT[O_NED] = -sl * co * dxe - sl * so * dye + cl * dze
         OUT[O_NED + 1] = -so * dxe + co * dye
         OUT[O_NED + 2] = -cl * co * dxe - cl * so * dye - sl * dze
-        # gravity (gravitation + centrifugal) in local NED
-        Gx, Gy, Gz = gravitation(P, xe, ye, ze)
-        grav = math.sqrt(Gx * Gx + Gy * Gy + Gz * Gz)
+        # gravity (gravitation + centrifugal) in local NED; gravitation from the inertial-frame value
+        # `forces` stored, turned to ECEF with that evaluation's rotation angle (A_TH)
+        Gix = aux[A_GI]
+        Giy = aux[A_GI + 1]
+        Gz = aux[A_GI + 2]
+        c = aux[A_TH + 1]
+        s = aux[A_TH + 2]
+        Gx = c * Gix + s * Giy
+        Gy = -s * Gix + c * Giy
+        grav = math.sqrt(Gix * Gix + Giy * Giy + Gz * Gz)
         gx = Gx + w_e * w_e * xe
         gy = Gy + w_e * w_e * ye
         gz = Gz
