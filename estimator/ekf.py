@@ -22,9 +22,13 @@ from numba import njit
 
 from estimator.earth import gravity_ecef, GM_M3PS2
 from estimator.state import (
-    NE, NX, XQ, XV, XP, XBG, XBA, XMN, XMB, XBB, XGB,
-    ETH, EV, EP, EBG, EBA, EMN, EMB, EBB, EGB,
+    NE, NX, XQ, XV, XP, XBG, XBA, XMN, XMB, XBB, XGB, XMA,
+    ETH, EV, EP, EBG, EBA, EMN, EMB, EBB, EGB, EMA,
 )
+
+#: accel_misalign component k -> (row, column) of M_a, as numba-friendly tuples (state.MISALIGN_IJ)
+_MI = (0, 0, 1, 1, 2, 2)
+_MJ = (1, 2, 0, 2, 0, 1)
 
 #: history ring length (IMU samples) for the delayed GPS measurement
 HIST_LEN = 1024
@@ -164,7 +168,11 @@ def imu_step(x: np.ndarray, acc: np.ndarray, hist: np.ndarray, t_us: float, gyro
     with the first-order rotation compensation of the velocity increment (dv += dtheta x dv / 2).
     """
     w = gyro - x[XBG:XBG + 3]
-    f = accel - x[XBA:XBA + 3]
+    fm = accel - x[XBA:XBA + 3]
+    # f = (I + M_a)^-1 (a - b_a) ~ (a - b_a) - M_a (a - b_a)  (M_a ~ 1e-2: the second order is 1e-4 of it)
+    f = fm.copy()
+    for k in range(6):
+        f[_MI[k]] -= x[XMA + k] * fm[_MJ[k]]
     if acc[ACC_HAVE_PREV] > 0.5 and dt > 0.0:
         dth = 0.5 * (w + acc[ACC_WPREV:ACC_WPREV + 3]) * dt
         dvb = 0.5 * (f + acc[ACC_FPREV:ACC_FPREV + 3]) * dt
@@ -201,10 +209,11 @@ def transition(x: np.ndarray, dv_n0: np.ndarray, dt: float, consts: np.ndarray, 
 
     Continuous error dynamics (Sola sec. 7.2, global error; Groves eq. 14.63 for the Earth terms):
       dtheta' = -[w_ie]x dtheta - C db_g
-      dv'     = -[C f]x dtheta - C db_a - 2 [w_ie]x dv + G dp,   G = GM/r^3 (3 u u^T - I)
+      dv'     = -[C f]x dtheta - C db_a - C dM_a f - 2 [w_ie]x dv + G dp,   G = GM/r^3 (3 u u^T - I)
       dp'     = dv,   db_gps' = -db_gps / tau;  other states random walks.
     Phi = I + F dt (+ the dt^2 terms of the position row), with [C f]x dt replaced by [dv_n0]x
-    (the accumulated increment).
+    (the accumulated increment); the misalignment column uses the body increment C^T dv_n0 (the
+    attitude changes by well under a degree over one covariance interval).
     """
     phi = np.eye(NE)
     q = x[XQ:XQ + 4]
@@ -233,6 +242,14 @@ def transition(x: np.ndarray, dv_n0: np.ndarray, dt: float, consts: np.ndarray, 
     e = math.exp(-dt / tau_gps)
     for i in range(3):
         phi[EGB + i, EGB + i] = e
+    # accelerometer misalignment: d(dv)/dm_ij = -C[:, i] f_j dt, f_j dt ~ (C^T dv_n0)_j
+    dvb = c.T @ dv_n0
+    for k in range(6):
+        ci = _MI[k]
+        fj = dvb[_MJ[k]]
+        for r_ in range(3):
+            phi[EV + r_, EMA + k] = -c[r_, ci] * fj
+            phi[EP + r_, EMA + k] = -0.5 * c[r_, ci] * fj * dt
     return phi
 
 
@@ -289,6 +306,7 @@ def inject(x: np.ndarray, dx: np.ndarray) -> None:
     x[XMB:XMB + 3] += dx[EMB:EMB + 3]
     x[XBB] += dx[EBB]
     x[XGB:XGB + 3] += dx[EGB:EGB + 3]
+    x[XMA:XMA + 6] += dx[EMA:EMA + 6]
 
 
 @njit(cache=True)

@@ -82,6 +82,9 @@ class InitSigma:
     mag_bias_uT: float = 2.0
     baro_bias_m: float = 5.0
     pad_pos_m: float = 0.05
+    #: accelerometer cross-axis sensitivity, 1 sigma per term (BMI088 datasheet: 0.5 % typ.; the
+    #: bench calibration PX4 does estimates offsets and scale only, not the cross-axis terms)
+    accel_misalign: float = 0.005
 
 
 @dataclass
@@ -351,6 +354,7 @@ class Estimator:
         d[S.EBB] = i.baro_bias_m**2
         gb = np.array([sh, sh, sv]) ** 2
         d[S.EGB:S.EGB + 3] = gb
+        d[S.EMA:S.EMA + 6] = i.accel_misalign**2
         P[np.diag_indices(S.NE)] = d
         if o.pad is not None:
             P[S.EP:S.EP + 3, S.EP:S.EP + 3] = np.eye(3) * i.pad_pos_m**2

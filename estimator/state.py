@@ -13,11 +13,20 @@ Frames and units
 * Attitude error is the *global* small angle (Sola, "Quaternion kinematics for the error-state Kalman
   filter", 2017, sec. 7.2 "global angular error"): q_true = Exp(dtheta) (x) q_nominal, dtheta in n0.
 
-Nominal state (NX = 26)
------------------------
+Nominal state (NX = 32, error state NE = 31)
+---------------------------------------------
 q(4) [-], v_n0_mps(3), p_n0_m(3), gyro bias b_g (3) rad/s, accel bias b_a (3) m/s^2,
 Earth field m_n0_uT (3) microtesla, magnetometer bias b_m (3) microtesla (body), baro bias b_baro (1) m,
-GPS position error (Gauss-Markov) b_gps (3) m in n0.
+GPS position error (Gauss-Markov) b_gps (3) m in n0, accelerometer cross-axis misalignment M_a (6, the
+off-diagonal terms of a_meas = (I + M_a) f + b_a, dimensionless; `MISALIGN_IJ` gives (row, column)).
+
+Why the misalignment states: a rocket's specific force points along body x for the whole burn (and on
+the rail), so a cross-axis term m_zx (m_yx) adds m_zx f_x to the z (y) reading, which is exactly what a
+pitch (yaw) tilt error of m_zx rad does. The bias/tilt separation the filter gets from the change of f_x
+between rail (1 g) and burn (2 g) then lands on tilt + m: with the BMI088's 0.5 % cross-axis sensitivity
+(0.29 deg) unmodelled, the filter reported 0.1 deg of tilt sigma for a 0.3 deg error (NEES 18-38 on the
+real flight). With these states (prior sigma = the datasheet cross-axis figure) the covariance carries
+that ambiguity honestly.
 
 The first 22 states are the thesis's insfilterMARG set (with a baro bias instead of nothing); the three
 Gauss-Markov GPS-error states model the correlated GPS error so the filter stays consistent
@@ -67,6 +76,7 @@ NOMINAL = _layout(
         ("mag_bias", 3),  # uT, body
         ("baro_bias", 1),  # m (baro altitude minus true height)
         ("gps_bias", 3),  # m, n0 (GPS position minus true position, Gauss-Markov)
+        ("accel_misalign", 6),  # accelerometer cross-axis terms [xy, xz, yx, yz, zx, zy], dimensionless
     ]
 )
 #: error-state blocks: the quaternion becomes a 3-vector small angle, everything else is additive
@@ -81,6 +91,7 @@ ERROR = _layout(
         ("mag_bias", 3),
         ("baro_bias", 1),
         ("gps_bias", 3),
+        ("accel_misalign", 6),
     ]
 )
 NX = max(b.stop for b in NOMINAL.values())
@@ -96,6 +107,7 @@ XMN = NOMINAL["mag_earth"].start
 XMB = NOMINAL["mag_bias"].start
 XBB = NOMINAL["baro_bias"].start
 XGB = NOMINAL["gps_bias"].start
+XMA = NOMINAL["accel_misalign"].start
 
 ETH = ERROR["theta"].start
 EV = ERROR["vel"].start
@@ -106,6 +118,9 @@ EMN = ERROR["mag_earth"].start
 EMB = ERROR["mag_bias"].start
 EBB = ERROR["baro_bias"].start
 EGB = ERROR["gps_bias"].start
+EMA = ERROR["accel_misalign"].start
+#: (row i, column j) of the accelerometer misalignment matrix M for each accel_misalign component k
+MISALIGN_IJ = ((0, 1), (0, 2), (1, 0), (1, 2), (2, 0), (2, 1))
 
 #: error blocks that are directly comparable with truth (used for NEES): attitude, velocity, position
 NEES_BLOCKS = ("theta", "vel", "pos")

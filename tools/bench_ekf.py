@@ -1,5 +1,11 @@
 """`python tools/bench.py ekf [--tlog FILE] [--no-rrd] [--repeat N]`: estimator replay throughput.
 
+`python tools/bench.py ekf --nees-runs N [--jobs J] [--seed0 S] [--config FILE]`: filter consistency on
+the real default flight: N seeded runs of simulator -> sensors -> MAVLink -> estimator in process
+(`rockethil.offline.run_flight`, the `rockethil run` code path without sockets, surveyed pad given),
+prints each run's figures, the mean NEES over the runs and its two-sided 95 % chi-square band
+chi2inv(0.025, N n)/N .. chi2inv(0.975, N n)/N (n = 9 dof; reference/sensors.md "Filter consistency").
+
 Replays a recorded flight (default: the committed tests/data/thesis_first25s.tlog.gz, 1 kHz IMU) through
 `estimator.pipeline.Estimator` -- decoding, filter, Rerun logging to a temporary .rrd -- on one core, and
 prints the speed as a multiple of real time (target >= 50x) and the cost per IMU sample (target <= 20 us).
@@ -41,7 +47,13 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--no-rrd", action="store_true")
     ap.add_argument("--repeat", type=int, default=1)
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--nees-runs", type=int, default=0, help="consistency mode: this many seeded real flights")
+    ap.add_argument("--jobs", type=int, default=1, help="worker processes for --nees-runs")
+    ap.add_argument("--seed0", type=int, default=0, help="first seed for --nees-runs")
+    ap.add_argument("--config", default=None, help="configuration for --nees-runs (default: the thesis flight)")
     a = ap.parse_args(argv)
+    if a.nees_runs > 0:
+        return _nees_main(a)
     from estimator import tlog
     from estimator.pipeline import Estimator, EstimatorOptions
 
@@ -85,3 +97,63 @@ def main(argv: list[str]) -> int:
         print(f"  load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores; machine reference: pymavlink parses "
               f"one HIL_SENSOR in {best['pymavlink_parse_us_per_hil_sensor']:.1f} us here (~8-10 us on an idle core)")
     return 0
+
+
+# ---------------------------------------------------------------------------- consistency mode
+_FIELDS = ("position_rms_m", "position_max_m", "velocity_rms_mps", "tilt_rms_deg", "heading_rms_deg", "nees_mean")
+
+
+def _one_flight(job: tuple[str | None, int]) -> dict:
+    """One real flight (seed) through emulator and estimator in this process; the summary figures."""
+    from rockethil.config import load_config
+    from rockethil.offline import run_flight
+
+    path, seed = job
+    t0 = time.perf_counter()
+    summary, _ = run_flight(load_config(path), seed)
+    row = {k: float(summary.get(k, float("nan"))) for k in _FIELDS}
+    row["nees_dof"] = int(summary.get("nees_dof", 9))
+    row["seed"] = seed
+    row["wall_s"] = time.perf_counter() - t0
+    row["gps_vel_rejected"] = summary.get("sensors", {}).get("gps_vel", {}).get("rejected")
+    return row
+
+
+def _nees_main(a) -> int:
+    import math
+
+    import numpy as np
+    from scipy.stats import chi2
+
+    jobs = [(a.config, a.seed0 + i) for i in range(a.nees_runs)]
+    if a.jobs > 1:
+        from concurrent.futures import ProcessPoolExecutor
+
+        with ProcessPoolExecutor(a.jobs) as ex:
+            rows = [_progress(r, a.json) for r in ex.map(_one_flight, jobs)]
+    else:
+        rows = [_progress(_one_flight(j), a.json) for j in jobs]
+    n = len(rows)
+    dof = rows[0]["nees_dof"]
+    lo, hi = chi2.ppf(0.025, n * dof) / n, chi2.ppf(0.975, n * dof) / n
+    nees = np.array([r["nees_mean"] for r in rows])
+    mean = float(np.nanmean(nees))
+    agg = {k: float(np.sqrt(np.nanmean(np.array([r[k] for r in rows]) ** 2))) for k in _FIELDS if k != "nees_mean"}
+    res = {"runs": n, "nees_dof": dof, "nees_mean": mean, "band_95": [lo, hi], "consistent": bool(lo <= mean <= hi),
+           "rms_over_runs": agg, "per_run": rows}
+    if a.json:
+        print(json.dumps(res, indent=2))
+        return 0
+    print(f"NEES over {n} real flights ({dof} dof): mean {mean:.2f}, 95 % band [{lo:.2f}, {hi:.2f}]: "
+          f"{'inside' if lo <= mean <= hi else 'OUTSIDE'}")
+    print("RMS over runs: " + ", ".join(f"{k} {v:.3f}" for k, v in agg.items()))
+    return 0 if not math.isnan(mean) else 1
+
+
+def _progress(r: dict, quiet: bool) -> dict:
+    """Print one run's figures as it completes (unless --json); returns the row."""
+    if not quiet:
+        print(f"  seed {r['seed']:3d}: pos {r['position_rms_m']:.3f}/{r['position_max_m']:.3f} m, vel "
+              f"{r['velocity_rms_mps']:.3f} m/s, tilt {r['tilt_rms_deg']:.3f} deg, heading "
+              f"{r['heading_rms_deg']:.3f} deg, NEES {r['nees_mean']:.2f}, GPS vel rejected {r['gps_vel_rejected']} ({r['wall_s']:.0f} s)", flush=True)
+    return r

@@ -115,6 +115,7 @@ class SynthConfig:
     accel_sigma_mps2: float = 2e-2
     gyro_bias_radps: tuple = (2e-3, -1e-3, 1.5e-3)
     accel_bias_mps2: tuple = (0.05, -0.04, 0.03)
+    accel_misalign: tuple = (0.0,) * 6  # cross-axis terms [xy, xz, yx, yz, zx, zy] of a = (I + M) f + b
     mag_ned_uT: tuple = (20.0, 3.0, 45.0)
     mag_bias_uT: tuple = (1.0, -0.5, 0.8)
     mag_sigma_uT: float = 0.3
@@ -158,6 +159,9 @@ def generate(cfg: SynthConfig) -> Synth:
     dt = 1.0 / cfg.imu_hz
     n = int(round((cfg.rail_s + cfg.boost_s + cfg.coast_s) * cfg.imu_hz))
     bg, ba, bm = np.array(cfg.gyro_bias_radps), np.array(cfg.accel_bias_mps2), np.array(cfg.mag_bias_uT)
+    ma = np.eye(3)
+    for k, (i, j) in enumerate(((0, 1), (0, 2), (1, 0), (1, 2), (2, 0), (2, 1))):
+        ma[i, j] = cfg.accel_misalign[k]
     gm = rng.normal(0, 1, 3) * np.array(cfg.gps_gm_sigma)
     kgm = math.exp(-1.0 / cfg.gps_hz / cfg.gps_gm_tau_s)
     out = Synth(cfg)
@@ -196,7 +200,7 @@ def generate(cfg: SynthConfig) -> Synth:
             v = np.zeros(3)
         gyro_true = w_eb(t) + c.T @ OMV
         gyro = gyro_true + bg + rng.normal(0, cfg.gyro_sigma_radps, 3)
-        accel = fb + ba + rng.normal(0, cfg.accel_sigma_mps2, 3)
+        accel = ma @ fb + ba + rng.normal(0, cfg.accel_sigma_mps2, 3)
         fu = 0x3F
         mag = np.zeros(3)
         pres = 0.0

@@ -76,6 +76,19 @@ def test_accuracy_and_consistency_on_the_nominal_synthetic_flight():
     assert res["sensors"]["gps_pos"]["rejected"] == 0
 
 
+def test_accel_cross_axis_misalignment_keeps_the_tilt_honest():
+    """GIVEN an accelerometer whose x axis leaks 0.8 % into y and z (the thrust axis: indistinguishable from a
+    0.46 deg tilt while thrusting) WHEN the filter flies THEN the tilt error stays inside 3 sigma of the
+    misalignment-aware covariance and the mean NEES stays near its expectation."""
+    s = flight(accel_misalign=(0.0, 0.0, 0.008, 0.0, -0.008, 0.0))
+    _, tab, res = run(s)
+    fl = tab[:, 1] > 0.5
+    tilt = np.linalg.norm(tab[fl, 8:10], axis=1)
+    sig = np.linalg.norm(tab[fl, 18:20], axis=1)
+    assert np.mean(tilt < 3 * sig) > 0.95
+    assert 2.0 < res["nees_mean"] < 20.0
+
+
 def test_without_pad_the_gps_bias_is_honestly_unobservable():
     """GIVEN no surveyed pad WHEN the filter runs THEN the position error is the GPS Gauss-Markov error
     (metres) and the filter's position sigma says so (no overconfidence)."""

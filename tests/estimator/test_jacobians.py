@@ -96,7 +96,9 @@ def test_transition_matches_finite_differences_of_the_mechanisation():
     scales[S.ETH:S.ETH + 3] = 1e-4
     scales[S.EBG:S.EBG + 3] = 1e-4
     scales[S.EBA:S.EBA + 3] = 1e-3
-    for j in list(range(S.ETH, S.ETH + 3)) + list(range(S.EV, S.EP + 3)) + list(range(S.EBG, S.EBA + 3)):
+    scales[S.EMA:S.EMA + 6] = 1e-4  # accelerometer cross-axis terms (dimensionless)
+    cols = list(range(S.ETH, S.ETH + 3)) + list(range(S.EV, S.EP + 3)) + list(range(S.EBG, S.EBA + 3))
+    for j in cols + list(range(S.EMA, S.EMA + 6)):
         dx = np.zeros(S.NE)
         dx[j] = scales[j]
         xp, _ = run(_perturbed(x0, dx))
