@@ -1,77 +1,40 @@
 """NASA NESC atmospheric check-cases (NASA/TM-2015-218675) against the reference data of sim 05.
 
-Cases 1, 2, 3 and 6 are compared with ../shared/reference/nesc/Atmos_NN_sim_05.csv over the whole
-30 s: altitude within 0.05 ft, NED velocity within 0.01 ft/s, Euler angles within 0.01 deg, latitude
+Cases 1, 2, 3 and 6 are compared with the reference data Atmos_NN_sim_05.csv (NASA NESC, sim 05; a
+gzipped copy is committed in tests/data/nesc/, so CI checks them on a bare clone) over the whole 30 s: altitude within 0.05 ft, NED velocity within 0.01 ft/s, Euler angles within 0.01 deg, latitude
 and longitude within 1e-7 deg. The other cases have no data here: they must run from their
 configurations and satisfy what their definitions imply.
 """
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from rockethil.config import load_config
-from sim.config import load_sim_config
-from sim.simulation import simulate
 
 REPO = Path(__file__).resolve().parents[2]
-NESC_DIR = REPO.parent / "shared" / "reference" / "nesc"
-FT = 0.3048
+sys.path.insert(0, str(REPO / "tools"))
+import nesc_check  # noqa: E402  (tools/ is a folder of scripts: the comparison lives there, printed by it)
+
+FT = nesc_check.FT
+fly_case = nesc_check.fly_case
 
 
-def fly_case(n: int):
-    cfg = load_sim_config(load_config(REPO / "configs" / "nesc" / f"case{n:02d}.toml"))
-    return simulate(cfg)
-
-
-def read_reference(n: int) -> tuple[np.ndarray, dict[str, int]]:
-    path = NESC_DIR / f"Atmos_{n:02d}_sim_05.csv"
-    if not path.exists():
-        pytest.skip(f"NESC reference data not found at {path} (shared/ must sit beside the clone)")
-    header = path.read_text().splitlines()[0].split(",")
-    col: dict[str, int] = {}
-    for i, name in enumerate(header):
-        col.setdefault(name, i)  # the header ends with a duplicated name: keep the first
-    return np.loadtxt(path, delimiter=",", skiprows=1), col
-
-
-def wrap_deg(d):
-    return (d + 180.0) % 360.0 - 180.0
-
-
-@pytest.mark.parametrize("case", [1, 2, 3, 6])
+@pytest.mark.parametrize("case", nesc_check.CASES_WITH_DATA)
 def test_matches_reference(case):
-    ref, col = read_reference(case)
-    traj = fly_case(case)
-    t_ref = ref[:, 0]
-    assert traj.t_s[-1] >= t_ref[-1] - 1e-6
-
-    def at(y):
-        return np.interp(t_ref, traj.t_s, y)
-
-    err_alt_ft = np.abs(at(traj.alt_m) / FT - ref[:, col["altitudeMsl_ft"]]).max()
-    assert err_alt_ft < 0.05, err_alt_ft
-    for k, axis in enumerate("XYZ"):
-        err = np.abs(at(traj.v_ned_mps[:, k]) / FT - ref[:, col[f"feVelocity_ft_s_{axis}"]]).max()
-        assert err < 0.01, (axis, err)
-    euler = traj.extra["euler_rad"]
-    for k, name in enumerate(("Roll", "Pitch", "Yaw")):
-        unwrapped = np.degrees(np.unwrap(euler[:, k]))
-        err = np.abs(wrap_deg(at(unwrapped) - ref[:, col[f"eulerAngle_deg_{name}"]])).max()
-        assert err < 0.01, (name, err)
-    assert np.abs(at(np.degrees(traj.lat_rad)) - ref[:, col["latitude_deg"]]).max() < 1e-7
-    assert np.abs(at(np.degrees(traj.lon_rad)) - ref[:, col["longitude_deg"]]).max() < 1e-7
+    e = nesc_check.max_errors(case)
+    assert e["altitude_ft"] < 0.05, e
+    assert e["velocity_ned_ft_s"] < 0.01, e
+    assert e["euler_deg"] < 0.01, e
+    assert e["lat_lon_deg"] < 1e-7, e
     # body rates relative to the inertial frame, and the J2 gravitation (localGravity, no centrifugal)
-    for k, name in enumerate(("Roll", "Pitch", "Yaw")):
-        err = np.abs(at(np.degrees(traj.omega_body_radps[:, k])) - ref[:, col[f"bodyAngularRateWrtEi_deg_s_{name}"]]).max()
-        assert err < 1e-3, (name, err)
-    assert np.abs(at(traj.extra["gravitation_mps2"]) / FT - ref[:, col["localGravity_ft_s2"]]).max() < 1e-6
+    assert e["body_rate_deg_s"] < 1e-3, e
+    assert e["gravitation_ft_s2"] < 1e-6, e
     # atmosphere (US 1976) along the trajectory
-    rho_ref = ref[:, col["airDensity_slug_ft3"]] * 14.593902937206364 / FT**3
-    assert np.abs(at(traj.rho_kgpm3) / rho_ref - 1).max() < 2e-5
+    assert e["density_rel"] < 2e-5, e
 
 
 def test_case4_round_nonrotating():
