@@ -1,4 +1,4 @@
-"""Static alignment on the launch rail, and lift-off detection.
+"""Alignment (static on the launch rail, or in flight) and lift-off detection.
 
 Coarse alignment (Groves 2013, sec. 5.6.2 "leveling" and 6.1 "magnetic heading"): at rest the mean
 specific force is f_b = -C^T g_n, so roll = atan2(-f_y, -f_z), pitch = atan2(f_x, sqrt(f_y^2 + f_z^2));
@@ -6,6 +6,10 @@ the levelled magnetometer gives the magnetic heading, plus the declination (if k
 The Earth-field state is then the measured field rotated into n0 (consistent with the chosen heading),
 so heading errors show up as a common rotation of attitude and field, resolved in flight by GPS
 velocity under acceleration.
+
+In-flight alignment (`flight_alignment`), for an estimator started or restarted after lift-off: attitude
+from the GPS velocity direction (body x) and the magnetometer against the World Magnetic Model (TRIAD),
+position and velocity from the GPS fix. It needs a vehicle flying nose first (before apogee).
 """
 
 from __future__ import annotations
@@ -15,6 +19,7 @@ import math
 import numpy as np
 
 from estimator.ekf import qdcm
+from estimator.summary import dcm_to_quat
 
 
 def euler_to_quat(roll: float, pitch: float, yaw: float) -> np.ndarray:
@@ -120,3 +125,40 @@ class LiftoffDetector:
         else:
             self.count = 0
         return False
+
+
+def is_static_sample(gyro_radps, accel_mps2, g_ref_mps2: float = 9.80, f_tol_mps2: float = 1.5,
+                     w_max_radps: float = 0.2) -> bool:
+    """Could this IMU sample come from a vehicle at rest? |f| within f_tol of g and |w| below w_max.
+
+    Rest is necessary for the static alignment (the mean specific force is then -g); a sample that fails
+    this (an estimator started in flight, or in the coast after burnout where |f| < g) restarts the
+    accumulation. The tolerances cover the default suite's noise (accelerometer 0.05 m/s^2 rms per
+    sample, gyro 8e-3 rad/s rms) with a wide margin and reject any powered or ballistic flight.
+    """
+    f = math.sqrt(accel_mps2[0] ** 2 + accel_mps2[1] ** 2 + accel_mps2[2] ** 2)
+    w = math.sqrt(gyro_radps[0] ** 2 + gyro_radps[1] ** 2 + gyro_radps[2] ** 2)
+    return abs(f - g_ref_mps2) < f_tol_mps2 and w < w_max_radps
+
+
+def flight_alignment(v_n0_mps: np.ndarray, m_body_uT: np.ndarray, m_ref_n0_uT: np.ndarray) -> np.ndarray:
+    """In-flight alignment of a vehicle flying nose first: q_body_to_n0 (4,) by TRIAD (Shuster & Oh 1981).
+
+    Primary pair: the body x axis and the direction of the GPS velocity (a statically stable rocket
+    weathercocks into its air-relative velocity; the angle of attack and the wind are the error, a few
+    degrees at the speeds where this is used). Secondary pair: the measured field (body) and the World
+    Magnetic Model's field (n0), which fixes the roll about the velocity. Raises ValueError when the two
+    reference directions are nearly parallel (no roll information).
+    """
+    b1 = np.array([1.0, 0.0, 0.0])
+    r1 = np.asarray(v_n0_mps, dtype=np.float64) / np.linalg.norm(v_n0_mps)
+    b2 = np.cross(b1, np.asarray(m_body_uT, dtype=np.float64))
+    r2 = np.cross(r1, np.asarray(m_ref_n0_uT, dtype=np.float64))
+    nb, nr = np.linalg.norm(b2), np.linalg.norm(r2)
+    if nb < 0.1 * np.linalg.norm(m_body_uT) or nr < 0.1 * np.linalg.norm(m_ref_n0_uT):
+        raise ValueError("velocity and magnetic field nearly parallel: roll unobservable")
+    b2, r2 = b2 / nb, r2 / nr
+    tb = np.column_stack([b1, b2, np.cross(b1, b2)])
+    tr = np.column_stack([r1, r2, np.cross(r1, r2)])
+    c_b2n = tr @ tb.T  # v_n0 = C v_body
+    return dcm_to_quat(c_b2n)

@@ -28,6 +28,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--estimates", metavar="FILE.csv", help="per truth sample: estimate, truth, error, 3 sigma")
     p.add_argument("--signing-key", metavar="FILE", help="accept only packets signed with this key "
                    "(32 raw bytes, or a passphrase hashed with SHA-256)")
+    p.add_argument("--sysid", type=int, metavar="N", help="take data only from MAVLink system N (0 = any "
+                   "system). Default: lock onto the sender of the first HIL_SENSOR (the emulator is system 1, "
+                   "component 51) and ignore any other sender, counted as foreign_sender")
+    p.add_argument("--compid", type=int, metavar="N", help="take data only from MAVLink component N (0 = any "
+                   "component, the default with --sysid)")
     p.add_argument("--pad", metavar="LAT,LON,ALT", help="surveyed launch-pad position (deg, deg, m ellipsoidal): "
                    "makes the GPS error observable on the rail")
     p.add_argument("--declination", type=float, metavar="DEG", help="magnetic declination for the initial heading "
@@ -70,6 +75,35 @@ def _parse_udp(text: str) -> tuple[str, int]:
     return host, port_i
 
 
+def _parse_sender(args) -> tuple[int, int] | None:
+    """--sysid/--compid -> (system, component) with 0 = any, or None (lock onto the first sender)."""
+    from rockethil.errors import UserError
+
+    if args.sysid is None and args.compid is None:
+        return None
+    for opt, v, what in (("--sysid", args.sysid, "system"), ("--compid", args.compid, "component")):
+        if v is not None and not 0 <= v <= 255:
+            raise UserError(f"{opt} {v}: expected a MAVLink {what} id 0..255 (0 = any {what})")
+    return (args.sysid or 0, args.compid or 0)
+
+
+def _check_writable(option: str, path: str) -> None:
+    """Fail now, not after the run, when an output file cannot be created (UserError naming the option)."""
+    import os
+    from pathlib import Path
+
+    from rockethil.errors import UserError
+
+    p = Path(path)
+    parent = p.parent if str(p.parent) else Path(".")
+    if p.is_dir():
+        raise UserError(f"{option} {path!r}: cannot write (is a directory)")
+    if not parent.is_dir():
+        raise UserError(f"{option} {path!r}: cannot write (no such directory {str(parent)!r})")
+    if not os.access(parent, os.W_OK | os.X_OK) or (p.exists() and not os.access(p, os.W_OK)):
+        raise UserError(f"{option} {path!r}: cannot write (permission denied)")
+
+
 class _Stop(Exception):
     pass
 
@@ -91,11 +125,21 @@ def main(args) -> int:
         outage = (a, b)
     opts = EstimatorOptions(pad=_parse_pad(args.pad), declination_deg=args.declination, signing_key=key,
                             gps_outage=outage)
+    sender = _parse_sender(args)
+    # every output path is checked before anything is created or received
+    rrd = None if args.no_rrd or args.viewer else (args.rrd or "estimate.rrd")
+    for option, path in (("--rrd", rrd), ("--estimates", args.estimates), ("--summary", args.summary)):
+        if path is not None:
+            _check_writable(option, path)
     sinks = []
     if not args.no_rrd:
         from estimator.rerun_log import RerunSink
 
-        sinks.append(RerunSink(path=None if args.viewer else (args.rrd or "estimate.rrd"), viewer=args.viewer))
+        try:
+            sinks.append(RerunSink(path=rrd, viewer=args.viewer))
+        except OSError as exc:
+            option, value = ("--viewer", args.viewer) if args.viewer else ("--rrd", rrd)
+            raise UserError(f"{option} {value!r}: cannot {'connect' if args.viewer else 'write'} ({exc})") from None
     if args.estimates:
         from estimator.outputs import CsvSink
 
@@ -104,6 +148,7 @@ def main(args) -> int:
         except OSError as exc:
             raise UserError(f"--estimates {args.estimates!r}: cannot write ({exc.strerror})") from None
     est = Estimator(opts, sinks)
+    est.decoder.expect_sender(sender)
 
     def on_term(signum, frame):
         raise _Stop()
@@ -203,8 +248,10 @@ def _listen(est, args) -> None:
             t = est.t_us * 1e-6 if est.t_us is not None else float("nan")
             rows = est.summary.rows
             err = f" err={math.sqrt(float(rows[-1][2:5] @ rows[-1][2:5])):.2f}" if rows else ""
-            print(f"estimate: t={t:.1f} s received={est.stream.received} lost={est.stream.lost}{err}",
-                  file=sys.stderr, flush=True)
+            c = est.decoder.c
+            bad = c.malformed + c.unknown_msg + c.implausible + est.stream.implausible_time
+            print(f"estimate: t={t:.1f} s received={est.stream.received} lost={est.stream.lost} rejected={bad} "
+                  f"foreign={c.foreign_sender}{err}", file=sys.stderr, flush=True)
 
 
 def _print_summary(s: dict) -> None:
@@ -225,3 +272,6 @@ def _print_summary(s: dict) -> None:
           f"{link.get('malformed')} lost {link.get('sensor_lost')} duplicated {link.get('sensor_duplicates')} "
           f"late {link.get('sensor_late')} restarts {link.get('restarts')} rejected-signing "
           f"{(link.get('unsigned_rejected') or 0) + (link.get('bad_signature') or 0) + (link.get('replayed') or 0)}")
+    print(f"  rejected: unknown message {link.get('unknown_msg')} implausible {link.get('implausible')} "
+          f"implausible time {link.get('sensor_implausible_time')} (gps {link.get('gps_implausible_time')}) "
+          f"foreign sender {link.get('foreign_sender')} (data taken from {link.get('sender')})")

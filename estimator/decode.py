@@ -8,13 +8,22 @@ timestamp (pymavlink's own check records a forged packet's timestamp before comp
 Wire conventions (docs/ARCHITECTURE.md): int16 velocities sent as exactly +-32767 are clipped and not
 fused; HIL_GPS.time_usec is the fix's time of validity; SIM_STATE takes the time_usec of the HIL_SENSOR
 before it in the same datagram; baro bits only for valid samples; RESET is bit 31 of fields_updated.
+
+Every frame of every datagram ends in exactly one counter of `LinkCounters`: handled (`messages`, per type
+in `by_type`) or rejected -- `malformed` (bad CRC, truncated, garbage, undecodable), `unknown_msg` (a
+message id outside the dialect: its CRC cannot even be checked), `unsigned_rejected` / `bad_signature` /
+`replayed` (with a key), `foreign_sender` (not the expected system/component, see `Decoder`), or
+`implausible` (well-formed, but a value no real sensor or vehicle can report: non-finite, or outside
+`LIMITS`; counted per reason in `implausible_by_reason`). Nothing raises out of `Decoder.decode`.
+Fields MAVLink marks as not present are not checked: HIL_SENSOR groups whose `fields_updated` bits are not
+all set, GPS_INPUT fields with their ignore flag, HIL_GPS eph/epv at UINT16_MAX (unknown).
 """
 
 from __future__ import annotations
 
 import hashlib
+import math
 import os
-import struct
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -44,9 +53,57 @@ MSG_SIM_STATE = mavlink.MAVLINK_MSG_ID_SIM_STATE
 MSG_HIL_STATE_Q = mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION
 MSG_HEARTBEAT = mavlink.MAVLINK_MSG_ID_HEARTBEAT
 MSG_SYSTEM_TIME = mavlink.MAVLINK_MSG_ID_SYSTEM_TIME
-# GPS_INPUT ignore flags
+# GPS_INPUT ignore flags (GPS_INPUT_IGNORE_FLAGS)
+GPS_INPUT_IGNORE_ALT = 1
+GPS_INPUT_IGNORE_HDOP = 2
+GPS_INPUT_IGNORE_VDOP = 4
 GPS_INPUT_IGNORE_VEL_HORIZ = 8
 GPS_INPUT_IGNORE_VEL_VERT = 16
+GPS_INPUT_IGNORE_SPEED_ACCURACY = 32
+GPS_INPUT_IGNORE_HORIZ_ACCURACY = 64
+GPS_INPUT_IGNORE_VERT_ACCURACY = 128
+UINT16_UNKNOWN = 65535
+
+
+@dataclass(frozen=True)
+class Limits:
+    """Plausibility limits of decoded values, the one place they are defined.
+
+    A well-formed frame with a value outside them (or NaN/inf) is rejected as implausible and counted per
+    reason; it never reaches the filter. They are deliberately wide: anything a real sounding rocket and
+    real sensors can produce passes, including saturated readings; only what no sensor can report (and
+    what would break the filter's arithmetic) is stopped. Sensor limits are per axis.
+    """
+
+    #: m/s^2: an ADXL375 high-g accelerometer saturates at +-200 g = 1961 m/s^2 (BMI088 +-24 g)
+    accel_mps2: float = 2000.0
+    #: rad/s: the widest MEMS gyros read +-4000 deg/s = 70 rad/s; 200 rad/s is a 32 rev/s spin
+    gyro_radps: float = 200.0
+    #: gauss (wire unit): the Earth's field is <= 0.66 G; RM3100 reads +-8 G, LIS3MDL +-16 G
+    mag_gauss: float = 100.0
+    #: hPa (wire unit), exclusive of 0: MS5611 reads 10..1200 mbar; 2000 hPa is 10 km below sea level
+    pressure_max_hpa: float = 2000.0
+    #: degC: sensor operating ranges are about -40..+125
+    temperature_min_degc: float = -100.0
+    temperature_max_degc: float = 200.0
+    #: m: altitude (MSL for GNSS, the simulator's for truth): the Dead Sea shore is at -430 m; the highest
+    #: sounding-rocket apogees are about 1,500 km (this also stops HIL_GPS.alt at the int32 extremes)
+    alt_min_m: float = -2000.0
+    alt_max_m: float = 2.0e6
+    #: m/s per axis: beyond Earth's escape velocity (11.2 km/s)
+    vel_mps: float = 12000.0
+    #: m or m/s: GNSS accuracy estimates (u-blox reports about 4,300 km before its first fix)
+    accuracy_max: float = 1.0e7
+    #: unitless: GPS_INPUT hdop/vdop (UINT16_MAX = unknown)
+    dop_max: float = 65535.0
+    #: us: time_usec fields -- below 2^53 (exact as a float, 285 years; a UNIX-epoch clock is 2^50.6 now)
+    time_max_us: int = 2**53 - 1
+    #: us: SYSTEM_TIME.time_unix_usec, 0 = unknown, else 2000-01-01 .. 2200-01-01
+    utc_min_us: int = 946_684_800_000_000
+    utc_max_us: int = 7_258_118_400_000_000
+
+
+LIMITS = Limits()
 
 
 @dataclass(slots=True)
@@ -106,25 +163,40 @@ class UtcTime:
 
 @dataclass
 class LinkCounters:
-    """Datagram/message counters of the receive side."""
+    """Datagram/frame counters of the receive side: each frame lands in exactly one of the int counters
+    after `datagrams` (see the module docstring)."""
 
     datagrams: int = 0
-    messages: int = 0
-    malformed: int = 0  # bad CRC, bad length, garbage
+    messages: int = 0  # handled (per type in by_type)
+    malformed: int = 0  # bad CRC, bad length, truncated, garbage, undecodable
+    unknown_msg: int = 0  # a message id outside the dialect
     unsigned_rejected: int = 0
     bad_signature: int = 0
     replayed: int = 0
+    foreign_sender: int = 0  # not from the expected (system, component)
+    implausible: int = 0  # well-formed, values outside LIMITS (per reason in implausible_by_reason)
     by_type: dict = field(default_factory=dict)
+    implausible_by_reason: dict = field(default_factory=dict)
+    sender: tuple[int, int] | None = None  # the (system, component) data is taken from (0 = any)
+
+    def reject(self, reason: str) -> None:
+        self.implausible += 1
+        self.implausible_by_reason[reason] = self.implausible_by_reason.get(reason, 0) + 1
 
     def as_dict(self) -> dict:
         return {
             "datagrams": self.datagrams,
             "messages": self.messages,
             "malformed": self.malformed,
+            "unknown_msg": self.unknown_msg,
             "unsigned_rejected": self.unsigned_rejected,
             "bad_signature": self.bad_signature,
             "replayed": self.replayed,
+            "foreign_sender": self.foreign_sender,
+            "implausible": self.implausible,
+            "implausible_by_reason": dict(sorted(self.implausible_by_reason.items())),
             "by_type": dict(sorted(self.by_type.items())),
+            "sender": list(self.sender) if self.sender is not None else None,
         }
 
 
@@ -151,18 +223,54 @@ def load_signing_key(path: str | Path) -> bytes:
 
 
 class Decoder:
-    """Datagram -> list of decoded SI objects (SensorTick, GpsFix, TruthSample), counting problems.
+    """Datagram -> list of decoded SI objects (SensorTick, GpsFix, TruthSample, UtcTime), counting problems.
 
     With ``signing_key`` (32 bytes) every frame must be signed with it and carry a timestamp newer than
     the last accepted one of its (link id, system, component) stream; others are rejected and counted.
+
+    Sender filtering (``sender``): frames not from the expected (system id, component id) are counted as
+    `foreign_sender` and dropped, after the signature check (a correctly signed frame of another system is
+    still not ours). ``sender=None`` (the default) locks onto the sender of the first plausible HIL_SENSOR
+    that passed the signature check -- what a HIL tool user expects: it works with whatever simulator is
+    pointed at it (the rockethil emulator is system 1 component 51), and a second talker that appears later
+    is ignored. Before the lock, other messages are taken from anyone (a fix or truth sample without a
+    sensor time is of no use to the filter anyway). ``sender=(sys, comp)`` pins it; 0 in either place
+    means any (``(0, 0)``: no filtering).
     """
 
-    def __init__(self, signing_key: bytes | None = None):
+    def __init__(self, signing_key: bytes | None = None, sender: tuple[int, int] | None = None):
         self.mav = mavlink.MAVLink(None)
         self.mav.robust_parsing = True
         self.key = signing_key
         self.stream_ts: dict[tuple[int, int, int], int] = {}
         self.c = LinkCounters()
+        self.expect_sender(sender)
+
+    def expect_sender(self, sender: tuple[int, int] | None) -> None:
+        """Set the expected (system, component) (0 = any), or None to lock onto the first HIL_SENSOR's."""
+        if sender is None:
+            self._lock = True
+            self._want_sys = self._want_comp = 0
+            self.c.sender = None
+        else:
+            s, k = int(sender[0]), int(sender[1])
+            if not (0 <= s <= 255 and 0 <= k <= 255):
+                raise ValueError(f"sender {sender!r}: expected system and component ids in 0..255")
+            self._lock = False
+            self._want_sys, self._want_comp = s, k
+            self.c.sender = (s, k)
+
+    def _foreign(self, sysid: int, compid: int) -> bool:
+        ws, wc = self._want_sys, self._want_comp
+        if (ws and sysid != ws) or (wc and compid != wc):
+            self.c.foreign_sender += 1
+            return True
+        return False
+
+    def _locked_onto(self, sysid: int, compid: int) -> None:
+        self._lock = False
+        self._want_sys, self._want_comp = sysid, compid
+        self.c.sender = (sysid, compid)
 
     def _reset_parser(self) -> None:
         m = self.mav
@@ -190,7 +298,9 @@ class Decoder:
         return True
 
     def messages(self, datagram: bytes) -> list:
-        """Parse one datagram into pymavlink messages (bad data and rejected frames counted, dropped)."""
+        """Parse one datagram into pymavlink messages (bad data and rejected frames counted, dropped).
+
+        The returned messages are not counted yet: the caller counts each as handled or implausible."""
         self.c.datagrams += 1
         self._reset_parser()
         try:
@@ -201,14 +311,16 @@ class Decoder:
         out = []
         for m in msgs:
             mid = m.get_msgId()
+            if mid == mavlink.MAVLINK_MSG_ID_UNKNOWN or isinstance(m, mavlink.MAVLink_unknown):
+                self.c.unknown_msg += 1
+                continue
             if mid < 0:  # MAVLink_bad_data
                 self.c.malformed += 1
                 continue
             if self.key is not None and not self._signature_ok(m):
                 continue
-            self.c.messages += 1
-            name = m.get_type()
-            self.c.by_type[name] = self.c.by_type.get(name, 0) + 1
+            if self._foreign(m.get_srcSystem(), m.get_srcComponent()):
+                continue
             out.append(m)
         if self.mav.buf_len() > 0:  # a truncated trailing frame
             self.c.malformed += 1
@@ -230,12 +342,19 @@ class Decoder:
         self.stream_ts[k] = ts
         return True
 
+    def _handled(self, name: str) -> None:
+        c = self.c
+        c.messages += 1
+        c.by_type[name] = c.by_type.get(name, 0) + 1
+
     def decode(self, datagram: bytes) -> list:
-        """Parse and convert one datagram -> list of SensorTick | GpsFix | TruthSample, in wire order.
+        """Parse and convert one datagram -> list of SensorTick | GpsFix | TruthSample | UtcTime, in wire order.
 
         Fast path for MAVLink 2 frames: split by the header's length, check the CRC (with the message's
-        CRC_EXTRA) and the signature, unpack HIL_SENSOR directly with struct and hand other known messages to
-        pymavlink's decoder. Anything else (MAVLink 1, garbage) goes through the reset pymavlink parser.
+        CRC_EXTRA), the signature and the sender, unpack HIL_SENSOR directly with struct and hand other known
+        messages to pymavlink's decoder. Anything else (MAVLink 1, garbage) goes through the reset pymavlink
+        parser. A payload longer than the message's known fields is a newer dialect's extensions: the extra
+        bytes are ignored (MAVLink 2 rule, as pymavlink does); a shorter one was zero-trimmed: padded.
         """
         if _crc16 is None:
             return self._decode_slow(datagram)
@@ -243,6 +362,8 @@ class Decoder:
         out = []
         i, n = 0, len(datagram)
         c = self.c
+        by_type = c.by_type
+        want_sys, want_comp = self._want_sys, self._want_comp
         while i < n:
             if datagram[i] != 0xFD:
                 out.extend(self._decode_slow(datagram[i:], count_datagram=False))
@@ -260,8 +381,11 @@ class Decoder:
             i += ln
             msgid = frame[7] | (frame[8] << 8) | (frame[9] << 16)
             cls = _MAP.get(msgid)
-            if cls is None or incompat & ~1:
-                c.malformed += cls is not None
+            if cls is None:
+                c.unknown_msg += 1
+                continue
+            if incompat & ~1:  # an incompatibility flag we do not know: cannot be parsed safely
+                c.malformed += 1
                 continue
             crc = frame[10 + plen] | (frame[11 + plen] << 8)
             if _crc16(frame[1:10 + plen] + _CRC_EXTRA[msgid], 0xFFFF) != crc:
@@ -269,23 +393,39 @@ class Decoder:
                 continue
             if self.key is not None and not self._frame_signature_ok(frame, incompat):
                 continue
-            c.messages += 1
-            name = cls.msgname
-            c.by_type[name] = c.by_type.get(name, 0) + 1
-            if msgid == MSG_HIL_SENSOR:
-                pl = frame[10:10 + plen]
-                if plen < _HIL_SENSOR_LEN:
-                    pl = pl + bytes(_HIL_SENSOR_LEN - plen)
-                out.append(_sensor_tick_fields(_HIL_SENSOR_UNPACK(pl)))
+            if (want_sys and frame[5] != want_sys) or (want_comp and frame[6] != want_comp):
+                c.foreign_sender += 1
                 continue
-            if msgid not in _CONVERT:
+            if msgid == MSG_HIL_SENSOR:
+                if plen >= _HIL_SENSOR_LEN:
+                    pl = frame[10:10 + _HIL_SENSOR_LEN]
+                else:
+                    pl = frame[10:10 + plen] + bytes(_HIL_SENSOR_LEN - plen)
+                tk = _sensor_tick_fields(_HIL_SENSOR_UNPACK(pl))
+                if type(tk) is str:
+                    c.reject(tk)
+                    continue
+                if self._lock:
+                    self._locked_onto(frame[5], frame[6])
+                    want_sys, want_comp = self._want_sys, self._want_comp
+                c.messages += 1
+                by_type["HIL_SENSOR"] = by_type.get("HIL_SENSOR", 0) + 1
+                out.append(tk)
+                continue
+            conv = _CONVERT.get(msgid)
+            if conv is None:  # a message the estimator does not use (HEARTBEAT, commands, ...)
+                self._handled(cls.msgname)
                 continue
             try:
-                m = self.mav.decode(bytearray(frame))
-            except Exception:
+                obj = conv(self.mav.decode(bytearray(frame)))
+            except Exception:  # pymavlink refuses the payload
                 c.malformed += 1
                 continue
-            out.append(_CONVERT[msgid](m))
+            if type(obj) is str:
+                c.reject(obj)
+                continue
+            self._handled(cls.msgname)
+            out.append(obj)
         return out
 
     def _decode_slow(self, datagram: bytes, count_datagram: bool = True) -> list:
@@ -293,85 +433,222 @@ class Decoder:
         if not count_datagram:
             self.c.datagrams -= 1
         out = []
+        c = self.c
         for m in self.messages(datagram):
             mid = m.get_msgId()
-            if mid == MSG_HIL_SENSOR:
-                out.append(sensor_tick(m))
-            elif mid == MSG_HIL_GPS:
-                out.append(hil_gps(m))
-            elif mid == MSG_GPS_INPUT:
-                out.append(gps_input(m))
-            elif mid == MSG_SIM_STATE:
-                out.append(sim_state(m))
-            elif mid == MSG_HIL_STATE_Q:
-                out.append(hil_state_quaternion(m))
-            elif mid == MSG_SYSTEM_TIME:
-                out.append(UtcTime(int(m.time_unix_usec)))
+            conv = _CONVERT_SLOW.get(mid)
+            if conv is None:
+                self._handled(m.get_type())
+                continue
+            try:
+                obj = conv(m)
+            except Exception:  # a field missing or of the wrong type
+                c.malformed += 1
+                continue
+            if type(obj) is str:
+                c.reject(obj)
+                continue
+            if self._lock and mid == MSG_HIL_SENSOR:
+                self._locked_onto(m.get_srcSystem(), m.get_srcComponent())
+            self._handled(m.get_type())
+            out.append(obj)
         return out
 
 
-def _sensor_tick_fields(f: tuple) -> SensorTick:
+# ------------------------------------------------------------------------------ conversion and checks
+# Each converter returns the SI object, or a str naming why the frame is implausible ("MSG.field").
+_L = LIMITS
+_ACC = _L.accel_mps2
+_GYR = _L.gyro_radps
+_MAG = _L.mag_gauss
+_PMAX = _L.pressure_max_hpa
+_TMIN, _TMAX = _L.temperature_min_degc, _L.temperature_max_degc
+_TIME_MAX = _L.time_max_us
+_isfinite = math.isfinite
+
+
+def _sensor_tick_fields(f: tuple, _A=_ACC, _G=_GYR, _M=_MAG, _P=_PMAX, _T0=_TMIN, _T1=_TMAX,
+                        _TM=_TIME_MAX) -> SensorTick | str:
     """HIL_SENSOR fields in wire order (time_usec, xacc..zacc, xgyro..zgyro, xmag..zmag, abs_pressure,
-    diff_pressure, pressure_alt, temperature, fields_updated, id) -> SensorTick (gauss -> uT, hPa -> Pa)."""
+    diff_pressure, pressure_alt, temperature, fields_updated, id) -> SensorTick (gauss -> uT, hPa -> Pa),
+    or the reason it is implausible. Only the groups whose bits are all set are read and checked (a
+    chained comparison is False for NaN, so `-A <= x <= A` also stops NaN and inf). The limits are bound
+    as defaults: this runs for every sample."""
+    if f[0] > _TM:
+        return "HIL_SENSOR.time_usec"
     fu = f[14]
-    acc = (f[1], f[2], f[3]) if fu & BITS_ACCEL == BITS_ACCEL else None
-    gyr = (f[4], f[5], f[6]) if fu & BITS_GYRO == BITS_GYRO else None
-    mag = None
-    if fu & BITS_MAG == BITS_MAG:
-        mag = (f[7] * GAUSS_TO_UT, f[8] * GAUSS_TO_UT, f[9] * GAUSS_TO_UT)
-    p = t = None
-    if fu & BITS_BARO == BITS_BARO:
-        p = f[10] * HPA_TO_PA
+    acc = gyr = mag = p = t = None
+    if fu & 7 == 7:  # BITS_ACCEL
+        acc = f[1:4]
+        if not (-_A <= f[1] <= _A and -_A <= f[2] <= _A and -_A <= f[3] <= _A):
+            return "HIL_SENSOR.accel"
+    if fu & 0x38 == 0x38:  # BITS_GYRO
+        gyr = f[4:7]
+        if not (-_G <= f[4] <= _G and -_G <= f[5] <= _G and -_G <= f[6] <= _G):
+            return "HIL_SENSOR.gyro"
+    if fu & 0x1C0 == 0x1C0:  # BITS_MAG
+        if not (-_M <= f[7] <= _M and -_M <= f[8] <= _M and -_M <= f[9] <= _M):
+            return "HIL_SENSOR.mag"
+        mag = (f[7] * 100.0, f[8] * 100.0, f[9] * 100.0)  # GAUSS_TO_UT
+    if fu & 0x1A00 == 0x1A00:  # BITS_BARO
+        if not 0.0 < f[10] <= _P:
+            return "HIL_SENSOR.abs_pressure"
+        if not _T0 <= f[13] <= _T1:
+            return "HIL_SENSOR.temperature"
+        p = f[10] * 100.0  # HPA_TO_PA
         t = f[13]
-    return SensorTick(f[0], acc, gyr, mag, p, t, bool(fu & BIT_RESET), f[15])
+    return SensorTick(f[0], acc, gyr, mag, p, t, bool(fu & 0x80000000), f[15])
 
 
-def sensor_tick(m) -> SensorTick:
-    """HIL_SENSOR (pymavlink message) -> SensorTick."""
-    return _sensor_tick_fields(tuple(getattr(m, k, 0) for k in mavlink.MAVLink_hil_sensor_message.fieldnames))
+def sensor_tick(m) -> SensorTick | str:
+    """HIL_SENSOR (pymavlink message) -> SensorTick (or the reason it is implausible)."""
+    return _sensor_tick_fields(tuple(getattr(m, k, 0) for k in mavlink.MAVLink_hil_sensor_message.ordered_fieldnames))
 
 
 def _clipped(*vals: int) -> bool:
     return any(abs(v) >= CLIP_INT16 for v in vals)
 
 
-def hil_gps(m) -> GpsFix:
-    """HIL_GPS -> GpsFix (degE7 -> deg, mm -> m, cm/s -> m/s; eph/epv read as 1-sigma cm, PX4-style)."""
+def _position_reason(msg: str, lat_e7: int, lon_e7: int) -> str | None:
+    if not -900_000_000 <= lat_e7 <= 900_000_000:
+        return f"{msg}.lat"
+    if not -1_800_000_000 <= lon_e7 <= 1_800_000_000:
+        return f"{msg}.lon"
+    return None
+
+
+def _alt_ok(alt_m: float) -> bool:
+    return _L.alt_min_m <= alt_m <= _L.alt_max_m
+
+
+def _vel_ok(*v: float) -> bool:
+    lim = _L.vel_mps
+    return all(-lim <= x <= lim for x in v)
+
+
+_BAD = object()  # an implausible field value (see _accuracy)
+
+
+def _accuracy(v: float):
+    """A GNSS accuracy field (m or m/s): None if not reported (0), the value, or _BAD if implausible."""
+    if v == 0:
+        return None
+    if not 0.0 < v <= _L.accuracy_max:  # negative, NaN, inf, absurd
+        return _BAD
+    return float(v)
+
+
+def hil_gps(m) -> GpsFix | str:
+    """HIL_GPS -> GpsFix (degE7 -> deg, mm -> m, cm/s -> m/s; eph/epv read as 1-sigma cm, PX4-style;
+    UINT16_MAX = unknown, and 0 -- an impossible zero error -- is read as not reported too)."""
+    if m.time_usec > _TIME_MAX:
+        return "HIL_GPS.time_usec"
+    r = _position_reason("HIL_GPS", m.lat, m.lon)
+    if r is not None:
+        return r
+    alt = m.alt * 1e-3
+    if not _alt_ok(alt):
+        return "HIL_GPS.alt"
     clipped = _clipped(m.vn, m.ve, m.vd)
     v = None if clipped else (m.vn * 0.01, m.ve * 0.01, m.vd * 0.01)
-    eph = None if m.eph == 65535 else m.eph * 0.01
-    epv = None if m.epv == 65535 else m.epv * 0.01
-    return GpsFix(m.time_usec, m.fix_type, m.lat * 1e-7, m.lon * 1e-7, m.alt * 1e-3, v, eph, epv, None,
-                  "HIL_GPS", clipped)
+    eph = None if m.eph in (0, UINT16_UNKNOWN) else m.eph * 0.01
+    epv = None if m.epv in (0, UINT16_UNKNOWN) else m.epv * 0.01
+    return GpsFix(m.time_usec, m.fix_type, m.lat * 1e-7, m.lon * 1e-7, alt, v, eph, epv, None, "HIL_GPS", clipped)
 
 
-def gps_input(m) -> GpsFix:
-    """GPS_INPUT -> GpsFix (float velocity, accuracies in m and m/s)."""
+def gps_input(m) -> GpsFix | str:
+    """GPS_INPUT -> GpsFix (float velocity, accuracies in m and m/s; 0 = not reported). Fields with their
+    ignore flag set are neither read nor checked (an ignored accuracy is not reported)."""
+    if m.time_usec > _TIME_MAX:
+        return "GPS_INPUT.time_usec"
     ign = m.ignore_flags
+    r = _position_reason("GPS_INPUT", m.lat, m.lon)
+    if r is not None:
+        return r
+    alt = float(m.alt)
+    if not ign & GPS_INPUT_IGNORE_ALT and not _alt_ok(alt):
+        return "GPS_INPUT.alt"
+    dmax = _L.dop_max
+    if not ign & GPS_INPUT_IGNORE_HDOP and not 0.0 <= m.hdop <= dmax:
+        return "GPS_INPUT.hdop"
+    if not ign & GPS_INPUT_IGNORE_VDOP and not 0.0 <= m.vdop <= dmax:
+        return "GPS_INPUT.vdop"
     v = None
     if not ign & (GPS_INPUT_IGNORE_VEL_HORIZ | GPS_INPUT_IGNORE_VEL_VERT):
+        if not _vel_ok(m.vn, m.ve, m.vd):
+            return "GPS_INPUT.vel"
         v = (float(m.vn), float(m.ve), float(m.vd))
-    eph = float(m.horiz_accuracy) if m.horiz_accuracy > 0 else None
-    epv = float(m.vert_accuracy) if m.vert_accuracy > 0 else None
-    sacc = float(m.speed_accuracy) if m.speed_accuracy > 0 else None
-    return GpsFix(m.time_usec, m.fix_type, m.lat * 1e-7, m.lon * 1e-7, float(m.alt), v, eph, epv, sacc,
-                  "GPS_INPUT")
+    eph = epv = sacc = None
+    if not ign & GPS_INPUT_IGNORE_HORIZ_ACCURACY:
+        eph = _accuracy(m.horiz_accuracy)
+        if eph is _BAD:
+            return "GPS_INPUT.horiz_accuracy"
+    if not ign & GPS_INPUT_IGNORE_VERT_ACCURACY:
+        epv = _accuracy(m.vert_accuracy)
+        if epv is _BAD:
+            return "GPS_INPUT.vert_accuracy"
+    if not ign & GPS_INPUT_IGNORE_SPEED_ACCURACY:
+        sacc = _accuracy(m.speed_accuracy)
+        if sacc is _BAD:
+            return "GPS_INPUT.speed_accuracy"
+    return GpsFix(m.time_usec, m.fix_type, m.lat * 1e-7, m.lon * 1e-7, alt, v, eph, epv, sacc, "GPS_INPUT")
 
 
-def sim_state(m) -> TruthSample:
+def _quat_ok(q) -> bool:
+    if not all(_isfinite(a) for a in q):
+        return False
+    n2 = q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]
+    return 0.9 <= n2 <= 1.1  # a unit quaternion (float32 on the wire)
+
+
+def sim_state(m) -> TruthSample | str:
     """SIM_STATE -> TruthSample (t_us None: the caller stamps it with its datagram's HIL_SENSOR time)."""
     li = getattr(m, "lat_int", 0)
     lo = getattr(m, "lon_int", 0)
-    lat = li * 1e-7 if (li or lo) else float(m.lat)
-    lon = lo * 1e-7 if (li or lo) else float(m.lon)
-    return TruthSample(None, (m.q1, m.q2, m.q3, m.q4), lat, lon, float(m.alt), (m.vn, m.ve, m.vd), "SIM_STATE")
+    if li or lo:
+        r = _position_reason("SIM_STATE", li, lo)
+        if r is not None:
+            return r
+        lat, lon = li * 1e-7, lo * 1e-7
+    else:
+        lat, lon = float(m.lat), float(m.lon)
+        if not -90.0 <= lat <= 90.0:
+            return "SIM_STATE.lat"
+        if not -180.0 <= lon <= 180.0:
+            return "SIM_STATE.lon"
+    q = (m.q1, m.q2, m.q3, m.q4)
+    if not _quat_ok(q):
+        return "SIM_STATE.q"
+    if not _alt_ok(m.alt):
+        return "SIM_STATE.alt"
+    if not _vel_ok(m.vn, m.ve, m.vd):
+        return "SIM_STATE.vel"
+    return TruthSample(None, q, lat, lon, float(m.alt), (m.vn, m.ve, m.vd), "SIM_STATE")
 
 
-def hil_state_quaternion(m) -> TruthSample:
+def hil_state_quaternion(m) -> TruthSample | str:
     """HIL_STATE_QUATERNION -> TruthSample (int16 cm/s velocity; clipped -> None)."""
+    if m.time_usec > _TIME_MAX:
+        return "HIL_STATE_QUATERNION.time_usec"
     q = tuple(float(a) for a in m.attitude_quaternion)
+    if not _quat_ok(q):
+        return "HIL_STATE_QUATERNION.q"
+    r = _position_reason("HIL_STATE_QUATERNION", m.lat, m.lon)
+    if r is not None:
+        return r
+    alt = m.alt * 1e-3
+    if not _alt_ok(alt):
+        return "HIL_STATE_QUATERNION.alt"
     v = None if _clipped(m.vx, m.vy, m.vz) else (m.vx * 0.01, m.vy * 0.01, m.vz * 0.01)
-    return TruthSample(m.time_usec, q, m.lat * 1e-7, m.lon * 1e-7, m.alt * 1e-3, v, "HIL_STATE_QUATERNION")
+    return TruthSample(m.time_usec, q, m.lat * 1e-7, m.lon * 1e-7, alt, v, "HIL_STATE_QUATERNION")
+
+
+def system_time(m) -> UtcTime | str:
+    """SYSTEM_TIME -> UtcTime (0 = unknown; otherwise a date the WMM and datetime can take)."""
+    t = int(m.time_unix_usec)
+    if t and not _L.utc_min_us <= t <= _L.utc_max_us:
+        return "SYSTEM_TIME.time_unix_usec"
+    return UtcTime(t)
 
 
 def actuator_reply(mav_out, t_us: int) -> bytes:
@@ -389,10 +666,12 @@ _MAP = mavlink.mavlink_map
 _CRC_EXTRA = {k: bytes([v.crc_extra]) for k, v in _MAP.items()}
 _HIL_SENSOR_UNPACK = mavlink.MAVLink_hil_sensor_message.unpacker.unpack
 _HIL_SENSOR_LEN = mavlink.MAVLink_hil_sensor_message.unpacker.size
+#: message id -> converter, for the fast path (HIL_SENSOR is unpacked directly there)
 _CONVERT = {
     MSG_HIL_GPS: hil_gps,
     MSG_GPS_INPUT: gps_input,
     MSG_SIM_STATE: sim_state,
     MSG_HIL_STATE_Q: hil_state_quaternion,
-    MSG_SYSTEM_TIME: lambda m: UtcTime(int(m.time_unix_usec)),
+    MSG_SYSTEM_TIME: system_time,
 }
+_CONVERT_SLOW = {MSG_HIL_SENSOR: sensor_tick, **_CONVERT}

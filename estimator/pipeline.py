@@ -18,7 +18,7 @@ import numpy as np
 
 from estimator import ekf as E
 from estimator import state as S
-from estimator.align import LiftoffDetector, StaticAccumulator, coarse_alignment
+from estimator.align import LiftoffDetector, StaticAccumulator, coarse_alignment, flight_alignment, is_static_sample
 from estimator.decode import Decoder, GpsFix, SensorTick, TruthSample, UtcTime
 from estimator.earth import LocalFrame
 from estimator.fusion import Innovation
@@ -30,36 +30,46 @@ from estimator.stream import OK, RESTART, StreamTracker
 from estimator.summary import SummaryAccumulator, attitude_error
 
 
-def wmm_declination_deg(lat_deg: float, lon_deg: float, alt_m: float, utc_unix_us: int | None) -> float:
-    """Magnetic declination (deg, east positive) from the World Magnetic Model (pygeomag) at the given place,
-    on the stream's date (SYSTEM_TIME) or today. 0 if pygeomag is missing or the date is outside the model."""
+def wmm_field(lat_deg: float, lon_deg: float, alt_m: float, utc_unix_us: int | None
+              ) -> tuple[float, np.ndarray | None]:
+    """(declination deg east positive, field NED (3,) uT) from the World Magnetic Model (pygeomag) at the
+    given place, on the stream's date (SYSTEM_TIME) or today; (0, None) if the model cannot answer."""
     try:
         import datetime as _dt
 
         from pygeomag import GeoMag
     except ImportError:
-        return 0.0
+        return 0.0, None
     when = (_dt.datetime.fromtimestamp(utc_unix_us * 1e-6, _dt.timezone.utc) if utc_unix_us
             else _dt.datetime.now(_dt.timezone.utc))
     start = _dt.datetime(when.year, 1, 1, tzinfo=_dt.timezone.utc)
     days = (_dt.datetime(when.year + 1, 1, 1, tzinfo=_dt.timezone.utc) - start).days
     year = when.year + (when - start).days / days
     try:
-        return float(GeoMag().calculate(lat_deg, lon_deg, alt_m / 1000.0, year, allow_date_outside_lifespan=True).d)
+        r = GeoMag().calculate(lat_deg, lon_deg, alt_m / 1000.0, year, allow_date_outside_lifespan=True)
+        return float(r.d), np.array([r.x, r.y, r.z]) * 1e-3  # nT -> uT
     except Exception:
-        return 0.0
+        return 0.0, None
+
+
+def wmm_declination_deg(lat_deg: float, lon_deg: float, alt_m: float, utc_unix_us: int | None) -> float:
+    """Magnetic declination (deg, east positive) from the World Magnetic Model (see `wmm_field`)."""
+    return wmm_field(lat_deg, lon_deg, alt_m, utc_unix_us)[0]
 
 
 @dataclass
 class NoiseParams:
     """Process noise (continuous white-noise densities and random walks), SI; mag in uT."""
 
-    # Tuned on the default thesis flight (BMI088 + RM3100 + MS5611 + u-blox M9 presets). The gyro figures
-    # are inflated over the datasheet's 2.4e-4 rad/s/sqrt(Hz) to cover unmodelled misalignment, scale-factor
-    # and g-sensitivity errors; the mag noise covers the WMM field change along the trajectory.
-    gyro_nd_radps_rthz: float = 3.0e-3
+    # Tuned on the default thesis flight (BMI088 + RM3100 + MS5611 + u-blox M9 presets) for consistency
+    # (mean NEES at its expectation over seeded flights: `python tools/bench.py ekf --nees-runs 30`). The
+    # gyro figures are inflated over the datasheet's 2.4e-4 rad/s/sqrt(Hz) to cover the gyro errors the
+    # state does not carry (misalignment, scale factor, g-sensitivity); the mag noise covers the WMM field
+    # change along the trajectory. With the accelerometer misalignment states in, the gyro noise came
+    # down from 3e-3 and the bias walk from 1e-4 (mean NEES 7.4 -> 9.2 over seeds 0-3).
+    gyro_nd_radps_rthz: float = 1.5e-3
     accel_nd_mps2_rthz: float = 1.0e-2
-    gyro_bias_rw: float = 1.0e-4  # rad/s/sqrt(s) (temperature drift, g-sensitivity)
+    gyro_bias_rw: float = 5.0e-5  # rad/s/sqrt(s) (temperature drift, g-sensitivity)
     accel_bias_rw: float = 1.0e-3  # m/s^2/sqrt(s)
     mag_earth_rw_uT: float = 0.01  # uT/sqrt(s)
     mag_bias_rw_uT: float = 0.01
@@ -85,6 +95,9 @@ class InitSigma:
     #: accelerometer cross-axis sensitivity, 1 sigma per term (BMI088 datasheet: 0.5 % typ.; the
     #: bench calibration PX4 does estimates offsets and scale only, not the cross-axis terms)
     accel_misalign: float = 0.005
+    #: gyro bias when aligning in flight (no rail data to measure it): the datasheet's zero-rate offset
+    #: (BMI088: +-1 deg/s; the rail alignment measures the bias and starts from gyro_bias_radps instead)
+    gyro_bias_flight_radps: float = 0.02
 
 
 @dataclass
@@ -117,6 +130,19 @@ class EstimatorOptions:
     imu_instance: int = 0  # the primary IMU (gyro + accel); others back up a saturated accelerometer
     accel_range_mps2: float = 0.995 * 24 * 9.80665  # primary accel saturation (BMI088 +-24 g)
     gps_outage: tuple[float, float] | None = None  # (start s, end s) after lift-off: ignore GPS (tests)
+    #: an IMU interval longer than this is a gap in the stream: the filter coasts across it on its
+    #: prediction (sub-steps of the covariance period, IMU samples interpolated) and the gap is reported
+    gap_s: float = 0.05
+    #: a gap longer than this ends the run: the filter starts again (aligning in flight if need be)
+    max_coast_s: float = 5.0
+    #: 1-sigma error of the interpolated specific force and rate across a gap (thrust, drag and attitude
+    #: change the signal non-linearly): added as white noise of density sigma^2 * gap over the gap, so the
+    #: coasting covariance grows like a bias of that size held for the gap
+    coast_accel_sigma_mps2: float = 0.2
+    coast_gyro_sigma_radps: float = 0.005
+    #: align in flight (GPS velocity + magnetometer) when the estimator starts after lift-off
+    flight_align: bool = True
+    flight_align_min_climb_mps: float = 10.0  # GPS vertical speed needed: nose-first flight before apogee
 
 
 class Estimator:
@@ -134,6 +160,7 @@ class Estimator:
         self.utc_unix_us: int | None = None
         self.declination_used_deg: float | None = None
         self.sensor_ticks_in_last_datagram: list[int] = []
+        self.gaps: list[dict] = []  # gaps in the IMU stream: start_s, end_s, duration_s, action
         self._warm = False
         self._new_run()
 
@@ -144,6 +171,9 @@ class Estimator:
         self.static = StaticAccumulator()
         self.liftoff = LiftoffDetector()
         self.t_us: int | None = None
+        self.prev_imu: tuple[int, np.ndarray, np.ndarray] | None = None  # last (t_us, gyro, accel) used
+        self.alignment: str | None = None  # "static" or "in_flight"
+        self.last_mag: tuple[int, np.ndarray] | None = None
         self.last_gps: GpsFix | None = None
         self.last_gps_t_us: int | None = None
         self.last_baro: tuple[int, float] | None = None
@@ -212,7 +242,8 @@ class Estimator:
                     gps[it.t_us] = it
         if gps:
             for t in sorted(gps):
-                self._gps(gps[t])
+                if self.stream.gps_time_ok(t):  # a time of validity off the sensor timeline: counted, dropped
+                    self._gps(gps[t])
         self.sensor_ticks_in_last_datagram = used
         return len(used)
 
@@ -257,7 +288,12 @@ class Estimator:
                 "rail_vel": self.rail_f.vel.as_dict(), "pad_pos": self.rail_f.pos.as_dict(),
             }
         self.summary.counters = counters
-        return self.summary.result(link)
+        res = self.summary.result(link)
+        res["alignment"] = self.alignment
+        res["gps_integrity"] = None if self.gps_f is None else self.gps_f.integrity.as_dict()
+        res["gaps"] = {"count": len(self.gaps), "max_s": max((g["duration_s"] for g in self.gaps), default=0.0),
+                       "list": self.gaps[:100]}
+        return res
 
     # ------------------------------------------------------------------ internals
     def _flush_run(self) -> None:
@@ -266,29 +302,50 @@ class Estimator:
 
     def _sensor(self, tk: SensorTick) -> None:
         t = tk.t_us
-        dt = 0.0 if self.t_us is None else (t - self.t_us) * 1e-6
+        t_prev = self.t_us
+        dt = 0.0 if t_prev is None else (t - t_prev) * 1e-6
         self.t_us = t
         if tk.pressure_pa is not None:
             self.last_baro = (t, tk.pressure_pa)
+        if tk.mag_uT is not None:
+            self.last_mag = (t, np.array(tk.mag_uT))
         if tk.gyro_radps is None or tk.accel_mps2 is None:
             return
         gyro = np.array(tk.gyro_radps)
         accel = np.array(tk.accel_mps2)
+        if dt > self.opt.gap_s:
+            coast = self.filt is not None and self.prev_imu is not None and dt <= self.opt.max_coast_s
+            restart = self.filt is not None and not coast
+            self.gaps.append({"start_s": t_prev * 1e-6, "end_s": t * 1e-6, "duration_s": dt,
+                              "action": "coasted" if coast else ("restarted" if restart else "none")})
+            if coast:
+                dt = (t - self._coast(self.prev_imu, t, gyro, accel)) * 1e-6
+            elif restart:
+                self._flush_run()
+                self._new_run()
+                self.t_us = t
+                dt = 0.0
+        self.prev_imu = (t, gyro, accel)
         flying_before = self.liftoff.flying
         self.liftoff.update(t, tk.accel_mps2)
         for s in self.sinks:
             s.raw_imu(t, tk.gyro_radps, tk.accel_mps2, tk.mag_uT, tk.pressure_pa)
         f = self.filt
         if f is None:
-            if not self.liftoff.flying:
+            moving = self.liftoff.flying or not is_static_sample(gyro, accel)
+            if self.last_gps is not None and self.last_gps.v_ned_mps is not None:
+                moving = moving or math.hypot(*self.last_gps.v_ned_mps) > 2.0
+            if not moving:
                 self.static.add_imu(t, gyro, accel)
                 if tk.mag_uT is not None:
                     self.static.add_mag(np.array(tk.mag_uT))
-            self._try_init(t)
+                self._try_init(t)
+            else:
+                if self.static.n_imu:
+                    self.static = StaticAccumulator()  # not at rest: what was gathered is no alignment
+                if self.opt.flight_align:
+                    self._try_init_in_flight(t, accel)
             return
-        if dt > 0.5:  # a long gap: restart the trapezoid, do not integrate across it
-            f.acc[E.ACC_HAVE_PREV] = 0.0
-            dt = 0.0
         f.imu(t, gyro, accel, dt)
         if f.acc[E.ACC_DT] >= self.cov_period_s - 1e-7:
             f.propagate_covariance()
@@ -313,17 +370,45 @@ class Estimator:
             for s in self.sinks:
                 s.estimate(t, f.x, f.P)
 
+    def _coast(self, prev: tuple[int, np.ndarray, np.ndarray], t_us: int, gyro: np.ndarray,
+               accel: np.ndarray) -> int:
+        """Predict across a gap in the IMU stream, from the last sample used to the one at t_us.
+
+        The missing samples are interpolated linearly between the two real ones, in sub-steps of the
+        covariance period, with the covariance propagated as usual: the filter dead-reckons on its
+        prediction and its uncertainty grows with the process noise, so the first aiding measurement
+        after the gap goes through the ordinary gate (no blind reset). The sample at t_us itself is
+        then integrated by the caller over the last sub-interval, from the time returned.
+        """
+        f = self.filt
+        t0, g0, a0 = prev
+        span = t_us - t0
+        n = max(1, int(math.ceil(span * 1e-6 / self.cov_period_s)))
+        t_last = t0
+        f.propagate_covariance()
+        q_nominal = f.qparams.copy()
+        f.qparams[E.Q_ACCEL] += self.opt.coast_accel_sigma_mps2**2 * span * 1e-6
+        f.qparams[E.Q_GYRO] += self.opt.coast_gyro_sigma_radps**2 * span * 1e-6
+        try:
+            for k in range(1, n):
+                w = k / n
+                tk = t0 + int(round(w * span))
+                f.imu(tk, g0 + w * (gyro - g0), a0 + w * (accel - a0), (tk - t_last) * 1e-6)
+                t_last = tk
+                if f.acc[E.ACC_DT] >= self.cov_period_s - 1e-7:
+                    f.propagate_covariance()
+            f.propagate_covariance()
+        finally:
+            f.qparams[:] = q_nominal
+        return t_last
+
     def _try_init(self, t: int) -> None:
+        """Static alignment on the rail once `align_s` of rest data and a position (pad or GPS) are in."""
         o = self.opt
         have_pos = o.pad is not None or self.last_gps is not None
         if self.static.span_s(t) < o.align_s or self.static.n_imu < 10 or not have_pos:
             return
-        if o.pad is not None:
-            frame = LocalFrame(*o.pad)
-        else:
-            g = self.last_gps
-            frame = LocalFrame(g.lat_deg, g.lon_deg, g.alt_m)
-        self.frame = frame
+        frame = self._frame()
         decl_deg = o.declination_deg
         if decl_deg is None:
             lat, lon, alt = frame.n0_to_geodetic(np.zeros(3))
@@ -332,10 +417,71 @@ class Estimator:
         decl = math.radians(decl_deg)
         m_mean = self.static.m_mean if o.use_mag else None
         q, m_n = coarse_alignment(self.static.f_mean, m_mean, decl)
+        bg = self.static.w_mean - E.qdcm(q).T @ frame.omega_ie_n0
+        i = o.init
+        self._start_filter(t, frame, q, m_n, bg, i.tilt_rad, i.heading_rad, None, "static")
+
+    def _try_init_in_flight(self, t: int, accel: np.ndarray) -> None:
+        """In-flight alignment (`estimator.align.flight_alignment`): once a fresh 3D GPS fix shows the
+        vehicle climbing nose first and a magnetometer sample is in. Position and velocity come from the
+        fix (propagated over its latency), attitude from the velocity direction and the field."""
+        o = self.opt
+        g = self.last_gps
+        if g is None or g.v_ned_mps is None or g.fix_type < 3 or self.last_mag is None:
+            return
+        if not (0 <= t - g.t_us <= 500_000 and 0 <= t - self.last_mag[0] <= 100_000):
+            return
+        v_ned = np.asarray(g.v_ned_mps, dtype=np.float64)
+        if -v_ned[2] < o.flight_align_min_climb_mps:
+            return
+        frame = self._frame()
+        c_ned_n0 = frame.c_ned_n0(g.lat_deg, g.lon_deg)
+        decl_deg, m_ned = wmm_field(g.lat_deg, g.lon_deg, g.alt_m, self.utc_unix_us)
+        if m_ned is None:
+            return
+        self.declination_used_deg = decl_deg
+        v_n0 = c_ned_n0.T @ v_ned
+        try:
+            q = flight_alignment(v_n0, self.last_mag[1], c_ned_n0.T @ m_ned)
+        except ValueError:
+            return
+        # the velocity direction misses the body axis by the angle of attack plus the wind's share:
+        # a few degrees, more at low speed (8 m/s of unknown air-relative crossflow at this speed)
+        speed = float(np.linalg.norm(v_ned))
+        sig = math.hypot(math.radians(2.0), math.atan2(8.0, speed))
+        # propagate the fix over its latency with the measured specific force (gravity included)
+        lag_s = (t - g.t_us) * 1e-6
+        p_fix = frame.geodetic_to_n0(g.lat_deg, g.lon_deg, g.alt_m)
+        a_n0 = E.qdcm(q) @ accel + E.gravity_n0(p_fix, frame.consts())
+        v0 = v_n0 + a_n0 * lag_s
+        p0 = p_fix + v_n0 * lag_s + 0.5 * a_n0 * lag_s**2
+        sv = max(g.sacc_mps or o.gps.vel_noise_mps, o.gps.vel_noise_floor_mps)
+        # velocity sigma: the fix's, its propagation with an attitude off by `sig`, and 0.2 m/s for the
+        # change of the (unmeasured) acceleration over the latency
+        vel = (v0, math.hypot(sv, float(np.linalg.norm(accel)) * lag_s * sig, 0.2), p0)
+        if self.liftoff.t_liftoff_us is None:
+            self.liftoff.t_liftoff_us = t  # flying (the lift-off itself was not seen)
+        self._start_filter(t, frame, q, c_ned_n0.T @ m_ned if o.use_mag else None, np.zeros(3), sig, sig, vel,
+                           "in_flight")
+
+    def _frame(self) -> LocalFrame:
+        o = self.opt
+        if o.pad is not None:
+            return LocalFrame(*o.pad)
+        g = self.last_gps
+        return LocalFrame(g.lat_deg, g.lon_deg, g.alt_m)
+
+    def _start_filter(self, t: int, frame: LocalFrame, q: np.ndarray, m_n: np.ndarray | None, bg: np.ndarray,
+                      sig_tilt: float, sig_heading: float, moving: tuple | None, how: str) -> None:
+        """Build the filter at time t: attitude q (body to n0), Earth field m_n (uT, n0), gyro bias bg;
+        moving = None on the pad (velocity 0; position the pad, or the last GPS fix), else
+        (v_n0 (3,), velocity sigma, p_n0 (3,)) with the position tied to the GPS error as for a fix."""
+        o = self.opt
+        self.frame = frame
+        self.alignment = how
         x = S.initial_nominal()
         x[S.NOMINAL["q"].idx] = q
-        c = E.qdcm(q)
-        x[S.NOMINAL["gyro_bias"].idx] = self.static.w_mean - c.T @ frame.omega_ie_n0
+        x[S.NOMINAL["gyro_bias"].idx] = bg
         if m_n is not None:
             x[S.NOMINAL["mag_earth"].idx] = m_n
         n = o.noise
@@ -344,10 +490,10 @@ class Estimator:
         i = o.init
         P = np.zeros((S.NE, S.NE))
         d = np.zeros(S.NE)
-        d[S.ETH:S.ETH + 2] = i.tilt_rad**2
-        d[S.ETH + 2] = i.heading_rad**2
-        d[S.EV:S.EV + 3] = i.vel_mps**2
-        d[S.EBG:S.EBG + 3] = i.gyro_bias_radps**2
+        d[S.ETH:S.ETH + 2] = sig_tilt**2
+        d[S.ETH + 2] = sig_heading**2
+        d[S.EV:S.EV + 3] = (i.vel_mps if moving is None else moving[1]) ** 2
+        d[S.EBG:S.EBG + 3] = (i.gyro_bias_radps if moving is None else i.gyro_bias_flight_radps) ** 2
         d[S.EBA:S.EBA + 3] = i.accel_bias_mps2**2
         d[S.EMN:S.EMN + 3] = i.mag_earth_uT**2
         d[S.EMB:S.EMB + 3] = i.mag_bias_uT**2
@@ -356,13 +502,17 @@ class Estimator:
         d[S.EGB:S.EGB + 3] = gb
         d[S.EMA:S.EMA + 6] = i.accel_misalign**2
         P[np.diag_indices(S.NE)] = d
-        if o.pad is not None:
+        if moving is None and o.pad is not None:
             P[S.EP:S.EP + 3, S.EP:S.EP + 3] = np.eye(3) * i.pad_pos_m**2
         else:
-            # p = z_gps - b_gps: position and GPS error perfectly anticorrelated at the first fix
-            g = self.last_gps
-            x[S.NOMINAL["pos"].idx] = frame.geodetic_to_n0(g.lat_deg, g.lon_deg, g.alt_m)
-            wn = o.gps.pos_white_m**2
+            # p = z_gps - b_gps: position and GPS error perfectly anticorrelated at the fix
+            if moving is None:
+                g = self.last_gps
+                x[S.NOMINAL["pos"].idx] = frame.geodetic_to_n0(g.lat_deg, g.lon_deg, g.alt_m)
+            else:
+                x[S.NOMINAL["vel"].idx] = moving[0]
+                x[S.NOMINAL["pos"].idx] = moving[2]
+            wn = o.gps.pos_white_m**2 + (0.0 if moving is None else (0.1 * moving[1]) ** 2)
             for k in range(3):
                 P[S.EP + k, S.EP + k] = gb[k] + wn
                 P[S.EP + k, S.EGB + k] = -gb[k]

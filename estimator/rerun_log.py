@@ -3,7 +3,8 @@
 Everything is buffered in Python lists and sent with `rr.send_columns` (integer-nanosecond
 `rr.TimeColumn("sim_time", duration=...)`) when the buffered span exceeds `flush_sim_s` (5 s) of simulation time
 or `flush_wall_s` of wall time, so logging costs a few microseconds per sample and a hard kill loses at
-most about a second. `close()` flushes and disconnects (the file's footer is written).
+most about a second. `close()` flushes and disconnects (the file's footer is written). A file that cannot be
+created, or a viewer URL rerun refuses, raises OSError with rerun's reason.
 
 Entities (3D in the launch-site NED frame n0, metres, float32; never ECEF):
   world                      ViewCoordinates FRD (x north, y east, z down)
@@ -65,6 +66,15 @@ def blueprint() -> rrb.Blueprint:
     )
 
 
+def _rerun_reason(msg: str) -> str:
+    """The reason in a rerun error: 'Failed to create file: No such file or directory (os error 2), path: x'
+    -> 'No such file or directory'; other messages are kept (one line)."""
+    head, sep, rest = msg.partition("Failed to create file: ")
+    if sep:
+        msg = rest.split(" (os error", 1)[0].split(", path:", 1)[0]
+    return " ".join(msg.split())
+
+
 class _Stream:
     """Rows of one buffered stream: times (int us) and values (k floats per row)."""
 
@@ -90,10 +100,16 @@ class RerunSink(Sink):
                  flush_sim_s: float = 5.0, flush_wall_s: float = 1.0, path_rate_hz: float = 10.0):
         self.rec = rr.RecordingStream(app_id)
         bp = blueprint()
-        if viewer:
-            self.rec.connect_grpc(viewer, default_blueprint=bp)
-        else:
-            self.rec.save(path or "estimate.rrd", default_blueprint=bp)
+        try:
+            if viewer:
+                # the blueprint after the connection: a refused URL must not leave it buffered (rerun then
+                # warns about dropped data on exit, a second stderr line after the error)
+                self.rec.connect_grpc(viewer)
+                self.rec.send_blueprint(bp, make_active=False, make_default=True)
+            else:
+                self.rec.save(path or "estimate.rrd", default_blueprint=bp)
+        except RuntimeError as exc:  # rerun reports an unwritable file or a bad URL so
+            raise OSError(_rerun_reason(str(exc))) from None
         self.flush_sim_us = int(flush_sim_s * 1e6)
         self.flush_wall_s = flush_wall_s
         self.path_period_us = int(1e6 / path_rate_hz)

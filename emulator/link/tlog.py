@@ -24,8 +24,9 @@ class TlogWriter:
     def write(self, packet: bytes, t_unix_us: int | None = None) -> None:
         if t_unix_us is None:
             t_unix_us = time.time_ns() // 1000
-        self.fh.write(_TS.pack(t_unix_us))
-        self.fh.write(packet)
+        # one write per record: a signal (Ctrl-C, SIGTERM -> exception) is handled between bytecodes, so
+        # the record is either wholly in the file or not at all -- never a timestamp without its packet
+        self.fh.write(_TS.pack(t_unix_us) + packet)
         self.packets += 1
 
     def close(self) -> None:
