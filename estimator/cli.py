@@ -104,8 +104,8 @@ def _check_writable(option: str, path: str) -> None:
         raise UserError(f"{option} {path!r}: cannot write (permission denied)")
 
 
-class _Stop(Exception):
-    pass
+#: set by SIGTERM / SIGINT: the listen and replay loops stop at the next datagram (or socket timeout)
+_STOP = [False]
 
 
 def main(args) -> int:
@@ -150,20 +150,23 @@ def main(args) -> int:
     est = Estimator(opts, sinks)
     est.decoder.expect_sender(sender)
 
-    def on_term(signum, frame):
-        raise _Stop()
+    # SIGTERM and SIGINT only raise a flag that the loops check between datagrams: an exception thrown
+    # at an arbitrary bytecode could leave a library lock (Rerun's, a file's) held and hang the final flush
+    def on_signal(signum, frame):
+        _STOP[0] = True
 
-    old = signal.signal(signal.SIGTERM, on_term)
+    old = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGTERM, signal.SIGINT)}
     t0 = time.monotonic()
     try:
         if args.replay:
             _replay(est, args)
         else:
             _listen(est, args)
-    except (_Stop, KeyboardInterrupt):
+    except KeyboardInterrupt:  # a Ctrl-C before the handler was in place
         pass
     finally:
-        signal.signal(signal.SIGTERM, old)
+        for sig, h in old.items():
+            signal.signal(sig, h)
     summary = est.finish()
     summary["wall_s"] = time.monotonic() - t0
     _print_summary(summary)
@@ -193,6 +196,8 @@ def _replay(est, args) -> None:
     from estimator import tlog
 
     for d in tlog.datagrams(args.replay, est.opt.imu_instance):
+        if _STOP[0]:
+            break
         est.feed(d)
         if _over(est, args):
             break
@@ -224,7 +229,7 @@ def _listen(est, args) -> None:
     sock.settimeout(0.5)
     last_rx = None
     last_progress = time.monotonic()
-    while True:
+    while not _STOP[0]:
         try:
             data, addr = sock.recvfrom(65535)
         except socket.timeout:

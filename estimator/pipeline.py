@@ -57,6 +57,12 @@ def wmm_declination_deg(lat_deg: float, lon_deg: float, alt_m: float, utc_unix_u
     return wmm_field(lat_deg, lon_deg, alt_m, utc_unix_us)[0]
 
 
+#: before initialisation: this many IMU samples in a row that do not look static (50 ms at 1 kHz), or this
+#: many GPS fixes in a row faster than 2 m/s, mean the vehicle moves (no static alignment; align in flight)
+MOVING_IMU_SAMPLES = 50
+MOVING_GPS_FIXES = 3
+
+
 @dataclass
 class NoiseParams:
     """Process noise (continuous white-noise densities and random walks), SI; mag in uT."""
@@ -172,6 +178,8 @@ class Estimator:
         self.liftoff = LiftoffDetector()
         self.t_us: int | None = None
         self.prev_imu: tuple[int, np.ndarray, np.ndarray] | None = None  # last (t_us, gyro, accel) used
+        self.imu_moving_run = 0  # IMU samples in a row that do not look static (before initialisation)
+        self.gps_fast_run = 0  # GPS fixes in a row reporting more than 2 m/s
         self.alignment: str | None = None  # "static" or "in_flight"
         self.last_mag: tuple[int, np.ndarray] | None = None
         self.last_gps: GpsFix | None = None
@@ -332,19 +340,22 @@ class Estimator:
             s.raw_imu(t, tk.gyro_radps, tk.accel_mps2, tk.mag_uT, tk.pressure_pa)
         f = self.filt
         if f is None:
-            moving = self.liftoff.flying or not is_static_sample(gyro, accel)
-            if self.last_gps is not None and self.last_gps.v_ned_mps is not None:
-                moving = moving or math.hypot(*self.last_gps.v_ned_mps) > 2.0
-            if not moving:
-                self.static.add_imu(t, gyro, accel)
-                if tk.mag_uT is not None:
-                    self.static.add_mag(np.array(tk.mag_uT))
-                self._try_init(t)
-            else:
+            # at rest or moving? One odd sample (a glitch, a forged frame) is only skipped; motion is
+            # MOVING_IMU_SAMPLES in a row that do not look static, or MOVING_GPS_FIXES fixes in a row
+            # reporting more than 2 m/s
+            imu_moving = self.liftoff.flying or not is_static_sample(gyro, accel)
+            self.imu_moving_run = self.imu_moving_run + 1 if imu_moving else 0
+            moving = self.imu_moving_run >= MOVING_IMU_SAMPLES or self.gps_fast_run >= MOVING_GPS_FIXES
+            if moving:
                 if self.static.n_imu:
                     self.static = StaticAccumulator()  # not at rest: what was gathered is no alignment
                 if self.opt.flight_align:
                     self._try_init_in_flight(t, accel)
+            elif not imu_moving:
+                self.static.add_imu(t, gyro, accel)
+                if tk.mag_uT is not None:
+                    self.static.add_mag(np.array(tk.mag_uT))
+                self._try_init(t)
             return
         f.imu(t, gyro, accel, dt)
         if f.acc[E.ACC_DT] >= self.cov_period_s - 1e-7:
@@ -555,6 +566,9 @@ class Estimator:
         self.last_gps_t_us = fix.t_us
         if fix.fix_type >= 3:
             self.last_gps = fix
+            if fix.v_ned_mps is not None:
+                fast = math.hypot(*fix.v_ned_mps) > 2.0
+                self.gps_fast_run = self.gps_fast_run + 1 if fast else 0
         for s in self.sinks:
             s.raw_gps(fix)
         f = self.filt

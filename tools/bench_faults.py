@@ -125,19 +125,31 @@ class Bench:
         self.faulted("2 s gap (burst outage) mid-flight", spec, extra_ok=check)
 
     def fuzz(self, n_fuzz: int):
-        import test_fuzz  # the same interleaving as the test suite
+        """The fuzz groups of tests/faults/test_fuzz.py (framing, absurd values, absurd times, commands),
+        each interleaved with the good stream after the alignment, scaled to n_fuzz datagrams in all."""
+        import test_fuzz  # the same interleaving and checks as the test suite
 
-        kinds = __import__("faultproxy").FUZZ_KINDS
-        est, s, st = test_fuzz.fuzz_estimator(self.d, kinds, n_fuzz, seed=self.seed)
-        ok = st["exceptions"] == 0 and st["uncounted"] == 0 and bool(s)
-        note = f"{st['exceptions']} exceptions, {st['uncounted']} uncounted"
-        rms = s.get("position_rms_m") if s else None
-        if s:
-            ok = ok and s["runs"] == 1 and abs(rms - self.s0["position_rms_m"]) <= max(0.1, 0.1 * self.s0["position_rms_m"])
-            note += f", {s['runs'] - 1} re-inits"
-        link = s.get("link", {}) if s else {}
-        self.row(f"fuzz: {n_fuzz} hostile datagrams", n_fuzz, _rejected(link) if link else None,
-                 link.get("sensor_lost"), 0, rms, ok, note)
+        total = sum(n for _kinds, n in test_fuzz.GROUPS.values())
+        sent = rejected = 0
+        notes, ok, rms = [], True, 0.0
+        for name, (kinds, n) in test_fuzz.GROUPS.items():
+            n = max(1, round(n * n_fuzz / total))
+            est, s, st = test_fuzz.fuzz_estimator(self.d, kinds, n, seed=self.seed)
+            sent += st["sent"]
+            good = st["exceptions"] == 0 and st["uncounted"] == 0 and bool(s)
+            if good:
+                try:
+                    test_fuzz.check_unaffected(s, self.s0)
+                    test_fuzz.check_group(name, s["link"], st["counts"])
+                except AssertionError as exc:
+                    good = False
+                    notes.append(f"{name}: {str(exc)[:60]}")
+                rejected += _rejected(s["link"]) + s["link"]["sensor_duplicates"] + s["link"]["sensor_late"]
+            ok = ok and good
+            rms = max(rms, float(s.get("position_rms_m", float("nan"))) if s else float("nan"))
+            notes.append(f"{name} {'ok' if good else 'FAIL'} (RMS {_fmt(s.get('position_rms_m') if s else None)})")
+        self.row(f"fuzz: {sent} hostile datagrams in {len(test_fuzz.GROUPS)} groups", sent, rejected, None, None,
+                 rms, ok, ", ".join(notes) + f" (clean {self.s0['position_rms_m']:.2f})")
 
     def gps(self, name, offset_fn, limit_m, want_rejected):
         est, s = self.h.feed(self.h.rewrite_gps(self.d, offset_fn)[0])

@@ -146,7 +146,18 @@ def main(args) -> int:
             truths.append(emu.truth)  # t = 0, as `rockethil simulate` writes it
         if args.px4:
             transport.accept(cfg.connect_timeout_s, progress)
-        summary = emu.run()
+        # SIGTERM stops the run like Ctrl-C (the loop's KeyboardInterrupt path: summary printed, .tlog
+        # closed on a whole record) instead of killing the process with its buffers unwritten
+        import signal
+
+        def _on_term(signum, frame):
+            raise KeyboardInterrupt
+
+        old_term = signal.signal(signal.SIGTERM, _on_term)
+        try:
+            summary = emu.run()
+        finally:
+            signal.signal(signal.SIGTERM, old_term)
     if truths is not None:
         _write_truth_csv(args.truth_csv, truths, emu)
     if not quiet:
