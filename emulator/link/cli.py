@@ -146,18 +146,21 @@ def main(args) -> int:
             truths.append(emu.truth)  # t = 0, as `rockethil simulate` writes it
         if args.px4:
             transport.accept(cfg.connect_timeout_s, progress)
-        # SIGTERM stops the run like Ctrl-C (the loop's KeyboardInterrupt path: summary printed, .tlog
-        # closed on a whole record) instead of killing the process with its buffers unwritten
+        # SIGINT and SIGTERM ask the loop to stop after the current step (summary printed, .tlog closed
+        # on a whole record); a second signal interrupts at once
         import signal
 
-        def _on_term(signum, frame):
-            raise KeyboardInterrupt
+        def _on_signal(signum, frame):
+            if emu.stop_requested:
+                raise KeyboardInterrupt
+            emu.stop_requested = True
 
-        old_term = signal.signal(signal.SIGTERM, _on_term)
+        old = {sig: signal.signal(sig, _on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
         try:
             summary = emu.run()
         finally:
-            signal.signal(signal.SIGTERM, old_term)
+            for sig, h in old.items():
+                signal.signal(sig, h)
     if truths is not None:
         _write_truth_csv(args.truth_csv, truths, emu)
     if not quiet:

@@ -252,7 +252,7 @@ class Emulator:
             self.lockstep.wait_s += time.monotonic() - t_start
 
     def _wait_reply_loop(self, t_start: float) -> None:
-        while self.lockstep.blocked:
+        while self.lockstep.blocked and not self.stop_requested:
             left = self.lockstep.timeout_s - (time.monotonic() - t_start)
             if left <= 0:
                 raise LockstepTimeout(
@@ -405,14 +405,20 @@ class Emulator:
         return (f"emulate: t={t.t_us * 1e-6:.3f} phase={phase} alt={float(t.alt_m):.1f}m v={v:.1f}m/s "
                 f"sent={self.datagrams_sent} cmds={self.commands['received']}{ls}")
 
+    #: set (by a signal handler of the CLI, or another thread) to end `run` after the current step: the
+    #: loop stops between steps, never inside one (no half-sent tick, no half-written .tlog record)
+    stop_requested = False
+
     def run(self) -> dict:
         """Step until the simulator is done (or the duration is reached); return `summary()`.
 
         A lockstep timeout ends the run: the summary then carries the message in ``error``; Ctrl-C
         (SIGINT) ends it with ``interrupted`` set."""
         try:
-            while self.step() is not None:
+            while not self.stop_requested and self.step() is not None:
                 pass
+            if self.stop_requested:
+                self.interrupted = True
         except LinkClosed as exc:
             if self.progress is not None:
                 self.progress(f"emulate: link closed: {exc}")
