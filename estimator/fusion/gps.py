@@ -61,12 +61,10 @@ class IntegrityMonitor:
     """Windowed mean of the clipped position NIS (see the module docstring); first flag time kept."""
 
     def __init__(self, window: int, alarm_prob: float, gate_prob: float, m: int = 3):
-        from scipy.stats import chi2
-
         self.window = int(window)
         self.clip = chi2_gate(m, gate_prob)
-        self.threshold = float(chi2.ppf(1.0 - alarm_prob, m * self.window)) / self.window
-        self.bias_threshold = float(chi2.ppf(1.0 - alarm_prob, m))
+        self.threshold = chi2_gate(m * self.window, 1.0 - alarm_prob) / self.window
+        self.bias_threshold = chi2_gate(m, 1.0 - alarm_prob)
         self.max_bias_nis = 0.0
         self.first_reason: str | None = None
         self.recent: deque[float] = deque(maxlen=self.window)

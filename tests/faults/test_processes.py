@@ -44,6 +44,23 @@ def start_proxy(tmp: Path, est_port: int, *args: str) -> tuple[subprocess.Popen,
     return proxy, counts, int(port_file.read_text())
 
 
+def check_proxied_run(tmp: Path, counts: Path, est) -> int:
+    """emulate -> faultproxy -> estimate finished: the proxy saw the whole stream, the estimator got what
+    the proxy forwarded, stayed converged and counted loss and duplicates right. Returns the ticks."""
+    c = json.loads(counts.read_text())["forward"]
+    s = json.loads(est.summary.read_text())
+    link = s["link"]
+    ticks = json.loads((tmp / "emu.json").read_text())["ticks"]
+    assert c["received"] == ticks  # the proxy saw the whole stream
+    assert link["datagrams"] == c["forwarded"]  # nothing lost between proxy and estimator but what it dropped
+    assert s["runs"] == 1
+    assert s["position_rms_m"] <= RMS_LIMIT_M, s["position_rms_m"]
+    # loss: the estimator's count is the proxy's drops plus the samples that arrived too late to use
+    assert abs(link["sensor_lost"] - (c["dropped_random"] + link["sensor_late"])) <= 0.002 * ticks + 3, (link, c)
+    assert abs(link["sensor_duplicates"] - c["duplicated"]) <= 0.1 * c["duplicated"] + 3, (link, c)
+    return ticks
+
+
 def test_emulator_proxy_estimator_loss_duplicates_reordering(tmp_path):
     """emulate -> faultproxy (process: 20 % loss, 2 % duplicates, reordering within 20 ms) -> estimate."""
     speed = 2.0
@@ -64,17 +81,7 @@ def test_emulator_proxy_estimator_loss_duplicates_reordering(tmp_path):
         if proxy is not None:
             harness.stop(proxy)
         est.kill()
-    c = json.loads(counts.read_text())["forward"]
-    s = json.loads(est.summary.read_text())
-    link = s["link"]
-    ticks = json.loads((tmp_path / "emu.json").read_text())["ticks"]
-    assert c["received"] == ticks  # the proxy saw the whole stream
-    assert link["datagrams"] == c["forwarded"]  # nothing lost between proxy and estimator but what it dropped
-    assert s["runs"] == 1
-    assert s["position_rms_m"] <= RMS_LIMIT_M
-    # loss: the estimator's count is the proxy's drops plus the samples that arrived too late to use
-    assert abs(link["sensor_lost"] - (c["dropped_random"] + link["sensor_late"])) <= 0.002 * ticks + 3, (link, c)
-    assert abs(link["sensor_duplicates"] - c["duplicated"]) <= 0.1 * c["duplicated"] + 3, (link, c)
+    check_proxied_run(tmp_path, counts, est)
 
 
 # ------------------------------------------------------------------------------------- kill -9 estimator
@@ -282,16 +289,7 @@ def test_full_default_flight_through_the_proxy_process(tmp_path):
         if proxy is not None:
             harness.stop(proxy)
         est.kill()
-    c = json.loads(counts.read_text())["forward"]
-    s = json.loads(est.summary.read_text())
-    link = s["link"]
-    ticks = json.loads((tmp_path / "emu.json").read_text())["ticks"]
-    assert ticks > 130_000 and c["received"] == ticks
-    assert link["datagrams"] == c["forwarded"]
-    assert s["runs"] == 1
-    assert s["position_rms_m"] <= RMS_LIMIT_M, s["position_rms_m"]
-    assert abs(link["sensor_lost"] - (c["dropped_random"] + link["sensor_late"])) <= 0.002 * ticks + 3
-    assert abs(link["sensor_duplicates"] - c["duplicated"]) <= 0.1 * c["duplicated"] + 3
+    assert check_proxied_run(tmp_path, counts, est) > 130_000  # the whole flight
     n, t_last = harness.rrd_times(est.rrd)
     assert n > 0 and t_last > 120.0
 
