@@ -35,6 +35,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    "component, the default with --sysid)")
     p.add_argument("--pad", metavar="LAT,LON,ALT", help="surveyed launch-pad position (deg, deg, m ellipsoidal): "
                    "makes the GPS error observable on the rail")
+    p.add_argument("--launcher", metavar="EL,AZ,ROLL", help="surveyed launcher attitude (deg): rail elevation, "
+                   "azimuth from true north, and the vehicle's roll on the rail, as [launch] gives them. The "
+                   "rail alignment then starts from it (0.1 deg pointing, 0.5 deg roll) instead of levelling "
+                   "the accelerometer, which makes the accelerometer and magnetometer biases observable on the rail")
     p.add_argument("--declination", type=float, metavar="DEG", help="magnetic declination for the initial heading "
                    "(default: WMM at the pad on the stream's date when pygeomag is available, else 0)")
     p.add_argument("--gps-outage", metavar="START,END", help="ignore GPS fixes from START to END seconds after "
@@ -59,6 +63,20 @@ def _parse_pad(text: str | None):
     if not (-90 <= lat <= 90 and -180 <= lon <= 360 and math.isfinite(alt)):
         raise UserError(f"--pad {text!r}: latitude/longitude out of range")
     return (lat, lon, alt)
+
+
+def _parse_launcher(text: str | None):
+    from rockethil.errors import UserError
+
+    if text is None:
+        return None
+    try:
+        el, az, roll = (float(v) for v in text.split(","))
+    except ValueError:
+        raise UserError(f"--launcher {text!r}: expected EL,AZ,ROLL (deg)") from None
+    if not (0 < el <= 90 and math.isfinite(az) and math.isfinite(roll)):
+        raise UserError(f"--launcher {text!r}: elevation must be in (0, 90] deg, azimuth and roll finite")
+    return (el, az, roll)
 
 
 def _parse_udp(text: str) -> tuple[str, int]:
@@ -123,7 +141,8 @@ def main(args) -> int:
         if not b > a:
             raise UserError(f"--gps-outage {args.gps_outage!r}: END must be after START")
         outage = (a, b)
-    opts = EstimatorOptions(pad=_parse_pad(args.pad), declination_deg=args.declination, signing_key=key,
+    opts = EstimatorOptions(pad=_parse_pad(args.pad), launcher_deg=_parse_launcher(args.launcher),
+                            declination_deg=args.declination, signing_key=key,
                             gps_outage=outage)
     sender = _parse_sender(args)
     # every output path is checked before anything is created or received

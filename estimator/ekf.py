@@ -22,11 +22,11 @@ from numba import njit
 
 from estimator.earth import gravity_ecef, GM_M3PS2
 from estimator.state import (
-    NE, NX, XQ, XV, XP, XBG, XBA, XMN, XMB, XBB, XGB, XMA,
-    ETH, EV, EP, EBG, EBA, EMN, EMB, EBB, EGB, EMA,
+    NE, NX, XQ, XV, XP, XBG, XBA, XMN, XMB, XBB, XGB, XMA, XMG, XKG,
+    ETH, EV, EP, EBG, EBA, EMN, EMB, EBB, EGB, EMA, EMG, EKG,
 )
 
-#: accel_misalign component k -> (row, column) of M_a, as numba-friendly tuples (state.MISALIGN_IJ)
+#: accel_misalign / gyro_misalign component k -> (row, column) of M_a / M_g, as numba-friendly tuples (state.MISALIGN_IJ)
 _MI = (0, 0, 1, 1, 2, 2)
 _MJ = (1, 2, 0, 2, 0, 1)
 
@@ -44,7 +44,8 @@ ACC_FPREV = 8  # previous bias-corrected specific force, m/s^2 (3)
 ACC_HAVE_PREV = 11
 ACC_HIST_I = 12  # next write index into the history ring
 ACC_HIST_N = 13  # number of valid rows in the ring
-ACC_LEN = 14
+ACC_DTH = 14  # sum of the body delta angles over the interval, rad (3)
+ACC_LEN = 17
 
 # packed constants (estimator.earth.LocalFrame.consts)
 C_R0 = 0
@@ -167,12 +168,16 @@ def imu_step(x: np.ndarray, acc: np.ndarray, hist: np.ndarray, t_us: float, gyro
     dt: interval ending at this sample, s. Increments by the trapezoidal rule on bias-corrected samples,
     with the first-order rotation compensation of the velocity increment (dv += dtheta x dv / 2).
     """
-    w = gyro - x[XBG:XBG + 3]
     fm = accel - x[XBA:XBA + 3]
     # f = (I + M_a)^-1 (a - b_a) ~ (a - b_a) - M_a (a - b_a)  (M_a ~ 1e-2: the second order is 1e-4 of it)
     f = fm.copy()
     for k in range(6):
         f[_MI[k]] -= x[XMA + k] * fm[_MJ[k]]
+    # w = (I + M_g)^-1 (g - b_g - k_g * f) ~ wm - M_g wm, as for the accelerometer
+    wm = gyro - x[XBG:XBG + 3] - x[XKG:XKG + 3] * f
+    w = wm.copy()
+    for k in range(6):
+        w[_MI[k]] -= x[XMG + k] * wm[_MJ[k]]
     if acc[ACC_HAVE_PREV] > 0.5 and dt > 0.0:
         dth = 0.5 * (w + acc[ACC_WPREV:ACC_WPREV + 3]) * dt
         dvb = 0.5 * (f + acc[ACC_FPREV:ACC_FPREV + 3]) * dt
@@ -190,6 +195,7 @@ def imu_step(x: np.ndarray, acc: np.ndarray, hist: np.ndarray, t_us: float, gyro
         x[XV:XV + 3] = vn
         x[XP:XP + 3] = p + 0.5 * (v + vn) * dt
         acc[ACC_DV:ACC_DV + 3] += dvn
+        acc[ACC_DTH:ACC_DTH + 3] += dth
         acc[ACC_DT] += dt
         acc[ACC_N] += 1.0
     acc[ACC_WPREV:ACC_WPREV + 3] = w
@@ -204,11 +210,13 @@ def imu_step(x: np.ndarray, acc: np.ndarray, hist: np.ndarray, t_us: float, gyro
 
 
 @njit(cache=True)
-def transition(x: np.ndarray, dv_n0: np.ndarray, dt: float, consts: np.ndarray, tau_gps: float) -> np.ndarray:
-    """Error-state transition matrix Phi (NE, NE) over an interval dt with accumulated dv_n0 (3,) m/s.
+def transition(x: np.ndarray, dv_n0: np.ndarray, dt: float, consts: np.ndarray, tau_gps: float,
+               dth_b: np.ndarray) -> np.ndarray:
+    """Error-state transition matrix Phi (NE, NE) over an interval dt with accumulated dv_n0 (3,) m/s
+    and body delta angle dth_b (3,) rad.
 
     Continuous error dynamics (Sola sec. 7.2, global error; Groves eq. 14.63 for the Earth terms):
-      dtheta' = -[w_ie]x dtheta - C db_g
+      dtheta' = -[w_ie]x dtheta - C db_g - C dM_g w - C (dk_g * f)
       dv'     = -[C f]x dtheta - C db_a - C dM_a f - 2 [w_ie]x dv + G dp,   G = GM/r^3 (3 u u^T - I)
       dp'     = dv,   db_gps' = -db_gps / tau;  other states random walks.
     Phi = I + F dt (+ the dt^2 terms of the position row), with [C f]x dt replaced by [dv_n0]x
@@ -250,6 +258,28 @@ def transition(x: np.ndarray, dv_n0: np.ndarray, dt: float, consts: np.ndarray, 
         for r_ in range(3):
             phi[EV + r_, EMA + k] = -c[r_, ci] * fj
             phi[EP + r_, EMA + k] = -0.5 * c[r_, ci] * fj * dt
+    # gyroscope misalignment: d(dtheta)/dm_ij = -C[:, i] w_j dt = -C[:, i] dth_b_j, and its share of the
+    # velocity error over the interval (as for the bias: -[dv_n0]x / 2 times the attitude column)
+    sdv = skew(dv_n0)
+    for k in range(6):
+        ci = _MI[k]
+        wj = dth_b[_MJ[k]]
+        col = np.empty(3)
+        for r_ in range(3):
+            col[r_] = -c[r_, ci] * wj
+            phi[ETH + r_, EMG + k] = col[r_]
+        cv = -0.5 * (sdv @ col)
+        for r_ in range(3):
+            phi[EV + r_, EMG + k] = cv[r_]
+    # gyroscope g-sensitivity: d(dtheta)/dk_i = -C[:, i] f_i dt ~ -C[:, i] (C^T dv_n0)_i
+    for i in range(3):
+        col = np.empty(3)
+        for r_ in range(3):
+            col[r_] = -c[r_, i] * dvb[i]
+            phi[ETH + r_, EKG + i] = col[r_]
+        cv = -0.5 * (sdv @ col)
+        for r_ in range(3):
+            phi[EV + r_, EKG + i] = cv[r_]
     return phi
 
 
@@ -282,10 +312,11 @@ def propagate_covariance(P: np.ndarray, x: np.ndarray, acc: np.ndarray, consts: 
     dt = acc[ACC_DT]
     if dt <= 0.0:
         return
-    phi = transition(x, acc[ACC_DV:ACC_DV + 3].copy(), dt, consts, qp[Q_GPS_TAU])
+    phi = transition(x, acc[ACC_DV:ACC_DV + 3].copy(), dt, consts, qp[Q_GPS_TAU], acc[ACC_DTH:ACC_DTH + 3].copy())
     pn = phi @ P @ phi.T + process_noise(dt, qp)
     P[:, :] = 0.5 * (pn + pn.T)
     acc[ACC_DV:ACC_DV + 3] = 0.0
+    acc[ACC_DTH:ACC_DTH + 3] = 0.0
     acc[ACC_DT] = 0.0
     acc[ACC_N] = 0.0
 
@@ -307,6 +338,8 @@ def inject(x: np.ndarray, dx: np.ndarray) -> None:
     x[XBB] += dx[EBB]
     x[XGB:XGB + 3] += dx[EGB:EGB + 3]
     x[XMA:XMA + 6] += dx[EMA:EMA + 6]
+    x[XMG:XMG + 6] += dx[EMG:EMG + 6]
+    x[XKG:XKG + 3] += dx[EKG:EKG + 3]
 
 
 @njit(cache=True)

@@ -18,7 +18,8 @@ import numpy as np
 
 from estimator import ekf as E
 from estimator import state as S
-from estimator.align import LiftoffDetector, StaticAccumulator, coarse_alignment, flight_alignment, is_static_sample
+from estimator.align import (LiftoffDetector, StaticAccumulator, coarse_alignment, euler_to_quat, flight_alignment,
+                             is_static_sample)
 from estimator.decode import Decoder, GpsFix, SensorTick, TruthSample, UtcTime
 from estimator.earth import LocalFrame
 from estimator.fusion import Innovation
@@ -69,13 +70,16 @@ class NoiseParams:
 
     # Tuned on the default thesis flight (BMI088 + RM3100 + MS5611 + u-blox M9 presets) for consistency
     # (mean NEES at its expectation over seeded flights: `python tools/bench.py ekf --nees-runs 30`). The
-    # gyro figures are inflated over the datasheet's 2.4e-4 rad/s/sqrt(Hz) to cover the gyro errors the
-    # state does not carry (misalignment, scale factor, g-sensitivity); the mag noise covers the WMM field
-    # change along the trajectory. With the accelerometer misalignment states in, the gyro noise came
-    # down from 3e-3 and the bias walk from 1e-4 (mean NEES 7.4 -> 9.2 over seeds 0-3).
-    gyro_nd_radps_rthz: float = 1.5e-3
-    accel_nd_mps2_rthz: float = 1.0e-2
-    gyro_bias_rw: float = 5.0e-5  # rad/s/sqrt(s) (temperature drift, g-sensitivity)
+    # white noises are 2.5-3 times the datasheet's (gyro 2.4e-4 rad/s/sqrt(Hz), accelerometer 1.7e-3
+    # m/s^2/sqrt(Hz)) to cover what the state does not carry: the IMU's lever arm to the centre of mass
+    # (the truth point) under the fin manoeuvre, the gyro's temperature-dependent scale factor, vibration.
+    # With the accelerometer misalignment states in, the gyro noise came down from 3e-3 to 1.5e-3; with
+    # the gyro misalignment and g-sensitivity states to 4e-4 (and the bias walk from 5e-5 to 2e-5), and
+    # the accelerometer's from 1e-2 to 5e-3 (mean NEES over seeds 0-5: 6.3 -> 7.4; the rest of the gap to
+    # 9 is the rail, where the simulated pad and launcher are exact, see README "Known limits").
+    gyro_nd_radps_rthz: float = 4.0e-4
+    accel_nd_mps2_rthz: float = 5.0e-3
+    gyro_bias_rw: float = 2.0e-5  # rad/s/sqrt(s): the temperature drift of the bias (BMI088: 0.015 deg/s/K)
     accel_bias_rw: float = 1.0e-3  # m/s^2/sqrt(s)
     mag_earth_rw_uT: float = 0.01  # uT/sqrt(s)
     mag_bias_rw_uT: float = 0.01
@@ -93,7 +97,7 @@ class InitSigma:
     heading_rad: float = math.radians(10.0)
     vel_mps: float = 0.1
     gyro_bias_radps: float = 2.0e-3
-    accel_bias_mps2: float = 0.1
+    accel_bias_mps2: float = 0.2  # BMI088: zero-g offset 20 mg typ. (uncalibrated)
     mag_earth_uT: float = 3.0
     mag_bias_uT: float = 2.0
     baro_bias_m: float = 5.0
@@ -101,6 +105,18 @@ class InitSigma:
     #: accelerometer cross-axis sensitivity, 1 sigma per term (BMI088 datasheet: 0.5 % typ.; the
     #: bench calibration PX4 does estimates offsets and scale only, not the cross-axis terms)
     accel_misalign: float = 0.005
+    #: gyroscope cross-axis sensitivity, 1 sigma per term (BMI088: 0.5 % typ.)
+    gyro_misalign: float = 0.005
+    #: gyroscope g-sensitivity, 1 sigma per axis, (rad/s)/(m/s^2) (BMI088: 0.1 deg/s/g typ.)
+    gyro_gsens: float = math.radians(0.1) / 9.80665
+    #: surveyed launcher attitude (`EstimatorOptions.launcher_deg`): 1 sigma of the rail's pointing
+    #: (elevation and azimuth: about the body y and z axes) and of the vehicle's roll on the rail (about
+    #: body x, set by the rail buttons)
+    launcher_pointing_rad: float = math.radians(0.1)
+    launcher_roll_rad: float = math.radians(0.5)
+    #: the Earth field from the World Magnetic Model at alignment: 1 sigma per axis (the model's own error
+    #: is about 0.15 uT; local crustal anomalies are of the same order or larger)
+    mag_earth_wmm_uT: float = 0.5
     #: gyro bias when aligning in flight (no rail data to measure it): the datasheet's zero-rate offset
     #: (BMI088: +-1 deg/s; the rail alignment measures the bias and starts from gyro_bias_radps instead)
     gyro_bias_flight_radps: float = 0.02
@@ -115,6 +131,10 @@ class EstimatorOptions:
     """
 
     pad: tuple[float, float, float] | None = None
+    #: surveyed launcher attitude (elevation deg, azimuth deg from true north, roll deg of the vehicle on
+    #: the rail: ZYX Euler angles of body x along the rail, as `[launch]` of the configuration gives
+    #: them). None: level with the accelerometer and find the heading with the magnetometer.
+    launcher_deg: tuple[float, float, float] | None = None
     declination_deg: float | None = None
     align_s: float = 2.0
     cov_rate_hz: float = 200.0
@@ -180,7 +200,9 @@ class Estimator:
         self.prev_imu: tuple[int, np.ndarray, np.ndarray] | None = None  # last (t_us, gyro, accel) used
         self.imu_moving_run = 0  # IMU samples in a row that do not look static (before initialisation)
         self.gps_fast_run = 0  # GPS fixes in a row reporting more than 2 m/s
-        self.alignment: str | None = None  # "static" or "in_flight"
+        self.alignment: str | None = None  # "launcher", "static" or "in_flight"
+        #: the launcher's tilt against the accelerometer's at alignment, deg, and whether it was refused
+        self.launcher_check: dict | None = None
         self.last_mag: tuple[int, np.ndarray] | None = None
         self.last_gps: GpsFix | None = None
         self.last_gps_t_us: int | None = None
@@ -298,6 +320,7 @@ class Estimator:
         self.summary.counters = counters
         res = self.summary.result(link)
         res["alignment"] = self.alignment
+        res["launcher_check"] = self.launcher_check
         res["gps_integrity"] = None if self.gps_f is None else self.gps_f.integrity.as_dict()
         res["gaps"] = {"count": len(self.gaps), "max_s": max((g["duration_s"] for g in self.gaps), default=0.0),
                        "list": self.gaps[:100]}
@@ -427,10 +450,45 @@ class Estimator:
         self.declination_used_deg = decl_deg
         decl = math.radians(decl_deg)
         m_mean = self.static.m_mean if o.use_mag else None
-        q, m_n = coarse_alignment(self.static.f_mean, m_mean, decl)
-        bg = self.static.w_mean - E.qdcm(q).T @ frame.omega_ie_n0
         i = o.init
-        self._start_filter(t, frame, q, m_n, bg, i.tilt_rad, i.heading_rad, None, "static")
+        q_launcher = None
+        if o.launcher_deg is not None:
+            # the surveyed launcher: body x along the rail (n0 is the local NED frame at the pad)
+            el, az, roll = (math.radians(v) for v in o.launcher_deg)
+            q_launcher = euler_to_quat(roll, el, az)
+            # check it against the accelerometer: the launcher's down in body axes against the measured
+            # -f direction. They may differ by the accelerometer bias (prior i.accel_bias_mps2: 1.2 deg
+            # for 20 mg) and the survey; beyond 3 sigma of both (3.5 deg) the launcher given is not this
+            # one (another rail, a typo, a stale configuration) and is not used
+            down_b = E.qdcm(q_launcher).T @ np.array([0.0, 0.0, 1.0])
+            f = self.static.f_mean
+            cos_a = float(-f @ down_b) / max(float(np.linalg.norm(f)), 1e-9)
+            diff = math.degrees(math.acos(max(-1.0, min(1.0, cos_a))))
+            limit = math.degrees(3.0 * math.hypot(i.accel_bias_mps2 / 9.80665, i.launcher_pointing_rad))
+            self.launcher_check = {"tilt_difference_deg": round(diff, 3), "limit_deg": round(limit, 3),
+                                   "used": diff <= limit}
+            if diff > limit:
+                q_launcher = None
+        if q_launcher is not None:
+            q = q_launcher
+            c = E.qdcm(q)
+            p_theta = c @ np.diag([i.launcher_roll_rad**2, i.launcher_pointing_rad**2,
+                                   i.launcher_pointing_rad**2]) @ c.T
+            m_n = None if m_mean is None else c @ m_mean
+            how = "launcher"
+        else:
+            q, m_n = coarse_alignment(self.static.f_mean, m_mean, decl)
+            p_theta = np.diag([i.tilt_rad**2, i.tilt_rad**2, i.heading_rad**2])
+            how = "static"
+        sig_mn = i.mag_earth_uT
+        if m_mean is not None:
+            # the Earth field from the World Magnetic Model at the reference point (n0 = NED there):
+            # with it, the magnetometer bias is told apart from the field and the heading
+            _decl, m_wmm = wmm_field(*frame.n0_to_geodetic(np.zeros(3)), self.utc_unix_us)
+            if m_wmm is not None:
+                m_n, sig_mn = m_wmm, i.mag_earth_wmm_uT
+        bg = self.static.w_mean - E.qdcm(q).T @ frame.omega_ie_n0
+        self._start_filter(t, frame, q, m_n, bg, p_theta, None, how, sig_mn)
 
     def _try_init_in_flight(self, t: int, accel: np.ndarray) -> None:
         """In-flight alignment (`estimator.align.flight_alignment`): once a fresh 3D GPS fix shows the
@@ -472,8 +530,8 @@ class Estimator:
         vel = (v0, math.hypot(sv, float(np.linalg.norm(accel)) * lag_s * sig, 0.2), p0)
         if self.liftoff.t_liftoff_us is None:
             self.liftoff.t_liftoff_us = t  # flying (the lift-off itself was not seen)
-        self._start_filter(t, frame, q, c_ned_n0.T @ m_ned if o.use_mag else None, np.zeros(3), sig, sig, vel,
-                           "in_flight")
+        self._start_filter(t, frame, q, c_ned_n0.T @ m_ned if o.use_mag else None, np.zeros(3),
+                           np.eye(3) * sig**2, vel, "in_flight", o.init.mag_earth_wmm_uT)
 
     def _frame(self) -> LocalFrame:
         o = self.opt
@@ -483,8 +541,9 @@ class Estimator:
         return LocalFrame(g.lat_deg, g.lon_deg, g.alt_m)
 
     def _start_filter(self, t: int, frame: LocalFrame, q: np.ndarray, m_n: np.ndarray | None, bg: np.ndarray,
-                      sig_tilt: float, sig_heading: float, moving: tuple | None, how: str) -> None:
-        """Build the filter at time t: attitude q (body to n0), Earth field m_n (uT, n0), gyro bias bg;
+                      p_theta: np.ndarray, moving: tuple | None, how: str, sig_mag_earth_uT: float) -> None:
+        """Build the filter at time t: attitude q (body to n0) with its error covariance p_theta (3, 3)
+        (global small angle, n0), Earth field m_n (uT, n0) with 1 sigma sig_mag_earth_uT, gyro bias bg;
         moving = None on the pad (velocity 0; position the pad, or the last GPS fix), else
         (v_n0 (3,), velocity sigma, p_n0 (3,)) with the position tied to the GPS error as for a fix."""
         o = self.opt
@@ -501,18 +560,19 @@ class Estimator:
         i = o.init
         P = np.zeros((S.NE, S.NE))
         d = np.zeros(S.NE)
-        d[S.ETH:S.ETH + 2] = sig_tilt**2
-        d[S.ETH + 2] = sig_heading**2
         d[S.EV:S.EV + 3] = (i.vel_mps if moving is None else moving[1]) ** 2
         d[S.EBG:S.EBG + 3] = (i.gyro_bias_radps if moving is None else i.gyro_bias_flight_radps) ** 2
         d[S.EBA:S.EBA + 3] = i.accel_bias_mps2**2
-        d[S.EMN:S.EMN + 3] = i.mag_earth_uT**2
+        d[S.EMN:S.EMN + 3] = sig_mag_earth_uT**2
         d[S.EMB:S.EMB + 3] = i.mag_bias_uT**2
         d[S.EBB] = i.baro_bias_m**2
         gb = np.array([sh, sh, sv]) ** 2
         d[S.EGB:S.EGB + 3] = gb
         d[S.EMA:S.EMA + 6] = i.accel_misalign**2
+        d[S.EMG:S.EMG + 6] = i.gyro_misalign**2
+        d[S.EKG:S.EKG + 3] = i.gyro_gsens**2
         P[np.diag_indices(S.NE)] = d
+        P[S.ETH:S.ETH + 3, S.ETH:S.ETH + 3] = p_theta
         if moving is None and o.pad is not None:
             P[S.EP:S.EP + 3, S.EP:S.EP + 3] = np.eye(3) * i.pad_pos_m**2
         else:

@@ -13,12 +13,14 @@ Frames and units
 * Attitude error is the *global* small angle (Sola, "Quaternion kinematics for the error-state Kalman
   filter", 2017, sec. 7.2 "global angular error"): q_true = Exp(dtheta) (x) q_nominal, dtheta in n0.
 
-Nominal state (NX = 32, error state NE = 31)
+Nominal state (NX = 41, error state NE = 40)
 ---------------------------------------------
 q(4) [-], v_n0_mps(3), p_n0_m(3), gyro bias b_g (3) rad/s, accel bias b_a (3) m/s^2,
 Earth field m_n0_uT (3) microtesla, magnetometer bias b_m (3) microtesla (body), baro bias b_baro (1) m,
 GPS position error (Gauss-Markov) b_gps (3) m in n0, accelerometer cross-axis misalignment M_a (6, the
-off-diagonal terms of a_meas = (I + M_a) f + b_a, dimensionless; `MISALIGN_IJ` gives (row, column)).
+off-diagonal terms of a_meas = (I + M_a) f + b_a, dimensionless; `MISALIGN_IJ` gives (row, column)),
+gyroscope cross-axis misalignment M_g and g-sensitivity k_g (6 and 3: w_meas = (I + M_g) w + b_g + k_g * f,
+M_g in the same order, k_g per axis in (rad/s)/(m/s^2), f the specific force).
 
 Why the misalignment states: a rocket's specific force points along body x for the whole burn (and on
 the rail), so a cross-axis term m_zx (m_yx) adds m_zx f_x to the z (y) reading, which is exactly what a
@@ -27,6 +29,20 @@ between rail (1 g) and burn (2 g) then lands on tilt + m: with the BMI088's 0.5 
 (0.29 deg) unmodelled, the filter reported 0.1 deg of tilt sigma for a 0.3 deg error (NEES 18-38 on the
 real flight). With these states (prior sigma = the datasheet cross-axis figure) the covariance carries
 that ambiguity honestly.
+
+Why the gyro misalignment states: the rocket turns over at apogee (about 175 deg of pitch in 20 s on
+the thesis flight), and a 0.5 % cross-axis term turns that into 0.9 deg of roll and yaw error. Around the
+magnetic field vector the magnetometer cannot see it, and in the ballistic descent the accelerometer
+cannot either, so unmodelled it stays (tilt error 0.8 deg against a 0.3 deg sigma after apogee). With
+the states, the filter's covariance grows with the rotation and the magnetometer's view of the other two
+axes during the turn estimates the terms, which corrects the third axis through their correlation.
+
+Why the g-sensitivity states: a MEMS gyro reads about 0.1 deg/s per g of specific force along its axis
+(BMI088). The rail measurement folds the 1 g of the rail into the bias; in the burn (2 g) and under the
+drag of the supersonic descent (-2 to -3 g along body x) the roll rate is then off by 0.1-0.3 deg/s, and
+in the descent the body axis points almost along the magnetic field, where the magnetometer cannot see
+roll. The bias random walk cannot follow such steps; the burn (f_x changing from 1 to 2 g, with the
+magnetometer seeing the roll) makes k_g observable before the descent needs it.
 
 The first 22 states are the thesis's insfilterMARG set (with a baro bias instead of nothing); the three
 Gauss-Markov GPS-error states model the correlated GPS error so the filter stays consistent
@@ -77,6 +93,8 @@ NOMINAL = _layout(
         ("baro_bias", 1),  # m (baro altitude minus true height)
         ("gps_bias", 3),  # m, n0 (GPS position minus true position, Gauss-Markov)
         ("accel_misalign", 6),  # accelerometer cross-axis terms [xy, xz, yx, yz, zx, zy], dimensionless
+        ("gyro_misalign", 6),  # gyroscope cross-axis terms, same order, dimensionless
+        ("gyro_gsens", 3),  # gyroscope g-sensitivity per axis, (rad/s)/(m/s^2)
     ]
 )
 #: error-state blocks: the quaternion becomes a 3-vector small angle, everything else is additive
@@ -92,6 +110,8 @@ ERROR = _layout(
         ("baro_bias", 1),
         ("gps_bias", 3),
         ("accel_misalign", 6),
+        ("gyro_misalign", 6),
+        ("gyro_gsens", 3),
     ]
 )
 NX = max(b.stop for b in NOMINAL.values())
@@ -108,6 +128,8 @@ XMB = NOMINAL["mag_bias"].start
 XBB = NOMINAL["baro_bias"].start
 XGB = NOMINAL["gps_bias"].start
 XMA = NOMINAL["accel_misalign"].start
+XMG = NOMINAL["gyro_misalign"].start
+XKG = NOMINAL["gyro_gsens"].start
 
 ETH = ERROR["theta"].start
 EV = ERROR["vel"].start
@@ -119,7 +141,9 @@ EMB = ERROR["mag_bias"].start
 EBB = ERROR["baro_bias"].start
 EGB = ERROR["gps_bias"].start
 EMA = ERROR["accel_misalign"].start
-#: (row i, column j) of the accelerometer misalignment matrix M for each accel_misalign component k
+EMG = ERROR["gyro_misalign"].start
+EKG = ERROR["gyro_gsens"].start
+#: (row i, column j) of the misalignment matrix M (accelerometer M_a, gyroscope M_g) for component k
 MISALIGN_IJ = ((0, 1), (0, 2), (1, 0), (1, 2), (2, 0), (2, 1))
 
 #: error blocks that are directly comparable with truth (used for NEES): attitude, velocity, position

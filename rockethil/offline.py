@@ -32,14 +32,26 @@ def launch_pad(raw: RawConfig) -> tuple[float, float, float]:
     return float(launch.lat_deg), float(launch.lon_deg), float(launch.alt_m)
 
 
-def make_estimator(raw: RawConfig, pad: tuple[float, float, float] | None):
+def launcher_attitude(raw: RawConfig) -> tuple[float, float, float] | None:
+    """The configured launcher: (rail elevation deg, azimuth deg, roll deg), None for a free-flight start."""
+    from sim.config import load_sim_config
+
+    launch = load_sim_config(raw).launch
+    if launch.free_flight:
+        return None
+    return float(launch.elevation_deg), float(launch.azimuth_deg), float(launch.roll_deg)
+
+
+def make_estimator(raw: RawConfig, pad: tuple[float, float, float] | None,
+                   launcher: tuple[float, float, float] | None = None):
     """The estimator pipeline as `rockethil estimate` builds it, without output sinks (no Rerun, no CSV).
 
-    `pad`: the surveyed launch pad (lat deg, lon deg, ellipsoidal alt m), as `rockethil run` passes it.
+    `pad`: the surveyed launch pad (lat deg, lon deg, ellipsoidal alt m) and `launcher` the surveyed
+    launcher attitude (elevation, azimuth, roll deg), as `rockethil run` passes them.
     """
     from estimator.pipeline import Estimator, EstimatorOptions
 
-    return Estimator(EstimatorOptions(pad=pad))
+    return Estimator(EstimatorOptions(pad=pad, launcher_deg=launcher))
 
 
 def make_emulator(raw: RawConfig, seed: int, sink, truth_sink=None):
@@ -132,7 +144,7 @@ def run_flight(raw: RawConfig, seed: int) -> tuple[dict[str, Any], dict[str, flo
     `TruthFigures`).
     """
     pad = launch_pad(raw)
-    est = make_estimator(raw, pad)
+    est = make_estimator(raw, pad, launcher_attitude(raw))
     counts = {"datagrams": 0, "bytes": 0}
 
     def sink(datagram: bytes) -> None:

@@ -121,16 +121,18 @@ def default_out_dir() -> Path:
     return Path("out") / datetime.now().strftime("run-%Y%m%d-%H%M%S")
 
 
-def _pad_of(config_path: str | None) -> tuple[float, float, float]:
+def _site_of(config_path: str | None) -> tuple[tuple[float, float, float], tuple[float, float, float] | None]:
     """Check the configuration (the simulator's, the sensors' and the link's tables, before any process
-    starts: a mistake is a one-line error, exit 2); return its launch pad (lat deg, lon deg, alt m)."""
+    starts: a mistake is a one-line error, exit 2); return its launch pad (lat deg, lon deg, alt m) and
+    launcher attitude (elevation, azimuth, roll deg; None for a free-flight start): the surveyed values
+    the estimator is given, as a launch crew would give them."""
     from rockethil.config import load_config
     from rockethil.montecarlo import check_config
-    from rockethil.offline import launch_pad
+    from rockethil.offline import launch_pad, launcher_attitude
 
     raw = load_config(config_path)
     check_config(raw)
-    return launch_pad(raw)
+    return launch_pad(raw), launcher_attitude(raw)
 
 
 # ---------------------------------------------------------------------------- processes
@@ -355,7 +357,8 @@ def _fmt_summary(summary: dict) -> str:
 
 
 def build_commands(args, out: Path, port: int, emu_opts: set[str], est_opts: set[str],
-                   pad: tuple[float, float, float] | None) -> tuple[list[str], list[str]]:
+                   pad: tuple[float, float, float] | None,
+                   launcher: tuple[float, float, float] | None = None) -> tuple[list[str], list[str]]:
     """argv of the estimator and of the emulator for this run."""
     py = [sys.executable, "-m", "rockethil.cli"]
     est = py + ["estimate", "--listen", f"udp:127.0.0.1:{port}", "--rrd", str(out / "flight.rrd"),
@@ -364,6 +367,8 @@ def build_commands(args, out: Path, port: int, emu_opts: set[str], est_opts: set
         est += ["--estimates", str(out / "estimates.csv")]
     if pad is not None and "--pad" in est_opts:
         est += ["--pad", f"{pad[0]:.9f},{pad[1]:.9f},{pad[2]:.3f}"]
+    if launcher is not None and "--launcher" in est_opts:
+        est += ["--launcher", ",".join(f"{v:.6f}" for v in launcher)]
     if args.config and "--config" in est_opts:
         est += ["--config", str(args.config)]
     emu = py + ["emulate", "--target", f"udp:127.0.0.1:{port}", "--tlog", str(out / "flight.tlog")]
@@ -403,7 +408,7 @@ def main(args) -> int:
         raise UserError(f"--seed {args.seed}: expected an integer >= 0")
     if args.config is not None and not Path(args.config).is_file():
         raise UserError(f"--config {args.config}: no such file")
-    pad = _pad_of(args.config)
+    pad, launcher = _site_of(args.config)
     emu_opts = cli_options(EMULATE_MODULE)
     est_opts = cli_options(ESTIMATE_MODULE)
 
@@ -420,7 +425,7 @@ def main(args) -> int:
         port = args.port
     else:
         port = free_udp_port()
-    est_argv, emu_argv = build_commands(args, out, port, emu_opts, est_opts, pad)
+    est_argv, emu_argv = build_commands(args, out, port, emu_opts, est_opts, pad, launcher)
     (out / "commands.txt").write_text(" ".join(est_argv) + "\n" + " ".join(emu_argv) + "\n")
 
     tail = ErrorTail(out / "estimates.csv") if "--estimates" in est_opts else None

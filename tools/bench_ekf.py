@@ -44,6 +44,7 @@ def main(argv: list[str]) -> int:
     ap = argparse.ArgumentParser(prog="python tools/bench.py ekf")
     ap.add_argument("--tlog", default=str(DEFAULT_TLOG))
     ap.add_argument("--pad", default="38.60,33.60,930.0")
+    ap.add_argument("--launcher", default="89.0,0.0,0.0", help="surveyed launcher EL,AZ,ROLL deg ('' for none)")
     ap.add_argument("--no-rrd", action="store_true")
     ap.add_argument("--repeat", type=int, default=1)
     ap.add_argument("--json", action="store_true")
@@ -59,6 +60,7 @@ def main(argv: list[str]) -> int:
 
     datagrams = list(tlog.datagrams(a.tlog))
     pad = tuple(float(v) for v in a.pad.split(","))
+    launcher = tuple(float(v) for v in a.launcher.split(",")) if a.launcher else None
     best = None
     for _ in range(max(1, a.repeat)):
         with tempfile.TemporaryDirectory() as td:
@@ -67,9 +69,9 @@ def main(argv: list[str]) -> int:
                 from estimator.rerun_log import RerunSink
 
                 sinks.append(RerunSink(path=os.path.join(td, "bench.rrd")))
-            est = Estimator(EstimatorOptions(pad=pad), sinks)
+            est = Estimator(EstimatorOptions(pad=pad, launcher_deg=launcher), sinks)
             # warm-up: compile / load the numba kernels outside the timed region
-            warm = Estimator(EstimatorOptions(pad=pad))
+            warm = Estimator(EstimatorOptions(pad=pad, launcher_deg=launcher))
             for d in datagrams[:3000]:
                 warm.feed(d)
             w0, c0 = time.perf_counter(), time.process_time()
@@ -111,7 +113,7 @@ def _one_flight(job: tuple[str | None, int]) -> dict:
     path, seed = job
     t0 = time.perf_counter()
     summary, _ = run_flight(load_config(path), seed)
-    row = {k: float(summary.get(k, float("nan"))) for k in _FIELDS}
+    row = {k: float(summary.get(k, float("nan"))) for k in _FIELDS + ("flight_nees_mean",)}
     row["nees_dof"] = int(summary.get("nees_dof", 9))
     row["seed"] = seed
     row["wall_s"] = time.perf_counter() - t0
@@ -138,14 +140,17 @@ def _nees_main(a) -> int:
     lo, hi = chi2.ppf(0.025, n * dof) / n, chi2.ppf(0.975, n * dof) / n
     nees = np.array([r["nees_mean"] for r in rows])
     mean = float(np.nanmean(nees))
+    flight_mean = float(np.nanmean(np.array([r["flight_nees_mean"] for r in rows])))
     agg = {k: float(np.sqrt(np.nanmean(np.array([r[k] for r in rows]) ** 2))) for k in _FIELDS if k != "nees_mean"}
     res = {"runs": n, "nees_dof": dof, "nees_mean": mean, "band_95": [lo, hi], "consistent": bool(lo <= mean <= hi),
+           "flight_nees_mean": flight_mean,
            "rms_over_runs": agg, "per_run": rows}
     if a.json:
         print(json.dumps(res, indent=2))
         return 0
     print(f"NEES over {n} real flights ({dof} dof): mean {mean:.2f}, 95 % band [{lo:.2f}, {hi:.2f}]: "
-          f"{'inside' if lo <= mean <= hi else 'OUTSIDE'}")
+          f"{'inside' if lo <= mean <= hi else 'OUTSIDE'}; after lift-off only: mean {flight_mean:.2f} "
+          f"({'inside' if lo <= flight_mean <= hi else 'OUTSIDE'})")
     print("RMS over runs: " + ", ".join(f"{k} {v:.3f}" for k, v in agg.items()))
     return 0 if not math.isnan(mean) else 1
 

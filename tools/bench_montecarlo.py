@@ -5,9 +5,11 @@
 Each measured run is a full offline run (`rockethil.offline.run_dispersed`: dispersed simulator,
 sensors, MAVLink encoding and the estimator) of the configuration's `[montecarlo]` study. For each
 worker count K a fresh `LocalCluster` of K single-threaded processes is started; every worker first
-flies one warm-up run (imports, numba compilation/cache loading), then N*K runs are timed from
-submission to the last result. Prints runs per minute for each K and the parallel efficiency
-E_K = rate_K / (K * rate_1) (target: E_2 >= 85 %).
+flies one warm-up run (imports, numba compilation/cache loading), then the same N*K_max runs (run
+indices 0 .. N*K_max - 1, whatever K) are timed from submission to the last result, so every K flies
+exactly the same flights (dispersed flights differ in length; different runs per K would bias the
+ratio). Prints runs per minute for each K and the parallel efficiency E_K = rate_K / (K * rate_1)
+(target: E_2 >= 85 %).
 
 The figures depend on what else the machine runs: the load average before and after each
 measurement and each run's CPU time are printed with them (a run's CPU time barely changes with
@@ -27,7 +29,8 @@ from pathlib import Path
 
 def _parse(argv):
     p = argparse.ArgumentParser(prog="python tools/bench.py montecarlo", description=__doc__.split("\n\n")[0])
-    p.add_argument("--runs", type=int, default=4, help="timed runs per worker (default 4)")
+    p.add_argument("--runs", type=int, default=4, help="timed runs per worker of the largest worker count "
+                   "(default 4): every worker count flies the same runs")
     p.add_argument("--config", default=None, help="configuration (default: the built-in thesis rocket)")
     p.add_argument("--workers", default="1,2", help="comma-separated worker counts (default 1,2)")
     p.add_argument("--seed", type=int, default=0, help="base seed (default 0)")
@@ -35,8 +38,9 @@ def _parse(argv):
     return p.parse_args(argv)
 
 
-def measure(raw, base: int, workers: int, runs_per_worker: int, first: int) -> dict:
-    """Time `workers * runs_per_worker` runs on a fresh local cluster (after one warm-up run per worker)."""
+def measure(raw, base: int, workers: int, n: int, first: int) -> dict:
+    """Time runs first .. first + n - 1 on a fresh local cluster of `workers` processes (after one warm-up
+    run per worker)."""
     from distributed import Client, LocalCluster, wait
 
     from rockethil.offline import run_dispersed
@@ -49,7 +53,6 @@ def measure(raw, base: int, workers: int, runs_per_worker: int, first: int) -> d
                               allow_other_workers=False, pure=False) for k, a in enumerate(addrs)]
         wait(warm)
         warm_rows = [f.result() for f in warm]
-        n = workers * runs_per_worker
         load0 = os.getloadavg()[0]
         t0 = time.perf_counter()
         futs = [client.submit(run_dispersed, raw.data, str(raw.directory), base, first + i, pure=False) for i in range(n)]
@@ -92,10 +95,9 @@ def main(argv) -> int:
     print(f"Monte Carlo throughput: {args.runs} timed runs per worker, full offline runs "
           f"(sim + sensors + MAVLink + estimator), {os.cpu_count()} CPUs on this machine", flush=True)
     results = []
-    first = 0
+    n = max(counts) * args.runs
     for k in counts:
-        r = measure(raw, args.seed, k, args.runs, first)
-        first += r["runs"]
+        r = measure(raw, args.seed, k, n, 0)
         results.append(r)
         print(f"  {k} worker(s): {r['runs']} runs ({r['ok']} ok) in {r['wall_s']:.1f} s -> "
               f"{r['runs_per_minute']:.2f} runs/min (median run {r['run_wall_s_median'] or float('nan'):.2f} s wall, "

@@ -34,17 +34,22 @@ class Innovation:
 
 
 class Counter:
-    """Fused / rejected counts of one sensor."""
+    """Fused / rejected counts of one sensor, and the mean NIS of the fused measurements with its degrees
+    of freedom (a consistent filter's mean NIS is about the measurement dimension)."""
 
-    __slots__ = ("fused", "rejected", "skipped")
+    __slots__ = ("fused", "rejected", "skipped", "nis_sum", "dof")
 
     def __init__(self) -> None:
         self.fused = 0
         self.rejected = 0  # failed the innovation gate
         self.skipped = 0  # not usable (invalid, clipped, stale, no delayed state)
+        self.nis_sum = 0.0
+        self.dof = 0
 
     def as_dict(self) -> dict:
-        return {"fused": self.fused, "rejected": self.rejected, "skipped": self.skipped}
+        nis = round(self.nis_sum / self.fused, 3) if self.fused else None
+        return {"fused": self.fused, "rejected": self.rejected, "skipped": self.skipped, "nis_mean": nis,
+                "dof": self.dof}
 
 
 _GATES: dict[tuple[int, float], float] = {}
@@ -76,6 +81,8 @@ def fuse(filt: _ekf.Ekf, sensor: str, t_us: int, z: np.ndarray, hz: np.ndarray, 
     if ok:
         _ekf.update(filt.x, filt.P, H, r, R, filt.hist)
         counter.fused += 1
+        counter.nis_sum += float(nis)
+        counter.dof = len(r)
     else:
         counter.rejected += 1
     return Innovation(sensor, t_us, np.asarray(z, dtype=np.float64), r, np.diag(S).copy(), float(nis), float(tr), ok)

@@ -91,14 +91,17 @@ def test_transition_matches_finite_differences_of_the_mechanisation():
         return x, acc
 
     xr, acc = run(x0)
-    phi = E.transition(x0, acc[E.ACC_DV:E.ACC_DV + 3].copy(), acc[E.ACC_DT], consts, 1000.0)
+    phi = E.transition(x0, acc[E.ACC_DV:E.ACC_DV + 3].copy(), acc[E.ACC_DT], consts, 1000.0,
+                       acc[E.ACC_DTH:E.ACC_DTH + 3].copy())
     scales = np.ones(S.NE)
     scales[S.ETH:S.ETH + 3] = 1e-4
     scales[S.EBG:S.EBG + 3] = 1e-4
     scales[S.EBA:S.EBA + 3] = 1e-3
     scales[S.EMA:S.EMA + 6] = 1e-4  # accelerometer cross-axis terms (dimensionless)
+    scales[S.EMG:S.EMG + 6] = 1e-4  # gyroscope cross-axis terms
+    scales[S.EKG:S.EKG + 3] = 1e-5  # gyroscope g-sensitivity, (rad/s)/(m/s^2)
     cols = list(range(S.ETH, S.ETH + 3)) + list(range(S.EV, S.EP + 3)) + list(range(S.EBG, S.EBA + 3))
-    for j in cols + list(range(S.EMA, S.EMA + 6)):
+    for j in cols + list(range(S.EMA, S.EMA + 6)) + list(range(S.EMG, S.EKG + 3)):
         dx = np.zeros(S.NE)
         dx[j] = scales[j]
         xp, _ = run(_perturbed(x0, dx))

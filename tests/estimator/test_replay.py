@@ -20,6 +20,8 @@ DATA = Path(__file__).resolve().parent.parent / "data"
 TLOG = DATA / "thesis_first25s.tlog.gz"
 GOLDEN = DATA / "thesis_first25s.expected.json"
 PAD = (38.60, 33.60, 930.0)
+#: the rail of the recording (elevation, azimuth, roll, deg): recorded when the thesis rail stood at 87 deg
+LAUNCHER = (87.0, 0.0, 0.0)
 
 
 def rounded_output(est: Estimator, summary: dict) -> dict:
@@ -39,10 +41,11 @@ def rounded_output(est: Estimator, summary: dict) -> dict:
 
 
 def test_replay_matches_the_committed_rounded_output(tmp_path):
-    """GIVEN the committed recording WHEN replayed with the surveyed pad THEN the rounded output is unchanged,
-    the accuracy is at the target level, and the .rrd holds truth and estimate."""
+    """GIVEN the committed recording WHEN replayed with the surveyed pad and launcher (as `rockethil run`
+    gives them) THEN the rounded output is unchanged, the accuracy is at the target level, and the .rrd
+    holds truth and estimate."""
     rrd = tmp_path / "replay.rrd"
-    est = Estimator(EstimatorOptions(pad=PAD), [RerunSink(str(rrd))])
+    est = Estimator(EstimatorOptions(pad=PAD, launcher_deg=LAUNCHER), [RerunSink(str(rrd))])
     for d in tlog.datagrams(TLOG):
         est.feed(d)
     summary = est.finish()
@@ -52,5 +55,27 @@ def test_replay_matches_the_committed_rounded_output(tmp_path):
     expected = json.loads(GOLDEN.read_text())
     assert out == expected
     assert summary["position_rms_m"] < 2.0 and summary["velocity_rms_mps"] < 0.15
+    assert summary["alignment"] == "launcher" and summary["launcher_check"]["used"]
+    assert summary["tilt_rms_deg"] < 0.5 and summary["heading_rms_deg"] < 1.0
     assert summary["link"]["malformed"] == 0 and summary["link"]["sensor_lost"] == 0
     assert rrd.stat().st_size > 100_000
+
+
+def test_a_launcher_that_is_not_this_rail_is_refused():
+    """GIVEN the recording (rail at 87 deg) and a launcher given as 80 deg (another rail, a typo) WHEN
+    replayed THEN the accelerometer check refuses it: the alignment levels the accelerometer instead, the
+    summary says so, and the attitude is not 7 deg off; the launcher given right is used and beats levelling."""
+    def replay(launcher):
+        est = Estimator(EstimatorOptions(pad=PAD, launcher_deg=launcher))
+        for d in tlog.datagrams(TLOG):
+            est.feed(d)
+        return est.finish()
+
+    wrong = replay((80.0, 0.0, 0.0))
+    assert wrong["alignment"] == "static"
+    assert not wrong["launcher_check"]["used"] and wrong["launcher_check"]["tilt_difference_deg"] > 6.0
+    assert wrong["tilt_max_deg"] < 2.0
+    right = replay(LAUNCHER)
+    level = replay(None)
+    assert right["alignment"] == "launcher" and level["alignment"] == "static" and level["launcher_check"] is None
+    assert right["tilt_rms_deg"] < 0.5 * level["tilt_rms_deg"]

@@ -154,14 +154,22 @@ def pad_of_default_config() -> tuple[float, float, float]:
     return float(launch["lat_deg"]), float(launch["lon_deg"]), float(launch["alt_m"])
 
 
+def launcher_of_default_config() -> tuple[float, float, float]:
+    from rockethil.config import load_config
+    from rockethil.offline import launcher_attitude
+
+    return launcher_attitude(load_config(None))
+
+
 os.environ.setdefault("MAVLINK20", "1")
 
 
 def default_options():
-    """EstimatorOptions as `rockethil run` configures the estimator: the surveyed pad of the configuration."""
+    """EstimatorOptions as `rockethil run` configures the estimator: the surveyed pad and launcher of the
+    configuration."""
     from estimator.pipeline import EstimatorOptions
 
-    return EstimatorOptions(pad=pad_of_default_config())
+    return EstimatorOptions(pad=pad_of_default_config(), launcher_deg=launcher_of_default_config())
 
 
 def feed(datagrams, options=None, sinks=None):
@@ -295,7 +303,8 @@ class Estimate:
         self.csv = tmp / f"{name}.csv"
         lat, lon, alt = pad_of_default_config()  # as `rockethil run` passes it
         argv = [*ROCKETHIL, "estimate", "--listen", f"udp:127.0.0.1:{port}", "--summary", str(self.summary),
-                "--estimates", str(self.csv), "--pad", f"{lat:.9f},{lon:.9f},{alt:.3f}"]
+                "--estimates", str(self.csv), "--pad", f"{lat:.9f},{lon:.9f},{alt:.3f}",
+                "--launcher", ",".join(f"{v:.6f}" for v in launcher_of_default_config())]
         argv += ["--rrd", str(self.rrd)] if rrd else ["--no-rrd"]
         if idle_timeout is not None:
             argv += ["--idle-timeout", str(idle_timeout)]
