@@ -51,15 +51,23 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress lines")
 
 
+def _three_numbers(option: str, text: str, expected: str) -> tuple[float, float, float]:
+    """'a,b,c' -> three floats, or a one-line UserError naming the option, the value and the form."""
+    from rockethil.errors import UserError
+
+    try:
+        a, b, c = (float(v) for v in text.split(","))
+    except ValueError:
+        raise UserError(f"{option} {text!r}: expected {expected}") from None
+    return a, b, c
+
+
 def _parse_pad(text: str | None):
     from rockethil.errors import UserError
 
     if text is None:
         return None
-    try:
-        lat, lon, alt = (float(v) for v in text.split(","))
-    except ValueError:
-        raise UserError(f"--pad {text!r}: expected LAT,LON,ALT (deg, deg, m)") from None
+    lat, lon, alt = _three_numbers("--pad", text, "LAT,LON,ALT (deg, deg, m)")
     if not (-90 <= lat <= 90 and -180 <= lon <= 360 and math.isfinite(alt)):
         raise UserError(f"--pad {text!r}: latitude/longitude out of range")
     return (lat, lon, alt)
@@ -70,10 +78,7 @@ def _parse_launcher(text: str | None):
 
     if text is None:
         return None
-    try:
-        el, az, roll = (float(v) for v in text.split(","))
-    except ValueError:
-        raise UserError(f"--launcher {text!r}: expected EL,AZ,ROLL (deg)") from None
+    el, az, roll = _three_numbers("--launcher", text, "EL,AZ,ROLL (deg)")
     if not (0 < el <= 90 and math.isfinite(az) and math.isfinite(roll)):
         raise UserError(f"--launcher {text!r}: elevation must be in (0, 90] deg, azimuth and roll finite")
     return (el, az, roll)
