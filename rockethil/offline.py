@@ -24,26 +24,23 @@ from rockethil.config import RawConfig
 
 
 # ---------------------------------------------------------------------------- adapters to the pieces
-def launch_pad(raw: RawConfig) -> tuple[float, float, float]:
-    """The configured launch pad: (geodetic latitude deg, longitude deg, ellipsoidal height m)."""
+Site = tuple[float, float, float]
+
+
+def launch_site(raw: RawConfig) -> tuple[Site, Site | None]:
+    """The configured launch pad (geodetic latitude deg, longitude deg, ellipsoidal height m) and launcher
+    (rail elevation deg, azimuth deg, roll deg; None for a free-flight start): what the estimator is given
+    as surveyed."""
     from sim.config import load_sim_config
 
     launch = load_sim_config(raw).launch
-    return float(launch.lat_deg), float(launch.lon_deg), float(launch.alt_m)
-
-
-def launcher_attitude(raw: RawConfig) -> tuple[float, float, float] | None:
-    """The configured launcher: (rail elevation deg, azimuth deg, roll deg), None for a free-flight start."""
-    from sim.config import load_sim_config
-
-    launch = load_sim_config(raw).launch
+    pad = (float(launch.lat_deg), float(launch.lon_deg), float(launch.alt_m))
     if launch.free_flight:
-        return None
-    return float(launch.elevation_deg), float(launch.azimuth_deg), float(launch.roll_deg)
+        return pad, None
+    return pad, (float(launch.elevation_deg), float(launch.azimuth_deg), float(launch.roll_deg))
 
 
-def make_estimator(raw: RawConfig, pad: tuple[float, float, float] | None,
-                   launcher: tuple[float, float, float] | None = None):
+def make_estimator(raw: RawConfig, pad: Site | None, launcher: Site | None = None):
     """The estimator pipeline as `rockethil estimate` builds it, without output sinks (no Rerun, no CSV).
 
     `pad`: the surveyed launch pad (lat deg, lon deg, ellipsoidal alt m) and `launcher` the surveyed
@@ -143,8 +140,7 @@ def run_flight(raw: RawConfig, seed: int) -> tuple[dict[str, Any], dict[str, flo
     Returns (estimator summary with ``datagrams``/``bytes`` counts added, truth figures of
     `TruthFigures`).
     """
-    pad = launch_pad(raw)
-    est = make_estimator(raw, pad, launcher_attitude(raw))
+    est = make_estimator(raw, *launch_site(raw))
     counts = {"datagrams": 0, "bytes": 0}
 
     def sink(datagram: bytes) -> None:

@@ -128,11 +128,22 @@ def _site_of(config_path: str | None) -> tuple[tuple[float, float, float], tuple
     the estimator is given, as a launch crew would give them."""
     from rockethil.config import load_config
     from rockethil.montecarlo import check_config
-    from rockethil.offline import launch_pad, launcher_attitude
+    from rockethil.offline import launch_site
 
     raw = load_config(config_path)
     check_config(raw)
-    return launch_pad(raw), launcher_attitude(raw)
+    return launch_site(raw)
+
+
+def site_args(pad: tuple[float, float, float] | None, launcher: tuple[float, float, float] | None,
+              est_opts: set[str] | None = None) -> list[str]:
+    """The estimator's --pad and --launcher arguments (those of `est_opts` only, when given)."""
+    out = []
+    if pad is not None and (est_opts is None or "--pad" in est_opts):
+        out += ["--pad", f"{pad[0]:.9f},{pad[1]:.9f},{pad[2]:.3f}"]
+    if launcher is not None and (est_opts is None or "--launcher" in est_opts):
+        out += ["--launcher", ",".join(f"{v:.6f}" for v in launcher)]
+    return out
 
 
 # ---------------------------------------------------------------------------- processes
@@ -365,10 +376,7 @@ def build_commands(args, out: Path, port: int, emu_opts: set[str], est_opts: set
                 "--summary", str(out / "summary.json")]
     if "--estimates" in est_opts:
         est += ["--estimates", str(out / "estimates.csv")]
-    if pad is not None and "--pad" in est_opts:
-        est += ["--pad", f"{pad[0]:.9f},{pad[1]:.9f},{pad[2]:.3f}"]
-    if launcher is not None and "--launcher" in est_opts:
-        est += ["--launcher", ",".join(f"{v:.6f}" for v in launcher)]
+    est += site_args(pad, launcher, est_opts)
     if args.config and "--config" in est_opts:
         est += ["--config", str(args.config)]
     emu = py + ["emulate", "--target", f"udp:127.0.0.1:{port}", "--tlog", str(out / "flight.tlog")]

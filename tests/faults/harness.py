@@ -147,18 +147,12 @@ def read_json(path: Path, timeout: float = 10.0) -> dict:
             time.sleep(0.05)
 
 
-def pad_of_default_config() -> tuple[float, float, float]:
+def site_of_default_config():
+    """(pad, launcher) of the default configuration, as `rockethil run` gives them to the estimator."""
     from rockethil.config import load_config
+    from rockethil.offline import launch_site
 
-    launch = load_config(None).data["launch"]
-    return float(launch["lat_deg"]), float(launch["lon_deg"]), float(launch["alt_m"])
-
-
-def launcher_of_default_config() -> tuple[float, float, float]:
-    from rockethil.config import load_config
-    from rockethil.offline import launcher_attitude
-
-    return launcher_attitude(load_config(None))
+    return launch_site(load_config(None))
 
 
 os.environ.setdefault("MAVLINK20", "1")
@@ -169,7 +163,8 @@ def default_options():
     configuration."""
     from estimator.pipeline import EstimatorOptions
 
-    return EstimatorOptions(pad=pad_of_default_config(), launcher_deg=launcher_of_default_config())
+    pad, launcher = site_of_default_config()
+    return EstimatorOptions(pad=pad, launcher_deg=launcher)
 
 
 def feed(datagrams, options=None, sinks=None):
@@ -301,10 +296,10 @@ class Estimate:
         self.rrd = tmp / f"{name}.rrd"
         self.summary = tmp / f"{name}.json"
         self.csv = tmp / f"{name}.csv"
-        lat, lon, alt = pad_of_default_config()  # as `rockethil run` passes it
+        from rockethil.run import site_args
+
         argv = [*ROCKETHIL, "estimate", "--listen", f"udp:127.0.0.1:{port}", "--summary", str(self.summary),
-                "--estimates", str(self.csv), "--pad", f"{lat:.9f},{lon:.9f},{alt:.3f}",
-                "--launcher", ",".join(f"{v:.6f}" for v in launcher_of_default_config())]
+                "--estimates", str(self.csv), *site_args(*site_of_default_config())]  # as `rockethil run` does
         argv += ["--rrd", str(self.rrd)] if rrd else ["--no-rrd"]
         if idle_timeout is not None:
             argv += ["--idle-timeout", str(idle_timeout)]
