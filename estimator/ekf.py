@@ -258,29 +258,22 @@ def transition(x: np.ndarray, dv_n0: np.ndarray, dt: float, consts: np.ndarray, 
         for r_ in range(3):
             phi[EV + r_, EMA + k] = -c[r_, ci] * fj
             phi[EP + r_, EMA + k] = -0.5 * c[r_, ci] * fj * dt
-    # gyroscope misalignment: d(dtheta)/dm_ij = -C[:, i] w_j dt = -C[:, i] dth_b_j, and its share of the
-    # velocity error over the interval (as for the bias: -[dv_n0]x / 2 times the attitude column)
+    # gyroscope misalignment: d(dtheta)/dm_ij = -C[:, i] w_j dt = -C[:, i] dth_b_j
     sdv = skew(dv_n0)
     for k in range(6):
-        ci = _MI[k]
-        wj = dth_b[_MJ[k]]
-        col = np.empty(3)
-        for r_ in range(3):
-            col[r_] = -c[r_, ci] * wj
-            phi[ETH + r_, EMG + k] = col[r_]
-        cv = -0.5 * (sdv @ col)
-        for r_ in range(3):
-            phi[EV + r_, EMG + k] = cv[r_]
+        _gyro_error_column(phi, EMG + k, -c[:, _MI[k]] * dth_b[_MJ[k]], sdv)
     # gyroscope g-sensitivity: d(dtheta)/dk_i = -C[:, i] f_i dt ~ -C[:, i] (C^T dv_n0)_i
     for i in range(3):
-        col = np.empty(3)
-        for r_ in range(3):
-            col[r_] = -c[r_, i] * dvb[i]
-            phi[ETH + r_, EKG + i] = col[r_]
-        cv = -0.5 * (sdv @ col)
-        for r_ in range(3):
-            phi[EV + r_, EKG + i] = cv[r_]
+        _gyro_error_column(phi, EKG + i, -c[:, i] * dvb[i], sdv)
     return phi
+
+
+@njit(cache=True)
+def _gyro_error_column(phi: np.ndarray, j: int, att: np.ndarray, sdv: np.ndarray) -> None:
+    """Column j of Phi for a gyro error state whose attitude effect over the interval is att (3,) rad per
+    unit: the attitude rows, and its share of the velocity error, -[dv_n0]x att / 2 (as for the bias)."""
+    phi[ETH:ETH + 3, j] = att
+    phi[EV:EV + 3, j] = -0.5 * (sdv @ att)
 
 
 @njit(cache=True)
