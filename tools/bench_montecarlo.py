@@ -38,9 +38,9 @@ def _parse(argv):
     return p.parse_args(argv)
 
 
-def measure(raw, base: int, workers: int, n: int, first: int) -> dict:
-    """Time runs first .. first + n - 1 on a fresh local cluster of `workers` processes (after one warm-up
-    run per worker)."""
+def measure(raw, base: int, workers: int, n: int) -> dict:
+    """Time runs 0 .. n - 1 on a fresh local cluster of `workers` processes (after one warm-up run per
+    worker)."""
     from distributed import Client, LocalCluster, wait
 
     from rockethil.offline import run_dispersed
@@ -55,7 +55,7 @@ def measure(raw, base: int, workers: int, n: int, first: int) -> dict:
         warm_rows = [f.result() for f in warm]
         load0 = os.getloadavg()[0]
         t0 = time.perf_counter()
-        futs = [client.submit(run_dispersed, raw.data, str(raw.directory), base, first + i, pure=False) for i in range(n)]
+        futs = [client.submit(run_dispersed, raw.data, str(raw.directory), base, i, pure=False) for i in range(n)]
         rows = client.gather(futs)
         wall = time.perf_counter() - t0
         load1 = os.getloadavg()[0]
@@ -97,7 +97,7 @@ def main(argv) -> int:
     results = []
     n = max(counts) * args.runs
     for k in counts:
-        r = measure(raw, args.seed, k, n, 0)
+        r = measure(raw, args.seed, k, n)
         results.append(r)
         print(f"  {k} worker(s): {r['runs']} runs ({r['ok']} ok) in {r['wall_s']:.1f} s -> "
               f"{r['runs_per_minute']:.2f} runs/min (median run {r['run_wall_s_median'] or float('nan'):.2f} s wall, "
