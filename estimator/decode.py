@@ -521,6 +521,17 @@ def _alt_ok(alt_m: float) -> bool:
     return _L.alt_min_m <= alt_m <= _L.alt_max_m
 
 
+def _int_position(msg: str, lat_e7: int, lon_e7: int, alt_mm: int) -> tuple[float, float, float] | str:
+    """degE7 / degE7 / mm wire position -> (lat deg, lon deg, alt m), or the name of the implausible field."""
+    r = _position_reason(msg, lat_e7, lon_e7)
+    if r is not None:
+        return r
+    alt = alt_mm * 1e-3
+    if not _alt_ok(alt):
+        return f"{msg}.alt"
+    return lat_e7 * 1e-7, lon_e7 * 1e-7, alt
+
+
 def _vel_ok(*v: float) -> bool:
     lim = _L.vel_mps
     return all(-lim <= x <= lim for x in v)
@@ -543,17 +554,14 @@ def hil_gps(m) -> GpsFix | str:
     UINT16_MAX = unknown, and 0 -- an impossible zero error -- is read as not reported too)."""
     if m.time_usec > _TIME_MAX:
         return "HIL_GPS.time_usec"
-    r = _position_reason("HIL_GPS", m.lat, m.lon)
-    if r is not None:
-        return r
-    alt = m.alt * 1e-3
-    if not _alt_ok(alt):
-        return "HIL_GPS.alt"
+    pos = _int_position("HIL_GPS", m.lat, m.lon, m.alt)
+    if type(pos) is str:
+        return pos
     clipped = _clipped(m.vn, m.ve, m.vd)
     v = None if clipped else (m.vn * 0.01, m.ve * 0.01, m.vd * 0.01)
     eph = None if m.eph in (0, UINT16_UNKNOWN) else m.eph * 0.01
     epv = None if m.epv in (0, UINT16_UNKNOWN) else m.epv * 0.01
-    return GpsFix(m.time_usec, m.fix_type, m.lat * 1e-7, m.lon * 1e-7, alt, v, eph, epv, None, "HIL_GPS", clipped)
+    return GpsFix(m.time_usec, m.fix_type, *pos, v, eph, epv, None, "HIL_GPS", clipped)
 
 
 def gps_input(m) -> GpsFix | str:
@@ -633,14 +641,11 @@ def hil_state_quaternion(m) -> TruthSample | str:
     q = tuple(float(a) for a in m.attitude_quaternion)
     if not _quat_ok(q):
         return "HIL_STATE_QUATERNION.q"
-    r = _position_reason("HIL_STATE_QUATERNION", m.lat, m.lon)
-    if r is not None:
-        return r
-    alt = m.alt * 1e-3
-    if not _alt_ok(alt):
-        return "HIL_STATE_QUATERNION.alt"
+    pos = _int_position("HIL_STATE_QUATERNION", m.lat, m.lon, m.alt)
+    if type(pos) is str:
+        return pos
     v = None if _clipped(m.vx, m.vy, m.vz) else (m.vx * 0.01, m.vy * 0.01, m.vz * 0.01)
-    return TruthSample(m.time_usec, q, m.lat * 1e-7, m.lon * 1e-7, alt, v, "HIL_STATE_QUATERNION")
+    return TruthSample(m.time_usec, q, *pos, v, "HIL_STATE_QUATERNION")
 
 
 def system_time(m) -> UtcTime | str:
