@@ -61,6 +61,10 @@ def check_proxied_run(tmp: Path, counts: Path, est) -> int:
     return ticks
 
 
+#: the fault proxy's lossy link of issue 7: 20 % loss, 2 % duplicates, 5 % reordered within 20 ms
+LOSSY = ("--drop", "0.2", "--duplicate", "0.02", "--reorder", "0.05", "--reorder-window", "0.02")
+
+
 def test_emulator_proxy_estimator_loss_duplicates_reordering(tmp_path):
     """emulate -> faultproxy (process: 20 % loss, 2 % duplicates, reordering within 20 ms) -> estimate."""
     speed = 2.0
@@ -70,8 +74,7 @@ def test_emulator_proxy_estimator_loss_duplicates_reordering(tmp_path):
     try:
         est.wait_ready()
         proxy, counts, proxy_port = start_proxy(
-            tmp_path, est_port, "--drop", "0.2", "--duplicate", "0.02", "--reorder", "0.05", "--reorder-window", "0.02",
-            "--time-scale", str(speed), "--seed", "7", "--idle-exit", "2.5", "--max-s", "300")
+            tmp_path, est_port, *LOSSY, "--time-scale", str(speed), "--seed", "7", "--idle-exit", "2.5", "--max-s", "300")
         emu = emulate(proxy_port, tmp_path, duration=20.0, speed=str(speed))
         _o, err = harness.communicate(emu, 240)
         assert emu.returncode == 0, err[-2000:]
@@ -276,8 +279,7 @@ def test_full_default_flight_through_the_proxy_process(tmp_path):
     try:
         est.wait_ready()
         proxy, counts, proxy_port = start_proxy(
-            tmp_path, est_port, "--drop", "0.2", "--duplicate", "0.02", "--reorder", "0.05", "--reorder-window", "0.02",
-            "--time-scale", str(speed), "--seed", "8", "--idle-exit", "3", "--max-s", "900")
+            tmp_path, est_port, *LOSSY, "--time-scale", str(speed), "--seed", "8", "--idle-exit", "3", "--max-s", "900")
         argv = harness.emulate_argv(proxy_port, duration=None, speed=str(speed),
                                     summary=tmp_path / "emu.json")
         emu = harness.start(argv)
