@@ -210,6 +210,10 @@ def _json_default(o):
         return str(o)
 
 
+#: datagrams per `Estimator.feed_many` call of a replay (a SIGINT is seen between batches)
+REPLAY_BATCH = 2000
+
+
 def _over(est, args) -> bool:
     if args.duration is None or est.t_us is None or est.stream.received == 0:
         return False
@@ -217,14 +221,25 @@ def _over(est, args) -> bool:
 
 
 def _replay(est, args) -> None:
+    """Feed the recording as fast as it goes: in batches (`Estimator.feed_many`), or datagram by datagram
+    when a --duration must stop it at the exact sample."""
     from estimator import tlog
 
+    batch: list[bytes] = []
     for d in tlog.datagrams(args.replay, est.opt.imu_instance):
         if _STOP[0]:
             break
-        est.feed(d)
-        if _over(est, args):
-            break
+        if args.duration is not None:
+            est.feed(d)
+            if _over(est, args):
+                break
+            continue
+        batch.append(d)
+        if len(batch) >= REPLAY_BATCH:
+            est.feed_many(batch)
+            batch = []
+    if batch and not _STOP[0]:
+        est.feed_many(batch)
 
 
 def _listen(est, args) -> None:

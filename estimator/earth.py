@@ -58,6 +58,23 @@ def ecef_to_geodetic(r: np.ndarray) -> tuple[float, float, float]:
 
 
 @njit(cache=True)
+def n0_height_up(p_n0: np.ndarray, consts: np.ndarray) -> tuple[float, np.ndarray]:
+    """Ellipsoidal height (m) of the n0 position p_n0 (3,) and the geodetic 'up' unit vector there in n0
+    axes (3,), the gradient of the height w.r.t. p_n0; consts as `LocalFrame.consts`."""
+    c = consts[3:12]  # C_n0_e, row-major
+    r = np.empty(3)
+    for i in range(3):
+        r[i] = consts[i] + c[i] * p_n0[0] + c[3 + i] * p_n0[1] + c[6 + i] * p_n0[2]  # r0 + C^T p
+    lat, lon, h = ecef_to_geodetic(r)
+    cl = math.cos(lat)
+    ue = (cl * math.cos(lon), cl * math.sin(lon), math.sin(lat))  # up, ECEF
+    up = np.empty(3)
+    for i in range(3):
+        up[i] = c[3 * i] * ue[0] + c[3 * i + 1] * ue[1] + c[3 * i + 2] * ue[2]
+    return h, up
+
+
+@njit(cache=True)
 def ecef_to_ned_matrix(lat_rad: float, lon_rad: float) -> np.ndarray:
     """C such that v_ned = C @ v_ecef, for the NED frame at (lat, lon). Shape (3, 3)."""
     sl, cl = math.sin(lat_rad), math.cos(lat_rad)

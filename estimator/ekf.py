@@ -150,12 +150,31 @@ def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return out
 
 
+@njit(cache=True, inline="always")
+def mv3(c: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """c @ v for a (3, 3) matrix and a (3,) vector, written out: numba sends `@` to BLAS, whose call costs
+    more than the nine products."""
+    out = np.empty(3)
+    for i in range(3):
+        out[i] = c[i, 0] * v[0] + c[i, 1] * v[1] + c[i, 2] * v[2]
+    return out
+
+
+@njit(cache=True, inline="always")
+def mtv3(c: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """c.T @ v for a (3, 3) matrix and a (3,) vector (see `mv3`)."""
+    out = np.empty(3)
+    for i in range(3):
+        out[i] = c[0, i] * v[0] + c[1, i] * v[1] + c[2, i] * v[2]
+    return out
+
+
 @njit(cache=True)
 def gravity_n0(p: np.ndarray, consts: np.ndarray) -> np.ndarray:
     """Gravity (J2 gravitation + centrifugal) at n0 position p (3,) m, expressed in n0, (3,) m/s^2."""
     cne = consts[C_CNE:C_CNE + 9].reshape((3, 3))
-    r = consts[C_R0:C_R0 + 3] + cne.T @ p
-    return cne @ gravity_ecef(r)
+    r = consts[C_R0:C_R0 + 3] + mtv3(cne, p)
+    return mv3(cne, gravity_ecef(r))
 
 
 @njit(cache=True)
@@ -184,7 +203,7 @@ def imu_step(x: np.ndarray, acc: np.ndarray, hist: np.ndarray, t_us: float, gyro
         dvb = dvb + 0.5 * _cross(dth, dvb)
         q = x[XQ:XQ + 4].copy()
         c = qdcm(q)
-        dvn = c @ dvb
+        dvn = mv3(c, dvb)
         wie = consts[C_WIE:C_WIE + 3]
         qn = qmul(qexp(-wie * dt), qmul(q, qexp(dth)))
         x[XQ:XQ + 4] = qn / math.sqrt(qn[0] ** 2 + qn[1] ** 2 + qn[2] ** 2 + qn[3] ** 2)
@@ -234,7 +253,7 @@ def transition(x: np.ndarray, dv_n0: np.ndarray, dt: float, consts: np.ndarray, 
     phi[EV:EV + 3, EV:EV + 3] -= 2.0 * sw * dt
     phi[EV:EV + 3, EBA:EBA + 3] = -c * dt
     cne = consts[C_CNE:C_CNE + 9].reshape((3, 3))
-    r = cne @ consts[C_R0:C_R0 + 3] + x[XP:XP + 3]
+    r = mv3(cne, consts[C_R0:C_R0 + 3]) + x[XP:XP + 3]
     rn = math.sqrt(r[0] ** 2 + r[1] ** 2 + r[2] ** 2)
     u = r / rn
     k = GM_M3PS2 / (rn * rn * rn)
@@ -246,12 +265,15 @@ def transition(x: np.ndarray, dv_n0: np.ndarray, dt: float, consts: np.ndarray, 
     # second-order terms of the position row (Phi = I + F dt + F^2 dt^2 / 2)
     phi[EP:EP + 3, ETH:ETH + 3] = -0.5 * skew(dv_n0) * dt
     phi[EP:EP + 3, EBA:EBA + 3] = -0.5 * c * dt * dt
-    phi[EV:EV + 3, EBG:EBG + 3] = 0.5 * skew(dv_n0) @ c * dt  # gyro bias -> attitude -> velocity
+    # gyro bias -> attitude -> velocity: [dv_n0]x C dt / 2, column by column (see `mv3`)
+    sdv = skew(dv_n0)
+    for j in range(3):
+        phi[EV:EV + 3, EBG + j] = 0.5 * dt * mv3(sdv, c[:, j].copy())
     e = math.exp(-dt / tau_gps)
     for i in range(3):
         phi[EGB + i, EGB + i] = e
     # accelerometer misalignment: d(dv)/dm_ij = -C[:, i] f_j dt, f_j dt ~ (C^T dv_n0)_j
-    dvb = c.T @ dv_n0
+    dvb = mtv3(c, dv_n0)
     for k in range(6):
         ci = _MI[k]
         fj = dvb[_MJ[k]]
@@ -259,7 +281,6 @@ def transition(x: np.ndarray, dv_n0: np.ndarray, dt: float, consts: np.ndarray, 
             phi[EV + r_, EMA + k] = -c[r_, ci] * fj
             phi[EP + r_, EMA + k] = -0.5 * c[r_, ci] * fj * dt
     # gyroscope misalignment: d(dtheta)/dm_ij = -C[:, i] w_j dt = -C[:, i] dth_b_j
-    sdv = skew(dv_n0)
     for k in range(6):
         _gyro_error_column(phi, EMG + k, -c[:, _MI[k]] * dth_b[_MJ[k]], sdv)
     # gyroscope g-sensitivity: d(dtheta)/dk_i = -C[:, i] f_i dt ~ -C[:, i] (C^T dv_n0)_i
@@ -273,7 +294,7 @@ def _gyro_error_column(phi: np.ndarray, j: int, att: np.ndarray, sdv: np.ndarray
     """Column j of Phi for a gyro error state whose attitude effect over the interval is att (3,) rad per
     unit: the attitude rows, and its share of the velocity error, -[dv_n0]x att / 2 (as for the bias)."""
     phi[ETH:ETH + 3, j] = att
-    phi[EV:EV + 3, j] = -0.5 * (sdv @ att)
+    phi[EV:EV + 3, j] = -0.5 * mv3(sdv, att)
 
 
 @njit(cache=True)
@@ -299,6 +320,46 @@ def process_noise(dt: float, qp: np.ndarray) -> np.ndarray:
 
 
 @njit(cache=True)
+def sparse_sandwich(phi: np.ndarray, P: np.ndarray, out: np.ndarray) -> None:
+    """out <- phi P phi^T for a sparse phi (n, n) and a symmetric P; out may be P itself.
+
+    Phi has about 130 non-zeros out of 1600 (the identity, the attitude/velocity/position coupling
+    blocks and the IMU error columns). Both products run over each row's non-zeros only, as row
+    operations: M = phi P, then phi M^T (= phi P phi^T for a symmetric P), about 6 times fewer
+    multiplications than the dense form; the result is symmetrised.
+    """
+    n = phi.shape[0]
+    cols = np.empty((n, n), np.int64)
+    cnt = np.zeros(n, np.int64)
+    for i in range(n):
+        c = 0
+        for k in range(n):
+            cols[i, c] = k  # branch-free: kept only if the entry is non-zero
+            c += phi[i, k] != 0.0
+        cnt[i] = c
+    m = np.zeros((n, n))  # phi P
+    for i in range(n):
+        for a in range(cnt[i]):
+            k = cols[i, a]
+            f = phi[i, k]
+            for j in range(n):
+                m[i, j] += f * P[k, j]
+    mt = np.ascontiguousarray(m.T)
+    r = np.zeros((n, n))  # phi M^T
+    for i in range(n):
+        for a in range(cnt[i]):
+            k = cols[i, a]
+            f = phi[i, k]
+            for j in range(n):
+                r[i, j] += f * mt[k, j]
+    for i in range(n):
+        for j in range(i, n):
+            v = 0.5 * (r[i, j] + r[j, i])
+            out[i, j] = v
+            out[j, i] = v
+
+
+@njit(cache=True)
 def propagate_covariance(P: np.ndarray, x: np.ndarray, acc: np.ndarray, consts: np.ndarray,
                          qp: np.ndarray) -> None:
     """P <- Phi P Phi^T + Q over the accumulated interval (in place); resets the accumulator."""
@@ -306,8 +367,8 @@ def propagate_covariance(P: np.ndarray, x: np.ndarray, acc: np.ndarray, consts: 
     if dt <= 0.0:
         return
     phi = transition(x, acc[ACC_DV:ACC_DV + 3].copy(), dt, consts, qp[Q_GPS_TAU], acc[ACC_DTH:ACC_DTH + 3].copy())
-    pn = phi @ P @ phi.T + process_noise(dt, qp)
-    P[:, :] = 0.5 * (pn + pn.T)
+    sparse_sandwich(phi, P, P)
+    P += process_noise(dt, qp)
     acc[ACC_DV:ACC_DV + 3] = 0.0
     acc[ACC_DTH:ACC_DTH + 3] = 0.0
     acc[ACC_DT] = 0.0
@@ -352,11 +413,14 @@ def update(x: np.ndarray, P: np.ndarray, H: np.ndarray, r: np.ndarray, R: np.nda
     The position/velocity correction is also applied to the history ring, so that a later delayed
     measurement is predicted from corrected past states (no double counting of this update).
     """
-    S = H @ P @ H.T + R
-    K = np.linalg.solve(S, H @ P).T  # S symmetric: (S^-1 H P)^T = P H^T S^-1
+    HP = H @ P
+    S = HP @ H.T + R
+    K = np.linalg.solve(S, HP).T  # S symmetric: (S^-1 H P)^T = P H^T S^-1
     dx = K @ r
-    a = np.eye(P.shape[0]) - K @ H
-    pn = a @ P @ a.T + K @ R @ K.T
+    # the Joseph form (I - K H) P (I - K H)^T + K R K^T, multiplied out in the order that needs no
+    # (n, n) product: M = (I - K H) P = P - K (H P), then M (I - K H)^T = M - (M H^T) K^T
+    m = P - K @ HP
+    pn = m - (m @ H.T) @ K.T + K @ R @ K.T
     P[:, :] = 0.5 * (pn + pn.T)
     inject(x, dx)
     for i in range(hist.shape[0]):

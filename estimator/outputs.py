@@ -19,6 +19,19 @@ class Sink:
     def new_run(self) -> None: ...
     def initialised(self, frame, t_us: int) -> None: ...
     def raw_imu(self, t_us: int, gyro, accel, mag_uT, pressure_pa) -> None: ...
+
+    def raw_imu_block(self, t_us: np.ndarray, gyro: np.ndarray, accel: np.ndarray, mag_uT: np.ndarray,
+                      has_mag: np.ndarray, pressure_pa: np.ndarray, has_baro: np.ndarray) -> None:
+        """Consecutive raw samples at once (`Estimator.feed_many`): rows of (k, 3) arrays, with has_mag and
+        has_baro saying which rows carry a magnetometer / barometer reading. The same as `raw_imu` on
+        each row in turn, which is what this default does when a sink overrides `raw_imu` only."""
+        if type(self).raw_imu is Sink.raw_imu:
+            return
+        for i in range(len(t_us)):
+            self.raw_imu(int(t_us[i]), tuple(gyro[i].tolist()), tuple(accel[i].tolist()),
+                         tuple(mag_uT[i].tolist()) if has_mag[i] else None,
+                         float(pressure_pa[i]) if has_baro[i] else None)
+
     def raw_gps(self, fix) -> None: ...
     def estimate(self, t_us: int, x: np.ndarray, P: np.ndarray) -> None: ...
     def innovations(self, records: list) -> None: ...

@@ -17,12 +17,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from estimator import ekf as E
+from estimator import fastpath as FP
 from estimator import state as S
 from estimator.align import (LiftoffDetector, StaticAccumulator, coarse_alignment, euler_to_quat, flight_alignment,
                              is_static_sample)
 from estimator.decode import Decoder, GpsFix, SensorTick, TruthSample, UtcTime
 from estimator.earth import LocalFrame
-from estimator.fusion import Innovation
+from estimator.fusion import Innovation, chi2_gate
 from estimator.fusion.baro import BaroFusion, BaroParams, pressure_altitude_m
 from estimator.fusion.gps import GpsFusion, GpsParams
 from estimator.fusion.mag import MagFusion, MagParams
@@ -62,6 +63,8 @@ def wmm_declination_deg(lat_deg: float, lon_deg: float, alt_m: float, utc_unix_u
 #: many GPS fixes in a row faster than 2 m/s, mean the vehicle moves (no static alignment; align in flight)
 MOVING_IMU_SAMPLES = 50
 MOVING_GPS_FIXES = 3
+#: datagrams framed and checked at once by `Estimator.feed_many`
+FEED_MANY_CHUNK = 4096
 
 
 @dataclass
@@ -217,6 +220,11 @@ class Estimator:
         self.truth_period_us = int(1e6 / self.opt.truth_rate_hz) - 500
         self.last_truth_t_us = -(10**18)
         self.log_period_us = int(1e6 / self.opt.log_rate_hz)
+        # work arrays of feed_many (estimator.fastpath.advance): parameters, and the estimates it logs
+        self._fp_ip = np.zeros(FP.I_LEN, dtype=np.int64)
+        self._fp_fp = np.zeros(FP.F_LEN)
+        self._fp_log = (np.zeros(64, dtype=np.int64), np.zeros((64, S.NX)), np.zeros((64, S.NE, S.NE)))
+        self._fp_rec = np.zeros((128, FP.R_LEN))
         self.summary.new_run()
         for s in self.sinks:
             s.new_run()
@@ -276,6 +284,146 @@ class Estimator:
                     self._gps(gps[t])
         self.sensor_ticks_in_last_datagram = used
         return len(used)
+
+    def feed_many(self, datagrams: list[bytes]) -> None:
+        """Process datagrams in order, with the same result as `feed` on each of them in turn.
+
+        Runs of plain IMU datagrams (HIL_SENSOR frames only, nothing due but the prediction) go through
+        one compiled loop (`estimator.fastpath`); every other datagram, and the sample that stops a run,
+        through `feed`. For recordings and in-process runs, where the datagrams are at hand in batches.
+        """
+        i, n = 0, len(datagrams)
+        while i < n:
+            if not self._batch_ready():
+                self.feed(datagrams[i])
+                i += 1
+                continue
+            chunk = datagrams[i:i + FEED_MANY_CHUNK]
+            d = self.decoder
+            b = FP.scan(chunk, self.opt.imu_instance, d._want_sys, d._want_comp)
+            j = 0
+            while j < len(chunk):
+                if b.plain[j] and self._batch_ready():
+                    k = self._advance_batch(b, j)
+                    if k > j:
+                        j = k
+                        continue
+                self.feed(chunk[j])
+                j += 1
+                if not self._batch_ready():
+                    break
+            i += j
+
+    def _batch_ready(self) -> bool:
+        """Whether `fastpath.advance` may take samples now: a running filter, an unsigned stream from a
+        known sender, a learned time grid with no candidate timeline pending."""
+        st = self.stream
+        return (self.filt is not None and self.decoder.key is None and not self.decoder._lock
+                and st.grid.tol_us is not None and st.nominal_step_us is not None and not st.cand
+                and self.t_us is not None and self.t_us == st.last_t_us and self.prev_imu is not None
+                and self.rail_f is not None)
+
+    def _advance_batch(self, b: FP.Batch, j0: int) -> int:
+        """`fastpath.advance` from sample j0 of batch b, then the bookkeeping `feed` would have done for
+        the samples it took. Returns the index of the first sample not taken."""
+        st, o, f = self.stream, self.opt, self.filt
+        ip = self._fp_ip
+        ip[FP.I_LAST_T] = st.last_t_us
+        ip[FP.I_PERIOD] = st.grid.period_us
+        ip[FP.I_TOL] = st.grid.tol_us
+        ip[FP.I_BIG_STEP] = st.big_step_us
+        ip[FP.I_NOMINAL] = st.nominal_step_us
+        ip[FP.I_LIFTOFF_COUNT] = self.liftoff.count
+        ip[FP.I_LIFTOFF_N] = self.liftoff.n
+        ip[FP.I_FLYING] = self.liftoff.flying
+        ip[FP.I_LAST_MAG] = self.last_mag_t_us
+        ip[FP.I_LAST_BARO] = self.last_baro_t_us
+        ip[FP.I_MAG_PERIOD] = self.mag_period_us
+        ip[FP.I_BARO_PERIOD] = self.baro_period_us
+        ip[FP.I_USE_MAG] = o.use_mag
+        ip[FP.I_USE_BARO] = o.use_baro
+        ip[FP.I_RAIL_LAST] = -1 if self.rail_f.last_t_us is None else self.rail_f.last_t_us
+        ip[FP.I_PREV_LOG] = self.prev_log_t_us
+        ip[FP.I_LOG_PERIOD] = self.log_period_us
+        ip[FP.I_N_LOG] = 0
+        ip[FP.I_N_REC] = 0
+        fp = self._fp_fp
+        fp[FP.F_GAP_S] = o.gap_s
+        fp[FP.F_COV_PERIOD] = self.cov_period_s
+        fp[FP.F_G_REF] = self.liftoff.g_ref
+        fp[FP.F_LIFTOFF_THR] = self.liftoff.threshold
+        fp[FP.F_RAIL_DUE] = 1.0 / self.rail_f.p.rate_hz - 1e-9
+        fp[FP.F_ACCEL_RANGE] = o.accel_range_mps2
+        fp[FP.F_MAG_VAR] = self.mag_f.p.noise_uT**2
+        fp[FP.F_MAG_GATE] = chi2_gate(3, self.mag_f.p.gate_prob)
+        fp[FP.F_BARO_VAR] = self.baro_f.p.noise_m**2
+        fp[FP.F_BARO_GATE] = chi2_gate(1, self.baro_f.p.gate_prob)
+        log_t, log_x, log_p = self._fp_log
+        recs = self._fp_rec
+        k = FP.advance(j0, b.rows, ip, fp, f.x, f.P, f.acc, f.hist, f.consts, f.qparams, log_t, log_x, log_p,
+                       recs)
+        if k == j0:
+            return k
+        self.last_mag_t_us = int(ip[FP.I_LAST_MAG])
+        self.last_baro_t_us = int(ip[FP.I_LAST_BARO])
+        # the bookkeeping of feed / _sensor for samples j0 .. k-1
+        r = b.rows[j0:k]
+        m = k - j0
+        frames = int(r[:, FP.B_FRAMES].sum())
+        c = self.decoder.c
+        c.datagrams += m
+        c.messages += frames
+        c.by_type["HIL_SENSOR"] = c.by_type.get("HIL_SENSOR", 0) + frames
+        t_us = r[:, FP.B_T].astype(np.int64)
+        times = t_us.tolist()
+        st.received += m
+        st.last_t_us = times[-1]
+        st.remember_many(times)
+        self.liftoff.count = int(ip[FP.I_LIFTOFF_COUNT])
+        t_last = times[-1]
+        self.t_us = t_last
+        has_baro = r[:, FP.B_HAS_BARO] != 0.0
+        has_mag = r[:, FP.B_HAS_MAG] != 0.0
+        hb = np.flatnonzero(has_baro)
+        if hb.size:
+            self.last_baro = (times[hb[-1]], float(r[hb[-1], FP.B_P]))
+        hm = np.flatnonzero(has_mag)
+        if hm.size:
+            self.last_mag = (times[hm[-1]], r[hm[-1], FP.B_MAG:FP.B_MAG + 3].copy())
+        self.prev_imu = (t_last, r[-1, FP.B_GYRO:FP.B_GYRO + 3].copy(), r[-1, FP.B_ACCEL:FP.B_ACCEL + 3].copy())
+        self.sensor_ticks_in_last_datagram = [t_last]
+        n_log = int(ip[FP.I_N_LOG])
+        if n_log:
+            self.prev_log_t_us = int(ip[FP.I_PREV_LOG])
+        groups = self._innovation_records(int(ip[FP.I_N_REC]))
+        for s in self.sinks:
+            s.raw_imu_block(t_us, r[:, FP.B_GYRO:FP.B_GYRO + 3], r[:, FP.B_ACCEL:FP.B_ACCEL + 3],
+                            r[:, FP.B_MAG:FP.B_MAG + 3], has_mag, r[:, FP.B_P], has_baro)
+            for g in groups:
+                s.innovations(g)
+            for i in range(n_log):
+                s.estimate(int(log_t[i]), log_x[i], log_p[i])
+        return k
+
+    def _innovation_records(self, n: int) -> list[list[Innovation]]:
+        """The first n records of `fastpath.advance` counted and turned into Innovations, grouped by sample."""
+        groups: list[list[Innovation]] = []
+        t_prev = None
+        for row in self._fp_rec[:n]:
+            mag = row[FP.R_SENSOR] == FP.SENSOR_MAG
+            m = 3 if mag else 1
+            ok = bool(row[FP.R_OK])
+            nis = float(row[FP.R_NIS])
+            (self.mag_f if mag else self.baro_f).count.count(ok, nis, m)
+            t = int(row[FP.R_T])
+            rec = Innovation("mag" if mag else "baro", t, row[FP.R_Z:FP.R_Z + m].copy(), row[FP.R_R:FP.R_R + m].copy(),
+                             row[FP.R_VAR:FP.R_VAR + m].copy(), nis, float(row[FP.R_TR]), ok)
+            if t == t_prev:
+                groups[-1].append(rec)
+            else:
+                groups.append([rec])
+                t_prev = t
+        return groups
 
     def _merge_secondary(self, tk: SensorTick, others: list[SensorTick] | None) -> None:
         """Use a secondary instance's accelerometer while the primary one saturates (any axis at

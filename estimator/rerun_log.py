@@ -166,6 +166,29 @@ class RerunSink(Sink):
             self._accel.add(t_us, accel)
             self._tick(t_us)
 
+    def raw_imu_block(self, t_us, gyro, accel, mag_uT, has_mag, pressure_pa, has_baro) -> None:
+        """`raw_imu` for consecutive rows (see `Sink.raw_imu_block`), in the same order: the readings up to
+        each decimated IMU row, then that row and its flush check."""
+        tl = t_us.tolist()
+        last = self._last_raw_t_us
+        start = 0
+        for i, t in enumerate(tl):
+            if t - last >= 10_000:
+                last = t
+                self._raw_readings(tl, mag_uT, has_mag, pressure_pa, has_baro, start, i + 1)
+                start = i + 1
+                self._last_raw_t_us = t
+                self._gyro.add(t, gyro[i].tolist())
+                self._accel.add(t, accel[i].tolist())
+                self._tick(t)
+        self._raw_readings(tl, mag_uT, has_mag, pressure_pa, has_baro, start, len(tl))
+
+    def _raw_readings(self, tl, mag_uT, has_mag, pressure_pa, has_baro, a: int, b: int) -> None:
+        for i in np.flatnonzero(has_mag[a:b]).tolist():
+            self._mag.add(tl[a + i], mag_uT[a + i].tolist())
+        for i in np.flatnonzero(has_baro[a:b]).tolist():
+            self._baro.add(tl[a + i], (float(pressure_pa[a + i]),))
+
     def initialised(self, frame, t_us) -> None:
         self.frame = frame
         self.rec.log("world/pad", rr.Points3D([[0.0, 0.0, 0.0]], radii=[2.0], labels=["pad"]), static=True)

@@ -127,6 +127,18 @@ class StreamTracker:
         self.recent.append(t_us)
         self.recent_set.add(t_us)
 
+    def remember_many(self, times: list[int]) -> None:
+        """`_remember` each of `times` (increasing, all newer than the remembered ones) in turn."""
+        recent, rs = self.recent, self.recent_set
+        if len(times) >= recent.maxlen:
+            recent.clear()
+            rs.clear()
+            times = times[-recent.maxlen:]
+        for _ in range(len(recent) + len(times) - recent.maxlen):
+            rs.discard(recent.popleft())
+        recent.extend(times)
+        rs.update(times)
+
     def reset(self) -> None:
         """Forget the timeline (a restart): the sensor and GNSS grids are learned again."""
         self.last_t_us = None

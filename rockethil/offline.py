@@ -142,15 +142,20 @@ def run_flight(raw: RawConfig, seed: int) -> tuple[dict[str, Any], dict[str, flo
     """
     est = make_estimator(raw, *launch_site(raw))
     counts = {"datagrams": 0, "bytes": 0}
+    pending: list[bytes] = []  # the estimator takes the stream in batches (Estimator.feed_many)
 
     def sink(datagram: bytes) -> None:
         counts["datagrams"] += 1
         counts["bytes"] += len(datagram)
-        est.feed(datagram)
+        pending.append(datagram)
+        if len(pending) >= 2000:
+            est.feed_many(pending)
+            pending.clear()
 
     figures = TruthFigures()
     emu = make_emulator(raw, seed, sink, truth_sink=figures)
     emu.run()
+    est.feed_many(pending)
     summary = dict(est.finish() or {})
     summary.update(counts)
     return summary, figures.result(getattr(emu.sim, "events", ()))

@@ -1,4 +1,4 @@
-"""`python tools/bench.py ekf [--tlog FILE] [--no-rrd] [--repeat N]`: estimator replay throughput.
+"""`python tools/bench.py ekf [--tlog FILE] [--no-rrd] [--per-datagram] [--repeat N]`: estimator replay throughput.
 
 `python tools/bench.py ekf --nees-runs N [--jobs J] [--seed0 S] [--config FILE]`: filter consistency on
 the real default flight: N seeded runs of simulator -> sensors -> MAVLink -> estimator in process
@@ -7,7 +7,9 @@ prints each run's figures, the mean NEES over the runs and its two-sided 95 % ch
 chi2inv(0.025, N n)/N .. chi2inv(0.975, N n)/N (n = 9 dof; reference/sensors.md "Filter consistency").
 
 Replays a recorded flight (default: the committed tests/data/thesis_first25s.tlog.gz, 1 kHz IMU) through
-`estimator.pipeline.Estimator` -- decoding, filter, Rerun logging to a temporary .rrd -- on one core, and
+`estimator.pipeline.Estimator` -- decoding, filter, Rerun logging to a temporary .rrd -- on one core, in
+batches as `rockethil estimate --replay` feeds it (`Estimator.feed_many`; --per-datagram: `feed`, the live
+path), and
 prints the speed as a multiple of real time (target >= 50x) and the cost per IMU sample (target <= 20 us).
 The datagrams are read into memory first, so file I/O is not counted; numba kernels are compiled (or loaded
 from cache) before the clock starts.
@@ -47,6 +49,9 @@ def main(argv: list[str]) -> int:
     # the default recording was made with the rail at 87 deg (the thesis configuration now stands it at 89)
     ap.add_argument("--launcher", default="87.0,0.0,0.0", help="surveyed launcher EL,AZ,ROLL deg ('' for none)")
     ap.add_argument("--no-rrd", action="store_true")
+    ap.add_argument("--per-datagram", action="store_true",
+                    help="feed datagram by datagram (Estimator.feed, the live UDP path) instead of in batches "
+                         "(Estimator.feed_many, what `rockethil estimate --replay` does)")
     ap.add_argument("--repeat", type=int, default=1)
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--nees-runs", type=int, default=0, help="consistency mode: this many seeded real flights")
@@ -73,11 +78,13 @@ def main(argv: list[str]) -> int:
             est = Estimator(EstimatorOptions(pad=pad, launcher_deg=launcher), sinks)
             # warm-up: compile / load the numba kernels outside the timed region
             warm = Estimator(EstimatorOptions(pad=pad, launcher_deg=launcher))
-            for d in datagrams[:3000]:
-                warm.feed(d)
+            warm.feed_many(datagrams[:3000])
             w0, c0 = time.perf_counter(), time.process_time()
-            for d in datagrams:
-                est.feed(d)
+            if a.per_datagram:
+                for d in datagrams:
+                    est.feed(d)
+            else:
+                est.feed_many(datagrams)
             res = est.finish()
             wall, cpu = time.perf_counter() - w0, time.process_time() - c0
         n_imu = res["link"]["sensor_received"]

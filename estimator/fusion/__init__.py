@@ -6,9 +6,11 @@ Each module separates *control* (is this measurement usable: validity, clipping,
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 from scipy.stats import chi2
 
 from estimator import ekf as _ekf
@@ -46,6 +48,15 @@ class Counter:
         self.nis_sum = 0.0
         self.dof = 0
 
+    def count(self, fused: bool, nis: float, dof: int) -> None:
+        """One gated measurement of dimension dof: fused (its NIS summed) or rejected."""
+        if fused:
+            self.fused += 1
+            self.nis_sum += float(nis)
+            self.dof = dof
+        else:
+            self.rejected += 1
+
     def as_dict(self) -> dict:
         nis = round(self.nis_sum / self.fused, 3) if self.fused else None
         return {"fused": self.fused, "rejected": self.rejected, "skipped": self.skipped, "nis_mean": nis,
@@ -65,6 +76,21 @@ def chi2_gate(m: int, prob: float) -> float:
     return g
 
 
+@njit(cache=True)
+def gate_update(x: np.ndarray, P: np.ndarray, hist: np.ndarray, H: np.ndarray, r: np.ndarray, R: np.ndarray,
+                gate: float, force: bool) -> tuple[float, float, bool, np.ndarray]:
+    """The fusion step shared by `fuse` and the batched path (`estimator.fastpath`): NIS of innovation r
+    (m,) with Jacobian H (m, NE) and noise R (m, m), the test ratio NIS / gate, and the Joseph update of
+    x, P (and the history ring) when the ratio is <= 1 (or `force`) and the NIS finite.
+    Returns (nis, test ratio, fused, innovation variance diag(S) (m,))."""
+    nis, S = _ekf.innovation_stats(P, H, r, R)
+    tr = nis / gate
+    ok = (tr <= 1.0 or force) and math.isfinite(nis)
+    if ok:
+        _ekf.update(x, P, H, r, R, hist)
+    return nis, tr, ok, np.diag(S).copy()
+
+
 def fuse(filt: _ekf.Ekf, sensor: str, t_us: int, z: np.ndarray, hz: np.ndarray, H: np.ndarray,
          R: np.ndarray, gate_prob: float, counter: Counter, force: bool = False) -> Innovation:
     """Gate and fuse z (m,) with prediction hz (m,), Jacobian H (m, NE) w.r.t. the error state, noise R (m, m).
@@ -75,14 +101,6 @@ def fuse(filt: _ekf.Ekf, sensor: str, t_us: int, z: np.ndarray, hz: np.ndarray, 
     r = np.ascontiguousarray(z - hz, dtype=np.float64)
     H = np.ascontiguousarray(H, dtype=np.float64)
     R = np.ascontiguousarray(R, dtype=np.float64)
-    nis, S = _ekf.innovation_stats(filt.P, H, r, R)
-    tr = nis / chi2_gate(len(r), gate_prob)
-    ok = bool(tr <= 1.0 or force) and np.isfinite(nis)
-    if ok:
-        _ekf.update(filt.x, filt.P, H, r, R, filt.hist)
-        counter.fused += 1
-        counter.nis_sum += float(nis)
-        counter.dof = len(r)
-    else:
-        counter.rejected += 1
-    return Innovation(sensor, t_us, np.asarray(z, dtype=np.float64), r, np.diag(S).copy(), float(nis), float(tr), ok)
+    nis, tr, ok, var = gate_update(filt.x, filt.P, filt.hist, H, r, R, chi2_gate(len(r), gate_prob), bool(force))
+    counter.count(ok, nis, len(r))
+    return Innovation(sensor, t_us, np.asarray(z, dtype=np.float64), r, var, float(nis), float(tr), bool(ok))

@@ -16,9 +16,10 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from estimator import state as S
-from estimator.earth import LocalFrame
+from estimator.earth import LocalFrame, n0_height_up
 from estimator.ekf import Ekf
 from estimator.fusion import Counter, Innovation, fuse
 
@@ -37,6 +38,7 @@ _LAYERS = (
 )
 
 
+@njit(cache=True)
 def pressure_altitude_m(p_pa: float) -> float:
     """Static pressure (Pa) -> geometric altitude (m) in the US 1976 standard atmosphere."""
     layer = _LAYERS[0]
@@ -51,6 +53,22 @@ def pressure_altitude_m(p_pa: float) -> float:
     return _R0_M * hg / (_R0_M - hg)
 
 
+@njit(cache=True)
+def predict(x: np.ndarray, consts: np.ndarray, pressure_pa: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(z (1,) pressure altitude m, predicted z (1,): height of the nominal position + baro bias, H (1, NE));
+    consts as `LocalFrame.consts`. Compiled: the batched path `estimator.fastpath` fuses with it too."""
+    h, up = n0_height_up(x[S.XP:S.XP + 3], consts)
+    z = np.empty(1)
+    z[0] = pressure_altitude_m(pressure_pa)
+    hz = np.empty(1)
+    hz[0] = h + x[S.XBB]
+    H = np.zeros((1, S.NE))
+    for i in range(3):
+        H[0, S.EP + i] = up[i]
+    H[0, S.EBB] = 1.0
+    return z, hz, H
+
+
 @dataclass
 class BaroParams:
     noise_m: float = 1.0
@@ -63,20 +81,11 @@ class BaroFusion:
         self.p = params or BaroParams()
         self.count = Counter()
 
-    def height_m(self, filt: Ekf) -> float:
-        """Ellipsoidal height of the current nominal position, m."""
-        return self.frame.n0_to_geodetic(filt.x[S.NOMINAL["pos"].idx])[2]
-
     def fuse(self, filt: Ekf, t_us: int, pressure_pa: float) -> Innovation | None:
         if not (pressure_pa > 0.0 and math.isfinite(pressure_pa)):
             self.count.skipped += 1
             return None
         filt.propagate_covariance()
-        z = np.array([pressure_altitude_m(pressure_pa)])
-        pos = filt.x[S.NOMINAL["pos"].idx]
-        hz = np.array([self.height_m(filt) + filt.x[S.XBB]])
-        H = np.zeros((1, S.NE))
-        H[0, S.ERROR["pos"].idx] = self.frame.up_n0(pos)
-        H[0, S.EBB] = 1.0
+        z, hz, H = predict(filt.x, filt.consts, pressure_pa)
         R = np.array([[self.p.noise_m**2]])
         return fuse(filt, "baro", t_us, z, hz, H, R, self.p.gate_prob, self.count)

@@ -11,9 +11,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from estimator import state as S
-from estimator.ekf import Ekf, qdcm, skew
+from estimator.ekf import Ekf, mtv3, qdcm, skew
 from estimator.fusion import Counter, Innovation, fuse
 
 
@@ -23,15 +24,20 @@ class MagParams:
     gate_prob: float = 0.9999
 
 
+@njit(cache=True)
 def predict(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Predicted body-frame field (3,) uT and its Jacobian H (3, NE) w.r.t. the error state."""
-    c = qdcm(x[S.NOMINAL["q"].idx].copy())
-    mn = x[S.NOMINAL["mag_earth"].idx]
-    hz = c.T @ mn + x[S.NOMINAL["mag_bias"].idx]
+    """Predicted body-frame field (3,) uT and its Jacobian H (3, NE) w.r.t. the error state (compiled: the
+    batched path `estimator.fastpath` fuses with it too)."""
+    c = qdcm(x[S.XQ:S.XQ + 4].copy())
+    mn = x[S.XMN:S.XMN + 3]
+    hz = mtv3(c, mn) + x[S.XMB:S.XMB + 3]
+    sm = skew(mn)
     H = np.zeros((3, S.NE))
-    H[:, S.ERROR["theta"].idx] = c.T @ skew(mn)
-    H[:, S.ERROR["mag_earth"].idx] = c.T
-    H[:, S.ERROR["mag_bias"].idx] = np.eye(3)
+    for i in range(3):
+        for j in range(3):
+            H[i, S.ETH + j] = c[0, i] * sm[0, j] + c[1, i] * sm[1, j] + c[2, i] * sm[2, j]  # (C^T [m]x)_ij
+            H[i, S.EMN + j] = c[j, i]
+        H[i, S.EMB + i] = 1.0
     return hz, H
 
 

@@ -13,7 +13,7 @@ from estimator import ekf as E
 from estimator import state as S
 from estimator.earth import LocalFrame
 from estimator.fusion import mag as magf
-from estimator.fusion.baro import BaroFusion
+from estimator.fusion import baro as barof
 
 
 def _state(rng):
@@ -51,25 +51,20 @@ def test_mag_jacobian_matches_finite_differences():
 
 def test_baro_jacobian_matches_finite_differences():
     fr = LocalFrame(39.0, -104.0, 1500.0)
+    consts = fr.consts()
     rng = np.random.default_rng(4)
     x = _state(rng)
-
-    class F:
-        pass
-
-    filt = F()
-    b = BaroFusion(fr)
-    up = fr.up_n0(x[S.NOMINAL["pos"].idx])
-    for j in (S.EP, S.EP + 1, S.EP + 2, S.EBB):
+    _z, hz, H = barof.predict(x, consts, 50000.0)
+    # the height is the ellipsoidal one of LocalFrame, the slope its local vertical
+    assert math.isclose(hz[0] - x[S.XBB], fr.n0_to_geodetic(x[S.NOMINAL["pos"].idx])[2], abs_tol=1e-6)
+    np.testing.assert_allclose(H[0, S.EP:S.EP + 3], fr.up_n0(x[S.NOMINAL["pos"].idx]), atol=1e-12)
+    for j in range(S.NE):
         dx = np.zeros(S.NE)
         dx[j] = 1e-2
-        filt.x = _perturbed(x, dx)
-        hp = b.height_m(filt) + filt.x[S.XBB]
+        hp = barof.predict(_perturbed(x, dx), consts, 50000.0)[1][0]
         dx[j] = -1e-2
-        filt.x = _perturbed(x, dx)
-        hm = b.height_m(filt) + filt.x[S.XBB]
-        expect = 1.0 if j == S.EBB else up[j - S.EP]
-        assert math.isclose((hp - hm) / 2e-2, expect, abs_tol=1e-6)
+        hm = barof.predict(_perturbed(x, dx), consts, 50000.0)[1][0]
+        assert math.isclose((hp - hm) / 2e-2, H[0, j], abs_tol=1e-6), S.error_names()[j]
 
 
 def test_transition_matches_finite_differences_of_the_mechanisation():

@@ -1,0 +1,372 @@
+"""The batched path of `Estimator.feed_many`: runs of plain IMU samples in one compiled loop.
+
+Most datagrams of a HIL stream carry nothing but HIL_SENSOR frames (the IMU at 1 kHz, the magnetometer
+and barometer at their own rates inside them), and most of those samples only move the filter forward:
+stream bookkeeping, nominal-state integration and, at its rate, the covariance propagation. Per datagram,
+the Python path (`Estimator.feed`) spends far more time on interpreting than on the arithmetic. This
+module does that work for whole runs of such datagrams:
+
+1. `scan` frames and checks a batch of datagrams at once (MAVLink 2 framing, CRC with HIL_SENSOR's
+   CRC_EXTRA, sender, the plausibility limits of `estimator.decode.LIMITS`) and marks the datagrams
+   that consist of HIL_SENSOR frames only and pass every check: the *plain* ones.
+2. `advance` runs consecutive plain samples through the filter, in order, and stops *before* the first
+   sample that needs anything else: a fusion or rail update that is due, an estimate to log, lift-off,
+   a gap, a step that does not continue the time grid, a saturated accelerometer, a secondary IMU that
+   would be merged. That sample, and every datagram that is not plain, goes through `Estimator.feed`.
+
+So the batched path never decides anything the per-datagram path would decide differently: it only does
+the cases in which `feed` does nothing but bookkeeping and prediction, with the same kernels in the same
+order, and `tests/estimator/test_feed_many.py` checks that both give the same results to the last bit.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from estimator import ekf as E
+from estimator.fusion import baro as baro_f
+from estimator.fusion import gate_update
+from estimator.fusion import mag as mag_f
+from estimator.decode import BITS_ACCEL, BITS_BARO, BITS_GYRO, BITS_MAG, BIT_RESET, LIMITS, MSG_HIL_SENSOR, mavlink
+
+#: HIL_SENSOR payload as MAVLink 2 lays it out (fields by size: time_usec, 13 floats, fields_updated, id)
+HIL_SENSOR_DTYPE = np.dtype([("time_usec", "<u8"), ("f", "<f4", (13,)), ("fields_updated", "<u4"), ("id", "u1")])
+HIL_SENSOR_LEN = mavlink.MAVLink_hil_sensor_message.unpacker.size
+HIL_SENSOR_CRC_EXTRA = mavlink.MAVLink_hil_sensor_message.crc_extra
+assert HIL_SENSOR_DTYPE.itemsize == HIL_SENSOR_LEN == 65
+MAX_FRAMES = 2  # frames per plain datagram: the primary IMU and one secondary (e.g. a high-g accelerometer)
+
+
+@njit(cache=True)
+def _crc_x25(buf: np.ndarray, start: int, stop: int, extra: int) -> int:
+    """CRC-16/MCRF4XX (MAVLink's X.25) of buf[start:stop] followed by the CRC_EXTRA byte."""
+    crc = 0xFFFF
+    for i in range(start, stop + 1):
+        b = buf[i] if i < stop else extra
+        tmp = (b ^ (crc & 0xFF)) & 0xFF
+        tmp = (tmp ^ (tmp << 4)) & 0xFF
+        crc = ((crc >> 8) ^ (tmp << 8) ^ (tmp << 3) ^ (tmp >> 4)) & 0xFFFF
+    return crc
+
+
+@njit(cache=True)
+def _frame(buf: np.ndarray, starts: np.ndarray, ends: np.ndarray, want_sys: int, want_comp: int,
+           payload: np.ndarray, dg_frames: np.ndarray) -> None:
+    """Split each datagram d (buf[starts[d]:ends[d]]) into MAVLink 2 frames and copy the HIL_SENSOR
+    payloads (zero-padded to 65 bytes) into payload[MAX_FRAMES d + k]. dg_frames[d] = number of frames,
+    or -1 unless every byte belongs to an unsigned HIL_SENSOR frame with a good CRC from the expected
+    sender (0 = any) and there are 1..MAX_FRAMES of them."""
+    for d in range(starts.shape[0]):
+        i = starts[d]
+        n = ends[d]
+        k = 0
+        good = True
+        while i < n:
+            if buf[i] != 0xFD or i + 12 > n or k >= MAX_FRAMES:
+                good = False
+                break
+            plen = buf[i + 1]
+            if buf[i + 2] != 0 or buf[i + 3] != 0:  # incompat (signed) / compat flags
+                good = False
+                break
+            if i + 12 + plen > n:
+                good = False
+                break
+            msgid = buf[i + 7] | (buf[i + 8] << 8) | (buf[i + 9] << 16)
+            if msgid != MSG_HIL_SENSOR:
+                good = False
+                break
+            crc = buf[i + 10 + plen] | (buf[i + 11 + plen] << 8)
+            if _crc_x25(buf, i + 1, i + 10 + plen, HIL_SENSOR_CRC_EXTRA) != crc:
+                good = False
+                break
+            if (want_sys != 0 and buf[i + 5] != want_sys) or (want_comp != 0 and buf[i + 6] != want_comp):
+                good = False
+                break
+            row = MAX_FRAMES * d + k
+            m = min(plen, HIL_SENSOR_LEN)
+            for j in range(m):
+                payload[row, j] = buf[i + 10 + j]
+            for j in range(m, HIL_SENSOR_LEN):
+                payload[row, j] = 0
+            k += 1
+            i += 12 + plen
+        dg_frames[d] = k if (good and k > 0) else -1
+
+
+# columns of the batch array (`Batch.rows`), one row per datagram, its primary IMU sample
+B_PLAIN = 0  # 1.0 when the datagram is plain (see `scan`)
+B_T = 1  # time_usec (exact in float64 below 2**53 us, the decoder's own limit)
+B_RESET = 2  # the RESET flag
+B_GYRO = 3  # (3) rad/s
+B_ACCEL = 6  # (3) m/s^2
+B_MAG = 9  # (3) uT
+B_HAS_MAG = 12
+B_P = 13  # static pressure, Pa
+B_HAS_BARO = 14
+B_TEMP = 15  # degC
+#: a secondary frame that `Estimator._merge_secondary` could take something from (accelerometer,
+#: magnetometer or barometer): `advance` leaves such a sample to the Python path when it matters
+B_SEC_ANY = 16
+B_SEC_MAG = 17
+B_SEC_BARO = 18
+B_FRAMES = 19  # HIL_SENSOR frames in the datagram
+B_LEN = 20
+
+
+class Batch:
+    """The samples of a batch of datagrams (see `scan`): `rows` (n, B_LEN), one per datagram."""
+
+    def __init__(self, n: int):
+        self.rows = np.zeros((n, B_LEN))
+        self.plain: list[bool] = []  # rows[:, B_PLAIN] as a list (read per datagram by the caller)
+
+
+def _within(v: np.ndarray, lim: float) -> np.ndarray:
+    """-lim <= v <= lim on the last axis, all of it (False for NaN, as the chained comparison of decode)."""
+    return np.all((v >= -lim) & (v <= lim), axis=-1)
+
+
+def scan(datagrams: list[bytes], primary: int, want_sys: int, want_comp: int) -> Batch:
+    """Frame, check and unpack a batch of datagrams; `Batch.plain` marks the datagrams `advance` may take.
+
+    The checks are those of `estimator.decode.Decoder.decode` and `_sensor_tick_fields` (same limits,
+    same field groups), so a datagram marked plain decodes there to the same SensorTicks; everything
+    else (other messages, signatures, implausible values, garbage) is left to the decoder itself.
+    """
+    n = len(datagrams)
+    lens = np.fromiter((len(d) for d in datagrams), dtype=np.int64, count=n)
+    ends = np.cumsum(lens)
+    starts = ends - lens
+    buf = np.frombuffer(b"".join(datagrams), dtype=np.uint8)
+    payload = np.zeros((MAX_FRAMES * n, HIL_SENSOR_LEN), dtype=np.uint8)
+    frames = np.empty(n, dtype=np.int64)
+    if n:
+        _frame(buf, starts, ends, want_sys, want_comp, payload, frames)
+    rec = payload.reshape(-1).view(HIL_SENSOR_DTYPE).reshape(n, MAX_FRAMES)
+    f = rec["f"].astype(np.float64)  # (n, 2, 13), exactly what struct's 'f' gives
+    fu = rec["fields_updated"].astype(np.int64)
+    present = np.arange(MAX_FRAMES)[None, :] < frames[:, None]
+    L = LIMITS
+    has_acc = (fu & BITS_ACCEL) == BITS_ACCEL
+    has_gyr = (fu & BITS_GYRO) == BITS_GYRO
+    has_mag = (fu & BITS_MAG) == BITS_MAG
+    has_baro = (fu & BITS_BARO) == BITS_BARO
+    plausible = (rec["time_usec"] <= np.uint64(L.time_max_us))
+    plausible &= ~has_acc | _within(f[..., 0:3], L.accel_mps2)
+    plausible &= ~has_gyr | _within(f[..., 3:6], L.gyro_radps)
+    plausible &= ~has_mag | _within(f[..., 6:9], L.mag_gauss)
+    baro_ok = (f[..., 9] > 0.0) & (f[..., 9] <= L.pressure_max_hpa) & (f[..., 12] >= L.temperature_min_degc) & (
+        f[..., 12] <= L.temperature_max_degc)
+    plausible &= ~has_baro | baro_ok
+    is_primary = present & (rec["id"] == primary)
+    b = Batch(n)
+    r = b.rows
+    n_primary = is_primary.sum(axis=1)
+    k = np.argmax(is_primary, axis=1)  # the primary's frame in each datagram
+    rows = np.arange(n)
+    fp = f[rows, k]
+    fup = fu[rows, k]
+    plain = (frames > 0) & np.all(plausible | ~present, axis=1) & (n_primary == 1)
+    plain &= has_acc[rows, k] & has_gyr[rows, k]
+    r[:, B_PLAIN] = plain
+    r[:, B_T] = rec["time_usec"][rows, k].astype(np.float64)
+    r[:, B_RESET] = (fup & BIT_RESET) != 0
+    r[:, B_GYRO:B_GYRO + 3] = fp[:, 3:6]
+    r[:, B_ACCEL:B_ACCEL + 3] = fp[:, 0:3]
+    r[:, B_MAG:B_MAG + 3] = fp[:, 6:9] * 100.0  # GAUSS_TO_UT
+    r[:, B_HAS_MAG] = has_mag[rows, k]
+    r[:, B_P] = fp[:, 9] * 100.0  # HPA_TO_PA
+    r[:, B_HAS_BARO] = has_baro[rows, k]
+    r[:, B_TEMP] = fp[:, 12]
+    secondary = present & ~is_primary
+    r[:, B_SEC_ANY] = secondary.any(axis=1)
+    r[:, B_SEC_MAG] = (secondary & has_mag).any(axis=1)
+    r[:, B_SEC_BARO] = (secondary & has_baro).any(axis=1)
+    r[:, B_FRAMES] = np.where(plain, frames, 0)
+    b.plain = plain.tolist()
+    return b
+
+
+# ------------------------------------------------------------------------------------------ advance
+# integer parameters of `advance` (one int64 array, updated in place where marked)
+I_LAST_T = 0  # stream: newest sample time used (updated)
+I_PERIOD = 1  # stream: the grid's period, us
+I_TOL = 2  # stream: the grid's tolerance, us
+I_BIG_STEP = 3  # stream: a forward step longer than this needs confirmation
+I_NOMINAL = 4  # stream: nominal step, us
+I_LIFTOFF_COUNT = 5  # lift-off detector: samples in a row above the threshold (updated)
+I_LIFTOFF_N = 6  # ... needed for lift-off
+I_FLYING = 7  # 1 after lift-off
+I_LAST_MAG = 8  # last magnetometer fusion time, us
+I_LAST_BARO = 9
+I_MAG_PERIOD = 10
+I_BARO_PERIOD = 11
+I_USE_MAG = 12
+I_USE_BARO = 13
+I_RAIL_LAST = 14  # last rail fusion time, us (-1: none yet)
+I_PREV_LOG = 15  # time of the last logged estimate, us
+I_LOG_PERIOD = 16
+I_N_LOG = 17  # rows of the log buffers filled (updated)
+I_N_REC = 18  # innovation records written (updated)
+I_LEN = 19
+# float parameters
+F_GAP_S = 0  # an IMU interval longer than this is a gap
+F_COV_PERIOD = 1  # covariance propagation period, s
+F_G_REF = 2  # lift-off detector: rest |f|, m/s^2
+F_LIFTOFF_THR = 3  # ... and the excess over it, m/s^2
+F_RAIL_DUE = 4  # rail fusion due when (t - last) * 1e-6 >= this
+F_ACCEL_RANGE = 5  # primary accelerometer saturation, m/s^2
+F_MAG_VAR = 6  # magnetometer noise variance, uT^2
+F_MAG_GATE = 7  # its chi-square gate (3 dof)
+F_BARO_VAR = 8  # barometer noise variance, m^2
+F_BARO_GATE = 9  # (1 dof)
+F_LEN = 10
+
+# columns of the innovation records `advance` writes (one per fused or rejected magnetometer/barometer
+# sample; the caller turns them into `estimator.fusion.Innovation`s and counts them)
+R_T = 0
+R_SENSOR = 1  # SENSOR_MAG or SENSOR_BARO
+R_Z = 2  # (3) observation (baro: first element)
+R_R = 5  # (3) innovation
+R_VAR = 8  # (3) innovation variance
+R_NIS = 11
+R_TR = 12  # test ratio
+R_OK = 13  # fused
+R_LEN = 14
+SENSOR_MAG = 0.0
+SENSOR_BARO = 1.0
+
+
+@njit(cache=True)
+def advance(j0: int, B: np.ndarray, ip: np.ndarray, fp: np.ndarray, x: np.ndarray, P: np.ndarray, acc: np.ndarray,
+            hist: np.ndarray, consts: np.ndarray, qp: np.ndarray, log_t: np.ndarray, log_x: np.ndarray,
+            log_p: np.ndarray, rec: np.ndarray) -> int:
+    """Run the plain samples j0, j0 + 1, ... of the batch array B (`Batch.rows`) through the filter;
+    return the index of the first sample not taken (the caller hands it to `Estimator.feed`).
+
+    A sample is taken only when `Estimator.feed` would do nothing with it but: accept it as the next
+    sample of the stream's grid (`StreamTracker.accept`, no loss, no RESET, no candidates pending),
+    count it in the lift-off detector without lifting off, integrate it (`Ekf.imu`), propagate the
+    covariance when its period is full, fuse its magnetometer and barometer readings when their periods
+    come (as `MagFusion.fuse` and `BaroFusion.fuse`, through the same compiled prediction and update;
+    each leaves a record in rec, row ip[I_N_REC] on), and log the estimate when its period comes (the
+    state is then copied into log_t / log_x / log_p, row ip[I_N_LOG] on). The caller hands the records
+    and the logged states to the counters and sinks. Anything else stops the run before the sample, and
+    so does a full buffer.
+    """
+    gwork = np.empty(3)
+    awork = np.empty(3)
+    n = B.shape[0]
+    j = j0
+    last = ip[I_LAST_T]
+    per = ip[I_PERIOD]
+    tol = ip[I_TOL]
+    half = per >> 1
+    nom = ip[I_NOMINAL]
+    flying = ip[I_FLYING] != 0
+    count = ip[I_LIFTOFF_COUNT]
+    lim = fp[F_ACCEL_RANGE]
+    lp = ip[I_LOG_PERIOD]
+    prev_log = ip[I_PREV_LOG]
+    n_log = ip[I_N_LOG]
+    n_rec = ip[I_N_REC]
+    while j < n:
+        b = B[j]
+        if b[B_PLAIN] == 0.0 or b[B_RESET] != 0.0:
+            break
+        t = np.int64(b[B_T])
+        step = t - last
+        if not (0 < step <= ip[I_BIG_STEP]):
+            break
+        kk = (step + half) // per
+        if not (kk > 0 and -tol <= step - kk * per <= tol) or step > nom + (nom >> 1):
+            break
+        has_mag = b[B_HAS_MAG] != 0.0
+        has_baro = b[B_HAS_BARO] != 0.0
+        if b[B_SEC_ANY] != 0.0:  # Estimator._merge_secondary: a saturated primary, or mag/baro from the secondary
+            if abs(b[B_ACCEL]) >= lim or abs(b[B_ACCEL + 1]) >= lim or abs(b[B_ACCEL + 2]) >= lim:
+                break
+            if (b[B_SEC_MAG] != 0.0 and not has_mag) or (b[B_SEC_BARO] != 0.0 and not has_baro):
+                break
+        dt = (t - last) * 1e-6
+        if dt > fp[F_GAP_S]:
+            break
+        c = count
+        if not flying:
+            if math.sqrt(b[B_ACCEL] ** 2 + b[B_ACCEL + 1] ** 2 + b[B_ACCEL + 2] ** 2) - fp[F_G_REF] > fp[F_LIFTOFF_THR]:
+                c += 1
+                if c >= ip[I_LIFTOFF_N]:
+                    break
+            else:
+                c = 0
+        mag_due = has_mag and ip[I_USE_MAG] != 0 and t - ip[I_LAST_MAG] >= ip[I_MAG_PERIOD]
+        baro_due = has_baro and ip[I_USE_BARO] != 0 and t - ip[I_LAST_BARO] >= ip[I_BARO_PERIOD]
+        if n_rec + mag_due + baro_due > rec.shape[0]:
+            break
+        if not flying and (ip[I_RAIL_LAST] < 0 or (t - ip[I_RAIL_LAST]) * 1e-6 >= fp[F_RAIL_DUE]):
+            break
+        log_due = t // lp != prev_log // lp
+        if log_due and n_log >= log_t.shape[0]:
+            break
+        # taken: what Estimator._sensor does for it
+        count = c
+        for i in range(3):
+            gwork[i] = b[B_GYRO + i]
+            awork[i] = b[B_ACCEL + i]
+        E.imu_step(x, acc, hist, float(t), gwork, awork, dt, consts)
+        if acc[E.ACC_DT] >= fp[F_COV_PERIOD] - 1e-7 and acc[E.ACC_DT] > 0.0:
+            E.propagate_covariance(P, x, acc, consts, qp)
+        if mag_due:  # MagFusion.fuse
+            ip[I_LAST_MAG] = t
+            if acc[E.ACC_DT] > 0.0:
+                E.propagate_covariance(P, x, acc, consts, qp)
+            hz, H = mag_f.predict(x)
+            rr = b[B_MAG:B_MAG + 3] - hz
+            nis, tr, ok, var = gate_update(x, P, hist, H, rr, np.eye(3) * fp[F_MAG_VAR], fp[F_MAG_GATE], False)
+            _record(rec, n_rec, t, SENSOR_MAG, b[B_MAG:B_MAG + 3], rr, var, nis, tr, ok)
+            n_rec += 1
+        if baro_due:  # BaroFusion.fuse (a plain sample's pressure is positive and finite)
+            ip[I_LAST_BARO] = t
+            if acc[E.ACC_DT] > 0.0:
+                E.propagate_covariance(P, x, acc, consts, qp)
+            z, hz, H = baro_f.predict(x, consts, b[B_P])
+            rr = z - hz
+            R1 = np.empty((1, 1))
+            R1[0, 0] = fp[F_BARO_VAR]
+            nis, tr, ok, var = gate_update(x, P, hist, H, rr, R1, fp[F_BARO_GATE], False)
+            _record(rec, n_rec, t, SENSOR_BARO, z, rr, var, nis, tr, ok)
+            n_rec += 1
+        if log_due:
+            prev_log = t
+            log_t[n_log] = t
+            log_x[n_log, :] = x
+            log_p[n_log, :, :] = P
+            n_log += 1
+        last = t
+        j += 1
+    ip[I_LAST_T] = last
+    ip[I_LIFTOFF_COUNT] = count
+    ip[I_PREV_LOG] = prev_log
+    ip[I_N_LOG] = n_log
+    ip[I_N_REC] = n_rec
+    return j
+
+
+@njit(cache=True)
+def _record(rec: np.ndarray, i: int, t: int, sensor: float, z: np.ndarray, r: np.ndarray, var: np.ndarray,
+            nis: float, tr: float, ok: bool) -> None:
+    row = rec[i]
+    row[:] = 0.0
+    row[R_T] = t
+    row[R_SENSOR] = sensor
+    m = r.shape[0]
+    row[R_Z:R_Z + m] = z
+    row[R_R:R_R + m] = r
+    row[R_VAR:R_VAR + m] = var
+    row[R_NIS] = nis
+    row[R_TR] = tr
+    row[R_OK] = 1.0 if ok else 0.0

@@ -1,0 +1,155 @@
+"""`Estimator.feed_many` (the batched path of recordings and in-process runs) against `Estimator.feed`.
+
+The batched path takes runs of plain IMU datagrams through one compiled loop (`estimator.fastpath`) and
+leaves everything else to `feed`. GIVEN the same datagrams, WHEN fed one by one or in batches, THEN the
+filter state, the summary and the Rerun recording are the same -- bit for bit, not approximately: the
+batched path only does what `feed` would have done, with the same kernels in the same order.
+"""
+
+import json
+import random
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from estimator import fastpath as FP
+from estimator import tlog
+from estimator.pipeline import Estimator, EstimatorOptions
+from estimator.rerun_log import RerunSink
+
+DATA = Path(__file__).resolve().parent.parent / "data"
+TLOG = DATA / "thesis_first25s.tlog.gz"
+OPTIONS = dict(pad=(38.60, 33.60, 930.0), launcher_deg=(87.0, 0.0, 0.0))
+
+
+@pytest.fixture(scope="module")
+def datagrams():
+    return list(tlog.datagrams(TLOG))
+
+
+def _both(datagrams, tmp_path=None, **opts):
+    """(feed estimator, feed summary, feed_many estimator, feed_many summary), with .rrd files if tmp_path."""
+    out = []
+    for mode in ("one", "many"):
+        sinks = [RerunSink(str(tmp_path / f"{mode}.rrd"))] if tmp_path is not None else []
+        est = Estimator(EstimatorOptions(**{**OPTIONS, **opts}), sinks)
+        if mode == "one":
+            for d in datagrams:
+                est.feed(d)
+        else:
+            est.feed_many(datagrams)
+        out += [est, est.finish()]
+    return out
+
+
+def _same(s1: dict, s2: dict) -> None:
+    assert json.dumps(s1, sort_keys=True, default=str) == json.dumps(s2, sort_keys=True, default=str)
+
+
+def _rrd_rows(path: Path) -> dict[str, np.ndarray]:
+    """{entity: all temporal (time, values) rows, sorted by time} of a recording, chunking aside."""
+    from rerun.chunk import RrdReader
+
+    rows: dict[str, list] = {}
+    for ch in RrdReader(str(path)).stream().filter(is_static=False).to_chunks():
+        rb = ch.to_record_batch()
+        names = rb.schema.names
+        t = rb.column("sim_time").cast("int64").to_pylist()
+        cols = [n for n in names if n.endswith("scalars") or n.endswith("positions")]
+        for i, ti in enumerate(t):
+            rows.setdefault(ch.entity_path, []).append((ti, json.dumps([rb.column(c)[i].as_py() for c in cols])))
+    return {k: sorted(v) for k, v in rows.items()}
+
+
+def test_the_committed_recording_gives_the_same_state_summary_and_recording(datagrams, tmp_path):
+    e1, s1, e2, s2 = _both(datagrams, tmp_path)
+    assert np.array_equal(e1.filt.x, e2.filt.x) and np.array_equal(e1.filt.P, e2.filt.P)
+    _same(s1, s2)
+    assert s1["sensors"]["mag"]["fused"] > 1000 and s1["sensors"]["baro"]["fused"] > 500
+    r1, r2 = _rrd_rows(tmp_path / "one.rrd"), _rrd_rows(tmp_path / "many.rrd")
+    assert set(r1) == set(r2) and {"/raw/gyro", "/raw/mag", "/position/estimate", "/innovation/mag", "/test_ratio/baro"} <= set(r1)
+    for k in r1:
+        assert r1[k] == r2[k], k
+
+
+def test_the_batched_path_takes_most_samples_and_leaves_the_rest_to_feed(datagrams):
+    """GIVEN the recording WHEN fed in batches THEN the compiled loop takes the plain samples (not a path
+    that never runs): fewer than a fifth of the datagrams reach `feed`."""
+    est = Estimator(EstimatorOptions(**OPTIONS))
+    calls = [0]
+    feed = est.feed
+
+    def counting(d, t=None):
+        calls[0] += 1
+        return feed(d, t)
+
+    est.feed = counting
+    est.feed_many(datagrams)
+    assert calls[0] < len(datagrams) / 5
+
+
+def test_a_faulty_stream_gives_the_same_results(datagrams):
+    """Loss, duplicates, reordering, a corrupted frame, a gap and a sender restart (the recording again from
+    its start): every branch that stops a batched run."""
+    rnd = random.Random(7)
+    d = list(datagrams[:14000])
+    out = []
+    for i, x in enumerate(d):
+        u = rnd.random()
+        if u < 0.01:
+            continue  # lost
+        if u < 0.02:
+            out += [x, x]  # duplicated
+        elif u < 0.03 and out:
+            out.insert(len(out) - 1, x)  # late by one
+        elif u < 0.032:
+            b = bytearray(x)
+            b[20] ^= 0x55  # corrupted: the CRC fails
+            out.append(bytes(b))
+        else:
+            out.append(x)
+    out = out[:9000] + out[9300:]  # a 0.3 s gap in the stream: coasted
+    out += datagrams[:6000]  # the sender restarts
+    e1, s1, e2, s2 = _both(out)
+    assert s1["link"]["restarts"] == 1 and s1["link"]["sensor_lost"] > 100 and s1["link"]["malformed"] > 10
+    assert s1["gaps"]["count"] >= 1
+    _same(s1, s2)
+    assert np.array_equal(e1.filt.x, e2.filt.x) and np.array_equal(e1.filt.P, e2.filt.P)
+
+
+def test_without_magnetometer_or_barometer_the_same(datagrams):
+    e1, s1, e2, s2 = _both(datagrams[:12000], use_mag=False, use_baro=False)
+    _same(s1, s2)
+    assert s1["sensors"]["mag"]["fused"] == 0
+
+
+def test_scan_leaves_every_datagram_it_cannot_vouch_for_to_the_decoder(datagrams):
+    """GIVEN plain datagrams altered in each way the decoder checks WHEN scanned THEN none is plain; the
+    unaltered ones are, with the fields the decoder gives."""
+    from estimator.decode import Decoder
+
+    plain = [x for x in datagrams[:200] if FP.scan([x], 0, 0, 0).plain[0]]
+    assert len(plain) > 150
+    x = plain[0]
+    b = bytearray(x)
+    b[-1] ^= 1  # CRC
+    bad_crc = bytes(b)
+    b = bytearray(x)
+    b[5] = 9  # another sender
+    foreign = b
+    # an implausible accelerometer (NaN), CRC recomputed: the decoder rejects it as HIL_SENSOR.accel
+    from estimator.decode import mavlink
+
+    mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=51)
+    nan_acc = mavlink.MAVLink_hil_sensor_message(1000, float("nan"), 0, 0, 0, 0, 0, 0, 0, 0, 1000, 0, 0, 15, 0x1FFF,
+                                                 0).pack(mav)
+    ok_msg = mavlink.MAVLink_hil_sensor_message(1000, 0.5, 0, -9.8, 0, 0, 0, 0.2, 0, 0.4, 1000, 0, 0, 15, 0x1FFF,
+                                                0).pack(mav)
+    extra = x + mavlink.MAVLink_heartbeat_message(0, 0, 0, 0, 0, 3).pack(mav)
+    sc = FP.scan([bad_crc, bytes(foreign), nan_acc, extra, x + b"\x00", ok_msg], 0, 1, 51)
+    assert sc.plain == [False, False, False, False, False, True]
+    tk = Decoder().decode(ok_msg)[0]
+    r = sc.rows[5]
+    assert r[FP.B_T] == tk.t_us and tuple(r[FP.B_ACCEL:FP.B_ACCEL + 3]) == tk.accel_mps2
+    assert tuple(r[FP.B_MAG:FP.B_MAG + 3]) == tk.mag_uT and r[FP.B_P] == tk.pressure_pa
