@@ -22,6 +22,7 @@ all set, GPS_INPUT fields with their ignore flag, HIL_GPS eph/epv at UINT16_MAX 
 from __future__ import annotations
 
 import hashlib
+from collections import namedtuple
 import math
 import os
 from dataclasses import dataclass, field
@@ -417,7 +418,13 @@ class Decoder:
                 self._handled(cls.msgname)
                 continue
             try:
-                obj = conv(self.mav.decode(bytearray(frame)))
+                flat = _FLAT.get(msgid)
+                if flat is not None:  # no array fields: unpacked straight into named fields
+                    n_pl = flat[2]
+                    pl = frame[10:10 + n_pl] if plen >= n_pl else frame[10:10 + plen] + bytes(n_pl - plen)
+                    obj = conv(flat[1]._make(flat[0](pl)))
+                else:
+                    obj = conv(self.mav.decode(bytearray(frame)))
             except Exception:  # pymavlink refuses the payload
                 c.malformed += 1
                 continue
@@ -680,3 +687,16 @@ _CONVERT = {
     MSG_SYSTEM_TIME: system_time,
 }
 _CONVERT_SLOW = {MSG_HIL_SENSOR: sensor_tick, **_CONVERT}
+
+
+def _flat_message(cls):
+    """(unpack, named-tuple type, payload length) of a message without array fields: its payload unpacked
+    with pymavlink's own struct format into its wire-order field names, which is all the converters read
+    (pymavlink's decode builds the same values into a message object, at several times the cost)."""
+    if any(cls.array_lengths):
+        return None
+    return cls.unpacker.unpack, namedtuple(cls.msgname, cls.ordered_fieldnames), cls.unpacker.size
+
+
+#: message id -> `_flat_message` of the converted messages that have no array fields
+_FLAT = {k: f for k in _CONVERT if (f := _flat_message(_MAP[k])) is not None}

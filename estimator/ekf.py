@@ -320,43 +320,69 @@ def process_noise(dt: float, qp: np.ndarray) -> np.ndarray:
 
 
 @njit(cache=True)
-def sparse_sandwich(phi: np.ndarray, P: np.ndarray, out: np.ndarray) -> None:
-    """out <- phi P phi^T for a sparse phi (n, n) and a symmetric P; out may be P itself.
+def sparse_sandwich(phi: np.ndarray, P: np.ndarray) -> None:
+    """P <- phi P phi^T in place, for a symmetric P and a phi that is the identity but for a few rows.
 
-    Phi has about 130 non-zeros out of 1600 (the identity, the attitude/velocity/position coupling
-    blocks and the IMU error columns). Both products run over each row's non-zeros only, as row
-    operations: M = phi P, then phi M^T (= phi P phi^T for a symmetric P), about 6 times fewer
-    multiplications than the dense form; the result is symmetrised.
+    With phi = I + F: phi P phi^T = P + G + G^T + F G^T, G = F P. Only the rows of the attitude,
+    velocity, position and GNSS-error states move (F's other rows are zero), each touching a dozen
+    columns: G has about 12 rows, built from about 90 non-zeros, instead of two dense 40 x 40 products.
+    The moved rows and columns are symmetrised.
     """
     n = phi.shape[0]
-    cols = np.empty((n, n), np.int64)
+    rows = np.empty(n, np.int64)  # rows of F that are not zero
+    cols = np.empty((n, n), np.int64)  # their non-zero columns
     cnt = np.zeros(n, np.int64)
+    nr = 0
     for i in range(n):
         c = 0
         for k in range(n):
-            cols[i, c] = k  # branch-free: kept only if the entry is non-zero
-            c += phi[i, k] != 0.0
-        cnt[i] = c
-    m = np.zeros((n, n))  # phi P
-    for i in range(n):
-        for a in range(cnt[i]):
-            k = cols[i, a]
-            f = phi[i, k]
+            v = phi[i, k] - (1.0 if k == i else 0.0)
+            if v != 0.0:
+                cols[nr, c] = k
+                c += 1
+        if c:
+            rows[nr] = i
+            cnt[nr] = c
+            nr += 1
+    g = np.zeros((nr, n))  # G = F P, its non-zero rows
+    for r in range(nr):
+        i = rows[r]
+        gr = g[r]
+        for a in range(cnt[r]):
+            k = cols[r, a]
+            f = phi[i, k] - (1.0 if k == i else 0.0)
+            pk = P[k]
             for j in range(n):
-                m[i, j] += f * P[k, j]
-    mt = np.ascontiguousarray(m.T)
-    r = np.zeros((n, n))  # phi M^T
-    for i in range(n):
-        for a in range(cnt[i]):
-            k = cols[i, a]
-            f = phi[i, k]
-            for j in range(n):
-                r[i, j] += f * mt[k, j]
-    for i in range(n):
-        for j in range(i, n):
-            v = 0.5 * (r[i, j] + r[j, i])
-            out[i, j] = v
-            out[j, i] = v
+                gr[j] += f * pk[j]
+    fgt = np.zeros((nr, nr))  # F G^T on the moved rows and columns
+    for r in range(nr):
+        i = rows[r]
+        for s in range(nr):
+            v = 0.0
+            for a in range(cnt[r]):
+                k = cols[r, a]
+                v += (phi[i, k] - (1.0 if k == i else 0.0)) * g[s, k]
+            fgt[r, s] = v
+    for r in range(nr):
+        i = rows[r]
+        pi = P[i]
+        gr = g[r]
+        for j in range(n):
+            pi[j] += gr[j]
+    for r in range(nr):
+        i = rows[r]
+        gr = g[r]
+        for j in range(n):
+            P[j, i] += gr[j]
+    for r in range(nr):
+        for s in range(nr):
+            P[rows[r], rows[s]] += fgt[r, s]
+    for r in range(nr):
+        i = rows[r]
+        for j in range(n):
+            v = 0.5 * (P[i, j] + P[j, i])
+            P[i, j] = v
+            P[j, i] = v
 
 
 @njit(cache=True)
@@ -367,7 +393,7 @@ def propagate_covariance(P: np.ndarray, x: np.ndarray, acc: np.ndarray, consts: 
     if dt <= 0.0:
         return
     phi = transition(x, acc[ACC_DV:ACC_DV + 3].copy(), dt, consts, qp[Q_GPS_TAU], acc[ACC_DTH:ACC_DTH + 3].copy())
-    sparse_sandwich(phi, P, P)
+    sparse_sandwich(phi, P)
     P += process_noise(dt, qp)
     acc[ACC_DV:ACC_DV + 3] = 0.0
     acc[ACC_DTH:ACC_DTH + 3] = 0.0
@@ -397,9 +423,48 @@ def inject(x: np.ndarray, dx: np.ndarray) -> None:
 
 
 @njit(cache=True)
+def _nonzero_cols(H: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(cols (m, n), count (m,)): the columns of each row of H that are not zero (a measurement Jacobian
+    touches a few error states: 3 to 12 of 40)."""
+    m, n = H.shape
+    cols = np.empty((m, n), np.int64)
+    cnt = np.zeros(m, np.int64)
+    for i in range(m):
+        for k in range(n):
+            if H[i, k] != 0.0:
+                cols[i, cnt[i]] = k
+                cnt[i] += 1
+    return cols, cnt
+
+
+@njit(cache=True)
+def _hp_s(P: np.ndarray, H: np.ndarray, R: np.ndarray, cols: np.ndarray, cnt: np.ndarray
+          ) -> tuple[np.ndarray, np.ndarray]:
+    """(H P (m, n), S = H P H^T + R (m, m)) over the non-zeros of H."""
+    m, n = H.shape
+    hp = np.zeros((m, n))
+    for i in range(m):
+        for a in range(cnt[i]):
+            k = cols[i, a]
+            h = H[i, k]
+            for j in range(n):
+                hp[i, j] += h * P[k, j]
+    S = R.copy()
+    for i in range(m):
+        for j in range(m):
+            v = 0.0
+            for a in range(cnt[j]):
+                k = cols[j, a]
+                v += hp[i, k] * H[j, k]
+            S[i, j] += v
+    return hp, S
+
+
+@njit(cache=True)
 def innovation_stats(P: np.ndarray, H: np.ndarray, r: np.ndarray, R: np.ndarray) -> tuple[float, np.ndarray]:
     """NIS = r^T S^-1 r and S = H P H^T + R for innovation r (m,), H (m, NE), R (m, m)."""
-    S = H @ P @ H.T + R
+    cols, cnt = _nonzero_cols(H)
+    _hp, S = _hp_s(P, H, R, cols, cnt)
     nis = float(r @ np.linalg.solve(S, r))
     return nis, S
 
@@ -409,19 +474,45 @@ def update(x: np.ndarray, P: np.ndarray, H: np.ndarray, r: np.ndarray, R: np.nda
            hist: np.ndarray) -> None:
     """Kalman update with the Joseph form, then error injection (in place).
 
-    K = P H^T S^-1; dx = K r; P <- (I - K H) P (I - K H)^T + K R K^T (symmetrised).
+    K = P H^T S^-1; dx = K r; P <- (I - K H) P (I - K H)^T + K R K^T (symmetrised). The Joseph form is
+    multiplied out in the order that needs no (n, n) x (n, n) product: A = (I - K H) P = P - K (H P),
+    then A (I - K H)^T = A - (A H^T) K^T, all over the non-zeros of H (O(n^2 m)).
     The position/velocity correction is also applied to the history ring, so that a later delayed
     measurement is predicted from corrected past states (no double counting of this update).
     """
-    HP = H @ P
-    S = HP @ H.T + R
-    K = np.linalg.solve(S, HP).T  # S symmetric: (S^-1 H P)^T = P H^T S^-1
-    dx = K @ r
-    # the Joseph form (I - K H) P (I - K H)^T + K R K^T, multiplied out in the order that needs no
-    # (n, n) product: M = (I - K H) P = P - K (H P), then M (I - K H)^T = M - (M H^T) K^T
-    m = P - K @ HP
-    pn = m - (m @ H.T) @ K.T + K @ R @ K.T
-    P[:, :] = 0.5 * (pn + pn.T)
+    m, n = H.shape
+    cols, cnt = _nonzero_cols(H)
+    hp, S = _hp_s(P, H, R, cols, cnt)
+    kt = np.linalg.solve(S, hp)  # K^T (m, n): S symmetric, so (S^-1 H P)^T = P H^T S^-1
+    dx = np.zeros(n)
+    for i in range(m):
+        for a in range(n):
+            dx[a] += kt[i, a] * r[i]
+    A = P.copy()
+    for a in range(n):
+        for i in range(m):
+            k = kt[i, a]
+            for b in range(n):
+                A[a, b] -= k * hp[i, b]
+    B = np.zeros((n, m))  # A H^T
+    for j in range(m):
+        for c in range(cnt[j]):
+            k = cols[j, c]
+            h = H[j, k]
+            for a in range(n):
+                B[a, j] += A[a, k] * h
+    C = R @ kt  # R K^T (m, n)
+    for a in range(n):
+        for j in range(m):
+            bj = B[a, j]
+            ka = kt[j, a]
+            for b in range(n):
+                A[a, b] += ka * C[j, b] - bj * kt[j, b]
+    for a in range(n):
+        for b in range(a, n):
+            v = 0.5 * (A[a, b] + A[b, a])
+            P[a, b] = v
+            P[b, a] = v
     inject(x, dx)
     for i in range(hist.shape[0]):
         for j in range(3):

@@ -29,7 +29,7 @@ from estimator.fusion.gps import GpsFusion, GpsParams
 from estimator.fusion.mag import MagFusion, MagParams
 from estimator.fusion.rail import RailFusion, RailParams
 from estimator.stream import OK, RESTART, StreamTracker
-from estimator.summary import SummaryAccumulator, attitude_error
+from estimator.summary import SummaryAccumulator
 
 
 def wmm_field(lat_deg: float, lon_deg: float, alt_m: float, utc_unix_us: int | None
@@ -801,12 +801,7 @@ class Estimator:
         if f is None:
             return
         f.propagate_covariance()
-        fr = self.frame
-        p_true = fr.geodetic_to_n0(tr.lat_deg, tr.lon_deg, tr.alt_m)
-        c_ned_n0 = fr.c_ned_n0(tr.lat_deg, tr.lon_deg)
-        v_true = None if tr.v_ned_mps is None else c_ned_n0.T @ np.asarray(tr.v_ned_mps)
-        q_est = f.x[S.NOMINAL["q"].idx]
-        dtheta_ned, q_est_ned = attitude_error(np.asarray(tr.q_body_to_ned), q_est, c_ned_n0)
-        rec = self.summary.add(tr.t_us, f.x, f.P, p_true, v_true, dtheta_ned, c_ned_n0, self.liftoff.flying)
+        rec, p_true, v_true, q_est_ned = self.summary.add(tr.t_us, f.x, f.P, f.consts, tr.lat_deg, tr.lon_deg, tr.alt_m,
+                                                          tr.v_ned_mps, tr.q_body_to_ned, self.liftoff.flying)
         for s in self.sinks:
             s.truth(tr.t_us, p_true, v_true, tr.q_body_to_ned, q_est_ned, rec)

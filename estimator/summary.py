@@ -12,48 +12,100 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numba import njit
 
 from estimator import state as S
+from estimator.earth import ecef_to_ned_matrix, geodetic_to_ecef
 from estimator.ekf import qlog, qmul
 
-NEES_IDX = S.nees_indices()
+NEES_IDX = np.asarray(S.nees_indices(), dtype=np.int64)
 NEES_DOF = len(NEES_IDX)
 
 
+@njit(cache=True)
 def dcm_to_quat(c: np.ndarray) -> np.ndarray:
     """Rotation matrix (v_b = C v_a) -> quaternion q_a_to_b [w, x, y, z], w >= 0 (Shepperd's method)."""
     tr = c[0, 0] + c[1, 1] + c[2, 2]
+    q = np.empty(4)
     if tr > 0:
         s = math.sqrt(tr + 1.0) * 2
-        q = [0.25 * s, (c[2, 1] - c[1, 2]) / s, (c[0, 2] - c[2, 0]) / s, (c[1, 0] - c[0, 1]) / s]
+        q[0], q[1], q[2], q[3] = 0.25 * s, (c[2, 1] - c[1, 2]) / s, (c[0, 2] - c[2, 0]) / s, (c[1, 0] - c[0, 1]) / s
     elif c[0, 0] > c[1, 1] and c[0, 0] > c[2, 2]:
         s = math.sqrt(1.0 + c[0, 0] - c[1, 1] - c[2, 2]) * 2
-        q = [(c[2, 1] - c[1, 2]) / s, 0.25 * s, (c[0, 1] + c[1, 0]) / s, (c[0, 2] + c[2, 0]) / s]
+        q[0], q[1], q[2], q[3] = (c[2, 1] - c[1, 2]) / s, 0.25 * s, (c[0, 1] + c[1, 0]) / s, (c[0, 2] + c[2, 0]) / s
     elif c[1, 1] > c[2, 2]:
         s = math.sqrt(1.0 + c[1, 1] - c[0, 0] - c[2, 2]) * 2
-        q = [(c[0, 2] - c[2, 0]) / s, (c[0, 1] + c[1, 0]) / s, 0.25 * s, (c[1, 2] + c[2, 1]) / s]
+        q[0], q[1], q[2], q[3] = (c[0, 2] - c[2, 0]) / s, (c[0, 1] + c[1, 0]) / s, 0.25 * s, (c[1, 2] + c[2, 1]) / s
     else:
         s = math.sqrt(1.0 + c[2, 2] - c[0, 0] - c[1, 1]) * 2
-        q = [(c[1, 0] - c[0, 1]) / s, (c[0, 2] + c[2, 0]) / s, (c[1, 2] + c[2, 1]) / s, 0.25 * s]
-    q = np.array(q)
-    q /= np.linalg.norm(q)
+        q[0], q[1], q[2], q[3] = (c[1, 0] - c[0, 1]) / s, (c[0, 2] + c[2, 0]) / s, (c[1, 2] + c[2, 1]) / s, 0.25 * s
+    q /= math.sqrt(q[0] ** 2 + q[1] ** 2 + q[2] ** 2 + q[3] ** 2)
     return q if q[0] >= 0 else -q
 
 
+@njit(cache=True)
 def attitude_error(q_true_ned: np.ndarray, q_est_n0: np.ndarray, c_ned_n0: np.ndarray
                    ) -> tuple[np.ndarray, np.ndarray]:
     """(dtheta in local NED (3,) rad, q_est as body-to-local-NED (4,)) for truth q_body_to_ned."""
     q_ned_n0 = dcm_to_quat(c_ned_n0)  # rotates n0 vectors into local NED
-    q_est_ned = qmul(q_ned_n0, np.ascontiguousarray(q_est_n0))
+    q_est_ned = qmul(q_ned_n0, q_est_n0)
     qi = q_est_ned * np.array([1.0, -1.0, -1.0, -1.0])
-    dq = qmul(np.ascontiguousarray(q_true_ned, dtype=np.float64), qi)
+    dq = qmul(q_true_ned, qi)
     return qlog(dq), q_est_ned
 
 
+@njit(cache=True)
 def nees(err9: np.ndarray, P: np.ndarray) -> float:
     """e^T P_sub^-1 e for the 9-dof error (theta, vel, pos) and the full covariance P (NE, NE)."""
-    Ps = P[np.ix_(NEES_IDX, NEES_IDX)]
+    n = NEES_IDX.shape[0]
+    Ps = np.empty((n, n))
+    for i in range(n):
+        for j in range(n):
+            Ps[i, j] = P[NEES_IDX[i], NEES_IDX[j]]
     return float(err9 @ np.linalg.solve(Ps, err9))
+
+
+@njit(cache=True)
+def _sigmas_ned(P: np.ndarray, i0: int, c: np.ndarray) -> np.ndarray:
+    """1 sigma per local-NED axis of the (3, 3) block of P at i0 (n0 axes): sqrt(diag(C P C^T))."""
+    out = np.empty(3)
+    for r in range(3):
+        v = 0.0
+        for a in range(3):
+            for b in range(3):
+                v += c[r, a] * P[i0 + a, i0 + b] * c[r, b]
+        out[r] = math.sqrt(max(v, 0.0))
+    return out
+
+
+@njit(cache=True)
+def truth_row(t_s: float, flying: bool, x: np.ndarray, P: np.ndarray, consts: np.ndarray, lat_rad: float,
+              lon_rad: float, alt_m: float, v_ned: np.ndarray, has_v: bool, q_true_ned: np.ndarray):
+    """One comparison with truth (position geodetic, velocity NED or none, attitude body-to-NED).
+
+    Returns (row (22,) as `SummaryAccumulator.table`, p_true n0 (3,), v_true n0 (3,), q_est body-to-NED
+    (4,)); consts as `LocalFrame.consts`."""
+    c0 = consts[3:12].reshape((3, 3))  # C_n0_e
+    r = geodetic_to_ecef(lat_rad, lon_rad, alt_m) - consts[0:3]
+    p_true = c0 @ r
+    c_ned_n0 = ecef_to_ned_matrix(lat_rad, lon_rad) @ c0.T
+    v_true = c_ned_n0.T @ v_ned if has_v else np.full(3, np.nan)
+    dtheta_ned, q_est_ned = attitude_error(q_true_ned, x[S.XQ:S.XQ + 4].copy(), c_ned_n0)
+    ep = p_true - x[S.XP:S.XP + 3]
+    ev = v_true - x[S.XV:S.XV + 3]
+    err9 = np.concatenate((c_ned_n0.T @ dtheta_ned, ev, ep))
+    nv = nees(err9, P) if has_v else math.nan
+    row = np.empty(22)
+    row[0] = t_s
+    row[1] = 1.0 if flying else 0.0
+    row[2:5] = c_ned_n0 @ ep
+    row[5:8] = c_ned_n0 @ ev
+    row[8:11] = dtheta_ned
+    row[11] = nv
+    row[12:15] = _sigmas_ned(P, S.EP, c_ned_n0)
+    row[15:18] = _sigmas_ned(P, S.EV, c_ned_n0)
+    row[18:21] = _sigmas_ned(P, S.ETH, c_ned_n0)
+    return row, p_true, v_true, q_est_ned
 
 
 class SummaryAccumulator:
@@ -74,23 +126,20 @@ class SummaryAccumulator:
         self.liftoff_t_us: int | None = None
         self.frame = None
 
-    def add(self, t_us: int, x: np.ndarray, P: np.ndarray, p_true: np.ndarray, v_true: np.ndarray | None,
-            dtheta_ned: np.ndarray, c_ned_n0: np.ndarray, flying: bool) -> dict:
-        """Record one truth comparison; returns the record (errors NED, sigmas NED, nees)."""
-        ep = p_true - x[S.NOMINAL["pos"].idx]
-        ev = np.full(3, np.nan) if v_true is None else v_true - x[S.NOMINAL["vel"].idx]
-        eth_n0 = c_ned_n0.T @ dtheta_ned
-        err9 = np.concatenate([eth_n0, ev, ep])
-        nv = nees(err9, P) if v_true is not None else math.nan
-        sig_p = np.sqrt(np.maximum(np.diag(c_ned_n0 @ P[S.EP:S.EP + 3, S.EP:S.EP + 3] @ c_ned_n0.T), 0))
-        sig_v = np.sqrt(np.maximum(np.diag(c_ned_n0 @ P[S.EV:S.EV + 3, S.EV:S.EV + 3] @ c_ned_n0.T), 0))
-        sig_th = np.sqrt(np.maximum(np.diag(c_ned_n0 @ P[S.ETH:S.ETH + 3, S.ETH:S.ETH + 3] @ c_ned_n0.T), 0))
-        ep_ned = c_ned_n0 @ ep
-        ev_ned = c_ned_n0 @ ev
-        row = np.concatenate([[t_us * 1e-6, float(flying)], ep_ned, ev_ned, dtheta_ned, [nv], sig_p, sig_v, sig_th])
+    def add(self, t_us: int, x: np.ndarray, P: np.ndarray, consts: np.ndarray, lat_deg: float, lon_deg: float,
+            alt_m: float, v_ned_mps, q_true_ned, flying: bool) -> tuple[dict, np.ndarray, np.ndarray | None, np.ndarray]:
+        """Record one truth comparison (`truth_row`); returns (the record: errors NED, sigmas NED, nees;
+        p_true n0, v_true n0 or None, q_est body-to-NED)."""
+        has_v = v_ned_mps is not None
+        row, p_true, v_true, q_est_ned = truth_row(
+            t_us * 1e-6, flying, x, P, consts, math.radians(lat_deg), math.radians(lon_deg), alt_m,
+            np.asarray(v_ned_mps, dtype=np.float64) if has_v else np.zeros(3), has_v,
+            np.asarray(q_true_ned, dtype=np.float64))
         self.rows.append(row)
-        return {"x": x.copy(), "flying": flying, "err_pos_ned_m": ep_ned, "err_vel_ned_mps": ev_ned, "err_att_ned_rad": dtheta_ned,
-                "sig_pos_ned_m": sig_p, "sig_vel_ned_mps": sig_v, "sig_att_ned_rad": sig_th, "nees": nv}
+        rec = {"x": x.copy(), "flying": flying, "err_pos_ned_m": row[2:5], "err_vel_ned_mps": row[5:8],
+               "err_att_ned_rad": row[8:11], "sig_pos_ned_m": row[12:15], "sig_vel_ned_mps": row[15:18],
+               "sig_att_ned_rad": row[18:21], "nees": float(row[11])}
+        return rec, p_true, (v_true if has_v else None), q_est_ned
 
     def table(self) -> np.ndarray:
         """(n, 22) array: t_s, flying, err_pos NED(3), err_vel NED(3), dtheta NED(3), nees, sig_pos(3),
