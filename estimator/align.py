@@ -44,6 +44,16 @@ def quat_to_euler(q: np.ndarray) -> tuple[float, float, float]:
     return roll, pitch, yaw
 
 
+def quat_to_euler_rows(q: np.ndarray) -> np.ndarray:
+    """`quat_to_euler` of each row of q (n, 4) -> (n, 3) rad: roll, pitch, yaw."""
+    w, x, y, z = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
+    out = np.empty((len(q), 3))
+    out[:, 0] = np.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    out[:, 1] = np.arcsin(np.clip(2 * (w * y - z * x), -1.0, 1.0))
+    out[:, 2] = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    return out
+
+
 def coarse_alignment(f_mean_b: np.ndarray, m_mean_b_uT: np.ndarray | None, declination_rad: float = 0.0
                      ) -> tuple[np.ndarray, np.ndarray | None]:
     """Mean specific force (3,) m/s^2 and mean field (3,) uT, body FRD, at rest -> (q_body_to_ned (4,),

@@ -54,37 +54,33 @@ def _crc_x25(buf: np.ndarray, start: int, stop: int, extra: int) -> int:
 
 @njit(cache=True)
 def _frame(buf: np.ndarray, starts: np.ndarray, ends: np.ndarray, want_sys: int, want_comp: int,
-           payload: np.ndarray, dg_frames: np.ndarray) -> None:
-    """Split each datagram d (buf[starts[d]:ends[d]]) into MAVLink 2 frames and copy the HIL_SENSOR
-    payloads (zero-padded to 65 bytes) into payload[MAX_FRAMES d + k]. dg_frames[d] = number of frames,
-    or -1 unless every byte belongs to an unsigned HIL_SENSOR frame with a good CRC from the expected
-    sender (0 = any) and there are 1..MAX_FRAMES of them."""
+           payload: np.ndarray, dg_frames: np.ndarray, dg_tail: np.ndarray) -> None:
+    """Split each datagram d (buf[starts[d]:ends[d]]) into MAVLink 2 frames and copy the payloads of its
+    leading HIL_SENSOR frames (zero-padded to 65 bytes) into payload[MAX_FRAMES d + k].
+
+    dg_frames[d]: the number of leading frames that are unsigned HIL_SENSOR frames with a good CRC from
+    the expected sender (0 = any), 1..MAX_FRAMES, or -1 if there are none or the rest of the datagram is
+    not a sequence of whole frames none of which is a HIL_SENSOR. dg_tail[d]: the offset (in the datagram)
+    of the rest, the *tail* that `Estimator.feed_many` decodes itself, or -1 if there is none."""
     for d in range(starts.shape[0]):
         i = starts[d]
         n = ends[d]
         k = 0
-        good = True
-        while i < n:
-            if buf[i] != 0xFD or i + 12 > n or k >= MAX_FRAMES:
-                good = False
+        while i < n and k < MAX_FRAMES:  # the head: plain HIL_SENSOR frames
+            if buf[i] != 0xFD or i + 12 > n:
                 break
             plen = buf[i + 1]
             if buf[i + 2] != 0 or buf[i + 3] != 0:  # incompat (signed) / compat flags
-                good = False
                 break
             if i + 12 + plen > n:
-                good = False
                 break
             msgid = buf[i + 7] | (buf[i + 8] << 8) | (buf[i + 9] << 16)
             if msgid != MSG_HIL_SENSOR:
-                good = False
                 break
             crc = buf[i + 10 + plen] | (buf[i + 11 + plen] << 8)
             if _crc_x25(buf, i + 1, i + 10 + plen, HIL_SENSOR_CRC_EXTRA) != crc:
-                good = False
                 break
             if (want_sys != 0 and buf[i + 5] != want_sys) or (want_comp != 0 and buf[i + 6] != want_comp):
-                good = False
                 break
             row = MAX_FRAMES * d + k
             m = min(plen, HIL_SENSOR_LEN)
@@ -94,7 +90,20 @@ def _frame(buf: np.ndarray, starts: np.ndarray, ends: np.ndarray, want_sys: int,
                 payload[row, j] = 0
             k += 1
             i += 12 + plen
-        dg_frames[d] = k if (good and k > 0) else -1
+        tail = i
+        good = k > 0
+        while good and i < n:  # the tail: whole frames (any), none a HIL_SENSOR
+            if buf[i] != 0xFD or i + 12 > n:
+                good = False
+                break
+            ln = 12 + buf[i + 1] + (13 if buf[i + 2] & 1 else 0)
+            msgid = buf[i + 7] | (buf[i + 8] << 8) | (buf[i + 9] << 16)
+            if i + ln > n or msgid == MSG_HIL_SENSOR:
+                good = False
+                break
+            i += ln
+        dg_frames[d] = k if good else -1
+        dg_tail[d] = tail - starts[d] if (good and tail < n) else -1
 
 
 # columns of the batch array (`Batch.rows`), one row per datagram, its primary IMU sample
@@ -114,7 +123,8 @@ B_SEC_ANY = 16
 B_SEC_MAG = 17
 B_SEC_BARO = 18
 B_FRAMES = 19  # HIL_SENSOR frames in the datagram
-B_LEN = 20
+B_TAIL = 20  # offset of the other messages after them (`_frame`), or -1
+B_LEN = 21
 
 
 class Batch:
@@ -144,8 +154,9 @@ def scan(datagrams: list[bytes], primary: int, want_sys: int, want_comp: int) ->
     buf = np.frombuffer(b"".join(datagrams), dtype=np.uint8)
     payload = np.zeros((MAX_FRAMES * n, HIL_SENSOR_LEN), dtype=np.uint8)
     frames = np.empty(n, dtype=np.int64)
+    tails = np.empty(n, dtype=np.int64)
     if n:
-        _frame(buf, starts, ends, want_sys, want_comp, payload, frames)
+        _frame(buf, starts, ends, want_sys, want_comp, payload, frames, tails)
     rec = payload.reshape(-1).view(HIL_SENSOR_DTYPE).reshape(n, MAX_FRAMES)
     f = rec["f"].astype(np.float64)  # (n, 2, 13), exactly what struct's 'f' gives
     fu = rec["fields_updated"].astype(np.int64)
@@ -187,6 +198,7 @@ def scan(datagrams: list[bytes], primary: int, want_sys: int, want_comp: int) ->
     r[:, B_SEC_MAG] = (secondary & has_mag).any(axis=1)
     r[:, B_SEC_BARO] = (secondary & has_baro).any(axis=1)
     r[:, B_FRAMES] = np.where(plain, frames, 0)
+    r[:, B_TAIL] = tails
     b.plain = plain.tolist()
     return b
 
@@ -348,6 +360,8 @@ def advance(j0: int, B: np.ndarray, ip: np.ndarray, fp: np.ndarray, x: np.ndarra
             n_log += 1
         last = t
         j += 1
+        if b[B_TAIL] >= 0.0:  # the caller decodes the rest of this datagram before the next sample
+            break
     ip[I_LAST_T] = last
     ip[I_LIFTOFF_COUNT] = count
     ip[I_PREV_LOG] = prev_log

@@ -222,7 +222,7 @@ class Estimator:
         self.log_period_us = int(1e6 / self.opt.log_rate_hz)
         # work arrays of feed_many (estimator.fastpath.advance): parameters, and the estimates it logs
         self._fp_ip = np.zeros(FP.I_LEN, dtype=np.int64)
-        self._fp_fp = np.zeros(FP.F_LEN)
+        self._fp_fp: np.ndarray | None = None  # made at the first batch of the run (its fusion modules exist then)
         self._fp_log = (np.zeros(64, dtype=np.int64), np.zeros((64, S.NX)), np.zeros((64, S.NE, S.NE)))
         self._fp_rec = np.zeros((128, FP.R_LEN))
         self.summary.new_run()
@@ -232,9 +232,12 @@ class Estimator:
     # ------------------------------------------------------------------ entry points
     def feed(self, datagram: bytes, t_recv_s: float | None = None) -> int:
         """Process one datagram. Returns the number of HIL_SENSOR ticks used (for lockstep replies)."""
-        items = self.decoder.decode(datagram)
-        used: list[int] = []
-        tick_t = None
+        return self._process(self.decoder.decode(datagram), None, [])
+
+    def _process(self, items: list, tick_t: int | None, used: list[int]) -> int:
+        """The decoded items of one datagram, in wire order (`feed`); tick_t and used: the HIL_SENSOR time
+        and the times used so far in this datagram (`feed_many` passes the tail of a datagram whose
+        leading HIL_SENSOR frames it took itself)."""
         gps: dict[int, GpsFix] = {}
         # secondary IMU instances (e.g. a high-g accelerometer, id 1) of this datagram, by time
         extra: dict[int, list[SensorTick]] = {}
@@ -306,6 +309,10 @@ class Estimator:
                 if b.plain[j] and self._batch_ready():
                     k = self._advance_batch(b, j)
                     if k > j:
+                        tail = int(b.rows[k - 1, FP.B_TAIL])
+                        if tail >= 0:  # the other messages after the HIL_SENSOR frames it took
+                            t = int(b.rows[k - 1, FP.B_T])
+                            self._process(self.decoder.decode(chunk[k - 1][tail:]), t, [t])
                         j = k
                         continue
                 self.feed(chunk[j])
@@ -348,16 +355,18 @@ class Estimator:
         ip[FP.I_N_LOG] = 0
         ip[FP.I_N_REC] = 0
         fp = self._fp_fp
-        fp[FP.F_GAP_S] = o.gap_s
-        fp[FP.F_COV_PERIOD] = self.cov_period_s
-        fp[FP.F_G_REF] = self.liftoff.g_ref
-        fp[FP.F_LIFTOFF_THR] = self.liftoff.threshold
-        fp[FP.F_RAIL_DUE] = 1.0 / self.rail_f.p.rate_hz - 1e-9
-        fp[FP.F_ACCEL_RANGE] = o.accel_range_mps2
-        fp[FP.F_MAG_VAR] = self.mag_f.p.noise_uT**2
-        fp[FP.F_MAG_GATE] = chi2_gate(3, self.mag_f.p.gate_prob)
-        fp[FP.F_BARO_VAR] = self.baro_f.p.noise_m**2
-        fp[FP.F_BARO_GATE] = chi2_gate(1, self.baro_f.p.gate_prob)
+        if fp is None:  # the run's constants, once
+            fp = self._fp_fp = np.zeros(FP.F_LEN)
+            fp[FP.F_GAP_S] = o.gap_s
+            fp[FP.F_COV_PERIOD] = self.cov_period_s
+            fp[FP.F_G_REF] = self.liftoff.g_ref
+            fp[FP.F_LIFTOFF_THR] = self.liftoff.threshold
+            fp[FP.F_RAIL_DUE] = 1.0 / self.rail_f.p.rate_hz - 1e-9
+            fp[FP.F_ACCEL_RANGE] = o.accel_range_mps2
+            fp[FP.F_MAG_VAR] = self.mag_f.p.noise_uT**2
+            fp[FP.F_MAG_GATE] = chi2_gate(3, self.mag_f.p.gate_prob)
+            fp[FP.F_BARO_VAR] = self.baro_f.p.noise_m**2
+            fp[FP.F_BARO_GATE] = chi2_gate(1, self.baro_f.p.gate_prob)
         log_t, log_x, log_p = self._fp_log
         recs = self._fp_rec
         k = FP.advance(j0, b.rows, ip, fp, f.x, f.P, f.acc, f.hist, f.consts, f.qparams, log_t, log_x, log_p,
@@ -371,7 +380,7 @@ class Estimator:
         m = k - j0
         frames = int(r[:, FP.B_FRAMES].sum())
         c = self.decoder.c
-        c.datagrams += m
+        c.datagrams += m - int(r[-1, FP.B_TAIL] >= 0)  # a datagram with a tail is counted by its decode
         c.messages += frames
         c.by_type["HIL_SENSOR"] = c.by_type.get("HIL_SENSOR", 0) + frames
         t_us = r[:, FP.B_T].astype(np.int64)

@@ -1,9 +1,10 @@
 """Rerun recording (rerun-sdk 0.41) of one estimator run, logged in columns.
 
 Everything is buffered in Python lists and sent with `rr.send_columns` (integer-nanosecond
-`rr.TimeColumn("sim_time", duration=...)`) when the buffered span exceeds `flush_sim_s` (5 s) of simulation time
-or `flush_wall_s` of wall time, so logging costs a few microseconds per sample and a hard kill loses at
-most about a second. `close()` flushes and disconnects (the file's footer is written). A file that cannot be
+`rr.TimeColumn("sim_time", duration=...)`) when the buffered span exceeds `flush_sim_s` (20 s) of simulation
+time or `flush_wall_s` (1 s) of wall time, so logging costs a few microseconds per sample and a hard kill loses
+at most about a second. (Each flush costs about a millisecond per entity in rerun: a replay at tens of times
+real time flushes on the wall clock, not every few seconds of simulation.) `close()` flushes and disconnects (the file's footer is written). A file that cannot be
 created, or a viewer URL rerun refuses, raises OSError with rerun's reason.
 
 Entities (3D in the launch-site NED frame n0, metres, float32; never ECEF):
@@ -26,13 +27,16 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from estimator import state as S
-from estimator.align import quat_to_euler
+from estimator.align import quat_to_euler_rows
 from estimator.outputs import Sink
 
 TIMELINE = "sim_time"
 AXES_NED = ["N", "E", "D"]
 AXES_XYZ = ["x", "y", "z"]
 AXES_RPY = ["roll", "pitch", "yaw"]
+#: the estimate rows kept per logged sample: the nominal state's attitude, velocity and position
+_EST_LEN = max(S.XQ + 4, S.XV + 3, S.XP + 3)
+_ZERO3 = np.zeros(3)
 
 
 def blueprint() -> rrb.Blueprint:
@@ -97,7 +101,7 @@ class _Stream:
 
 class RerunSink(Sink):
     def __init__(self, path: str | None = None, viewer: str | None = None, app_id: str = "rockethil_estimator",
-                 flush_sim_s: float = 5.0, flush_wall_s: float = 1.0, path_rate_hz: float = 10.0):
+                 flush_sim_s: float = 20.0, flush_wall_s: float = 1.0, path_rate_hz: float = 10.0):
         self.rec = rr.RecordingStream(app_id)
         bp = blueprint()
         try:
@@ -126,6 +130,7 @@ class RerunSink(Sink):
         self.n_ticks = 0
         self._mag, self._baro = self._s("raw/mag"), self._s("raw/baro_pa")
         self._gyro, self._accel = self._s("raw/gyro"), self._s("raw/accel")
+        self._est = self._s("est")
         self._last_raw_t_us = -(10**18)
         self.rec.log("world", rr.ViewCoordinates.FRD, static=True)
         self.rec.log("world/rocket/body", rr.Boxes3D(half_sizes=[[1.5, 0.1, 0.1]], centers=[[0.0, 0.0, 0.0]]),
@@ -167,27 +172,22 @@ class RerunSink(Sink):
             self._tick(t_us)
 
     def raw_imu_block(self, t_us, gyro, accel, mag_uT, has_mag, pressure_pa, has_baro) -> None:
-        """`raw_imu` for consecutive rows (see `Sink.raw_imu_block`), in the same order: the readings up to
-        each decimated IMU row, then that row and its flush check."""
+        """`raw_imu` for consecutive rows (see `Sink.raw_imu_block`): the magnetometer and barometer rows at
+        once, then the IMU decimated to 100 Hz, each kept row with its flush check."""
         tl = t_us.tolist()
+        if has_mag.any():
+            self._mag.t.extend(t_us[has_mag].tolist())
+            self._mag.v.extend(mag_uT[has_mag].tolist())
+        if has_baro.any():
+            self._baro.t.extend(t_us[has_baro].tolist())
+            self._baro.v.extend(pressure_pa[has_baro, None].tolist())
         last = self._last_raw_t_us
-        start = 0
         for i, t in enumerate(tl):
             if t - last >= 10_000:
-                last = t
-                self._raw_readings(tl, mag_uT, has_mag, pressure_pa, has_baro, start, i + 1)
-                start = i + 1
-                self._last_raw_t_us = t
+                last = self._last_raw_t_us = t
                 self._gyro.add(t, gyro[i].tolist())
                 self._accel.add(t, accel[i].tolist())
                 self._tick(t)
-        self._raw_readings(tl, mag_uT, has_mag, pressure_pa, has_baro, start, len(tl))
-
-    def _raw_readings(self, tl, mag_uT, has_mag, pressure_pa, has_baro, a: int, b: int) -> None:
-        for i in np.flatnonzero(has_mag[a:b]).tolist():
-            self._mag.add(tl[a + i], mag_uT[a + i].tolist())
-        for i in np.flatnonzero(has_baro[a:b]).tolist():
-            self._baro.add(tl[a + i], (float(pressure_pa[a + i]),))
 
     def initialised(self, frame, t_us) -> None:
         self.frame = frame
@@ -202,12 +202,11 @@ class RerunSink(Sink):
             self._s("raw/gps_vel").add(fix.t_us, fix.v_ned_mps)
 
     def estimate(self, t_us, x, P) -> None:
-        p = x[S.XP:S.XP + 3]
-        q = x[S.XQ:S.XQ + 4]
-        self._s("est").add(t_us, np.concatenate([p, x[S.XV:S.XV + 3], q, np.degrees(quat_to_euler(q))]))
+        # the nominal state's first rows (EST_ROW); the columns sent are made from them at the flush
+        self._est.add(t_us, x[:_EST_LEN].copy())
         if t_us - self.last_path_est >= self.path_period_us:
             self.last_path_est = t_us
-            self.path_est.append(p.astype(np.float32))
+            self.path_est.append(x[S.XP:S.XP + 3].astype(np.float32))
         self._tick(t_us)
 
     def innovations(self, records) -> None:
@@ -217,8 +216,7 @@ class RerunSink(Sink):
 
     def truth(self, t_us, p_true, v_true, q_true_ned, q_est_ned, rec) -> None:
         v = v_true if v_true is not None else (math.nan,) * 3
-        e_true = np.degrees(quat_to_euler(np.asarray(q_true_ned)))
-        row = np.concatenate([p_true, v, e_true, q_true_ned,
+        row = np.concatenate([p_true, v, _ZERO3, q_true_ned,  # Euler angles (zeros here) at the flush
                               rec["err_pos_ned_m"], 3 * rec["sig_pos_ned_m"],
                               rec["err_vel_ned_mps"], 3 * rec["sig_vel_ned_mps"],
                               np.degrees(rec["err_att_ned_rad"]), np.degrees(3 * rec["sig_att_ned_rad"]),
@@ -254,14 +252,15 @@ class RerunSink(Sink):
                 continue
             t, v = s.take()
             if name == "est":
-                self._scalars("position/estimate", t, v[:, 0:3], AXES_NED)
-                self._scalars("velocity/estimate", t, v[:, 3:6], AXES_NED)
-                self._scalars("attitude/estimate", t, v[:, 10:13], AXES_RPY)
-                qxyzw = v[:, [7, 8, 9, 6]]
+                q, pos = v[:, S.XQ:S.XQ + 4], v[:, S.XP:S.XP + 3]
+                self._scalars("position/estimate", t, pos, AXES_NED)
+                self._scalars("velocity/estimate", t, v[:, S.XV:S.XV + 3], AXES_NED)
+                self._scalars("attitude/estimate", t, np.degrees(quat_to_euler_rows(q)), AXES_RPY)
                 self.rec.send_columns("world/rocket", indexes=[rr.TimeColumn(TIMELINE, duration=t)],
-                                      columns=rr.Transform3D.columns(translation=v[:, 0:3].astype(np.float32),
-                                                                     quaternion=qxyzw.astype(np.float32)))
+                                      columns=rr.Transform3D.columns(translation=pos.astype(np.float32),
+                                                                     quaternion=q[:, [1, 2, 3, 0]].astype(np.float32)))
             elif name == "truth":
+                v[:, 6:9] = np.degrees(quat_to_euler_rows(v[:, 9:13]))
                 self._scalars("position/truth", t, v[:, 0:3], AXES_NED)
                 self._scalars("velocity/truth", t, v[:, 3:6], AXES_NED)
                 self._scalars("attitude/truth", t, v[:, 6:9], AXES_RPY)

@@ -70,7 +70,10 @@ def test_the_committed_recording_gives_the_same_state_summary_and_recording(data
     r1, r2 = _rrd_rows(tmp_path / "one.rrd"), _rrd_rows(tmp_path / "many.rrd")
     assert set(r1) == set(r2) and {"/raw/gyro", "/raw/mag", "/position/estimate", "/innovation/mag", "/test_ratio/baro"} <= set(r1)
     for k in r1:
-        assert r1[k] == r2[k], k
+        if k.endswith("/path"):  # the whole path so far, re-sent at each flush (a flush follows the wall clock)
+            assert r1[k][-1][1] == r2[k][-1][1], k
+        else:
+            assert r1[k] == r2[k], k
 
 
 def test_the_batched_path_takes_most_samples_and_leaves_the_rest_to_feed(datagrams):
@@ -129,8 +132,9 @@ def test_scan_leaves_every_datagram_it_cannot_vouch_for_to_the_decoder(datagrams
     unaltered ones are, with the fields the decoder gives."""
     from estimator.decode import Decoder
 
-    plain = [x for x in datagrams[:200] if FP.scan([x], 0, 0, 0).plain[0]]
-    assert len(plain) > 150
+    sc = FP.scan(datagrams[:200], 0, 0, 0)
+    plain = [x for x, p, tail in zip(datagrams[:200], sc.plain, sc.rows[:, FP.B_TAIL]) if p and tail < 0]
+    assert len(plain) > 150  # HIL_SENSOR frames only
     x = plain[0]
     b = bytearray(x)
     b[-1] ^= 1  # CRC
@@ -146,10 +150,13 @@ def test_scan_leaves_every_datagram_it_cannot_vouch_for_to_the_decoder(datagrams
                                                  0).pack(mav)
     ok_msg = mavlink.MAVLink_hil_sensor_message(1000, 0.5, 0, -9.8, 0, 0, 0, 0.2, 0, 0.4, 1000, 0, 0, 15, 0x1FFF,
                                                 0).pack(mav)
-    extra = x + mavlink.MAVLink_heartbeat_message(0, 0, 0, 0, 0, 3).pack(mav)
-    sc = FP.scan([bad_crc, bytes(foreign), nan_acc, extra, x + b"\x00", ok_msg], 0, 1, 51)
-    assert sc.plain == [False, False, False, False, False, True]
+    hb = mavlink.MAVLink_heartbeat_message(0, 0, 0, 0, 0, 3).pack(mav)
+    # other messages after the HIL_SENSOR frames are a tail the decoder gets; a HIL_SENSOR among them, or
+    # bytes that are no frame, leave the whole datagram to it
+    sc = FP.scan([bad_crc, bytes(foreign), nan_acc, x + hb, x + b"\x00", x + hb + x, hb + x, ok_msg], 0, 1, 51)
+    assert sc.plain == [False, False, False, True, False, False, False, True]
+    assert sc.rows[3, FP.B_TAIL] == len(x) and sc.rows[7, FP.B_TAIL] == -1
     tk = Decoder().decode(ok_msg)[0]
-    r = sc.rows[5]
+    r = sc.rows[7]
     assert r[FP.B_T] == tk.t_us and tuple(r[FP.B_ACCEL:FP.B_ACCEL + 3]) == tk.accel_mps2
     assert tuple(r[FP.B_MAG:FP.B_MAG + 3]) == tk.mag_uT and r[FP.B_P] == tk.pressure_pa
