@@ -186,46 +186,107 @@ def imu_step(x: np.ndarray, acc: np.ndarray, hist: np.ndarray, t_us: float, gyro
     gyro: angular rate relative to inertial space, body, rad/s (3,); accel: specific force, body, m/s^2;
     dt: interval ending at this sample, s. Increments by the trapezoidal rule on bias-corrected samples,
     with the first-order rotation compensation of the velocity increment (dv += dtheta x dv / 2).
+    Written in scalars: this runs for every IMU sample, and small arrays cost more than the arithmetic.
     """
-    fm = accel - x[XBA:XBA + 3]
-    # f = (I + M_a)^-1 (a - b_a) ~ (a - b_a) - M_a (a - b_a)  (M_a ~ 1e-2: the second order is 1e-4 of it)
-    f = fm.copy()
-    for k in range(6):
-        f[_MI[k]] -= x[XMA + k] * fm[_MJ[k]]
+    fm0 = accel[0] - x[XBA]
+    fm1 = accel[1] - x[XBA + 1]
+    fm2 = accel[2] - x[XBA + 2]
+    # f = (I + M_a)^-1 (a - b_a) ~ (a - b_a) - M_a (a - b_a)  (M_a ~ 1e-2: the second order is 1e-4 of it);
+    # M_a's off-diagonal terms in the order of state.MISALIGN_IJ: (0,1) (0,2) (1,0) (1,2) (2,0) (2,1)
+    f0 = fm0 - x[XMA] * fm1 - x[XMA + 1] * fm2
+    f1 = fm1 - x[XMA + 2] * fm0 - x[XMA + 3] * fm2
+    f2 = fm2 - x[XMA + 4] * fm0 - x[XMA + 5] * fm1
     # w = (I + M_g)^-1 (g - b_g - k_g * f) ~ wm - M_g wm, as for the accelerometer
-    wm = gyro - x[XBG:XBG + 3] - x[XKG:XKG + 3] * f
-    w = wm.copy()
-    for k in range(6):
-        w[_MI[k]] -= x[XMG + k] * wm[_MJ[k]]
+    wm0 = gyro[0] - x[XBG] - x[XKG] * f0
+    wm1 = gyro[1] - x[XBG + 1] - x[XKG + 1] * f1
+    wm2 = gyro[2] - x[XBG + 2] - x[XKG + 2] * f2
+    w0 = wm0 - x[XMG] * wm1 - x[XMG + 1] * wm2
+    w1 = wm1 - x[XMG + 2] * wm0 - x[XMG + 3] * wm2
+    w2 = wm2 - x[XMG + 4] * wm0 - x[XMG + 5] * wm1
     if acc[ACC_HAVE_PREV] > 0.5 and dt > 0.0:
-        dth = 0.5 * (w + acc[ACC_WPREV:ACC_WPREV + 3]) * dt
-        dvb = 0.5 * (f + acc[ACC_FPREV:ACC_FPREV + 3]) * dt
-        dvb = dvb + 0.5 * _cross(dth, dvb)
-        q = x[XQ:XQ + 4].copy()
-        c = qdcm(q)
-        dvn = mv3(c, dvb)
+        d0 = 0.5 * (w0 + acc[ACC_WPREV]) * dt
+        d1 = 0.5 * (w1 + acc[ACC_WPREV + 1]) * dt
+        d2 = 0.5 * (w2 + acc[ACC_WPREV + 2]) * dt
+        b0 = 0.5 * (f0 + acc[ACC_FPREV]) * dt
+        b1 = 0.5 * (f1 + acc[ACC_FPREV + 1]) * dt
+        b2 = 0.5 * (f2 + acc[ACC_FPREV + 2]) * dt
+        # rotation compensation: dv += dtheta x dv / 2
+        b0, b1, b2 = (b0 + 0.5 * (d1 * b2 - d2 * b1), b1 + 0.5 * (d2 * b0 - d0 * b2), b2 + 0.5 * (d0 * b1 - d1 * b0))
+        q0, q1, q2, q3 = x[XQ], x[XQ + 1], x[XQ + 2], x[XQ + 3]
+        # C(q) dv_b (as qdcm)
+        n0 = ((q0 * q0 + q1 * q1 - q2 * q2 - q3 * q3) * b0 + 2.0 * (q1 * q2 - q0 * q3) * b1
+              + 2.0 * (q1 * q3 + q0 * q2) * b2)
+        n1 = (2.0 * (q1 * q2 + q0 * q3) * b0 + (q0 * q0 - q1 * q1 + q2 * q2 - q3 * q3) * b1
+              + 2.0 * (q2 * q3 - q0 * q1) * b2)
+        n2 = (2.0 * (q1 * q3 - q0 * q2) * b0 + 2.0 * (q2 * q3 + q0 * q1) * b1
+              + (q0 * q0 - q1 * q1 - q2 * q2 + q3 * q3) * b2)
         wie = consts[C_WIE:C_WIE + 3]
-        qn = qmul(qexp(-wie * dt), qmul(q, qexp(dth)))
-        x[XQ:XQ + 4] = qn / math.sqrt(qn[0] ** 2 + qn[1] ** 2 + qn[2] ** 2 + qn[3] ** 2)
-        v = x[XV:XV + 3].copy()
-        p = x[XP:XP + 3]
-        g = gravity_n0(p, consts)
-        vn = v + dvn + (g - 2.0 * _cross(wie, v)) * dt
-        x[XV:XV + 3] = vn
-        x[XP:XP + 3] = p + 0.5 * (v + vn) * dt
-        acc[ACC_DV:ACC_DV + 3] += dvn
-        acc[ACC_DTH:ACC_DTH + 3] += dth
+        # q' = Exp(-w_ie dt) (x) q (x) Exp(dtheta)
+        e0, e1, e2, e3 = _qexp_s(d0, d1, d2)
+        a0, a1, a2, a3 = _qmul_s(q0, q1, q2, q3, e0, e1, e2, e3)
+        e0, e1, e2, e3 = _qexp_s(-wie[0] * dt, -wie[1] * dt, -wie[2] * dt)
+        a0, a1, a2, a3 = _qmul_s(e0, e1, e2, e3, a0, a1, a2, a3)
+        s = math.sqrt(a0 ** 2 + a1 ** 2 + a2 ** 2 + a3 ** 2)
+        x[XQ] = a0 / s
+        x[XQ + 1] = a1 / s
+        x[XQ + 2] = a2 / s
+        x[XQ + 3] = a3 / s
+        v0, v1, v2 = x[XV], x[XV + 1], x[XV + 2]
+        g = gravity_n0(x[XP:XP + 3], consts)
+        # v' = v + C dv_b + (g - 2 w_ie x v) dt;  p' = p + (v + v') dt / 2
+        u0 = v0 + n0 + (g[0] - 2.0 * (wie[1] * v2 - wie[2] * v1)) * dt
+        u1 = v1 + n1 + (g[1] - 2.0 * (wie[2] * v0 - wie[0] * v2)) * dt
+        u2 = v2 + n2 + (g[2] - 2.0 * (wie[0] * v1 - wie[1] * v0)) * dt
+        x[XV] = u0
+        x[XV + 1] = u1
+        x[XV + 2] = u2
+        x[XP] += 0.5 * (v0 + u0) * dt
+        x[XP + 1] += 0.5 * (v1 + u1) * dt
+        x[XP + 2] += 0.5 * (v2 + u2) * dt
+        acc[ACC_DV] += n0
+        acc[ACC_DV + 1] += n1
+        acc[ACC_DV + 2] += n2
+        acc[ACC_DTH] += d0
+        acc[ACC_DTH + 1] += d1
+        acc[ACC_DTH + 2] += d2
         acc[ACC_DT] += dt
         acc[ACC_N] += 1.0
-    acc[ACC_WPREV:ACC_WPREV + 3] = w
-    acc[ACC_FPREV:ACC_FPREV + 3] = f
+    acc[ACC_WPREV] = w0
+    acc[ACC_WPREV + 1] = w1
+    acc[ACC_WPREV + 2] = w2
+    acc[ACC_FPREV] = f0
+    acc[ACC_FPREV + 1] = f1
+    acc[ACC_FPREV + 2] = f2
     acc[ACC_HAVE_PREV] = 1.0
     i = int(acc[ACC_HIST_I])
     hist[i, 0] = t_us
-    hist[i, 1:4] = x[XP:XP + 3]
-    hist[i, 4:7] = x[XV:XV + 3]
+    for k in range(3):
+        hist[i, 1 + k] = x[XP + k]
+        hist[i, 4 + k] = x[XV + k]
     acc[ACC_HIST_I] = (i + 1) % hist.shape[0]
     acc[ACC_HIST_N] = min(acc[ACC_HIST_N] + 1.0, hist.shape[0])
+
+
+@njit(cache=True, inline="always")
+def _qexp_s(v0: float, v1: float, v2: float) -> tuple[float, float, float, float]:
+    """`qexp` in scalars."""
+    ang = math.sqrt(v0 * v0 + v1 * v1 + v2 * v2)
+    if ang < 1e-9:
+        o0, o1, o2, o3 = 1.0, 0.5 * v0, 0.5 * v1, 0.5 * v2
+    else:
+        s = math.sin(0.5 * ang) / ang
+        o0, o1, o2, o3 = math.cos(0.5 * ang), s * v0, s * v1, s * v2
+    n = math.sqrt(o0 ** 2 + o1 ** 2 + o2 ** 2 + o3 ** 2)
+    return o0 / n, o1 / n, o2 / n, o3 / n
+
+
+@njit(cache=True, inline="always")
+def _qmul_s(a0, a1, a2, a3, b0, b1, b2, b3) -> tuple[float, float, float, float]:
+    """`qmul` in scalars: a (x) b."""
+    return (a0 * b0 - a1 * b1 - a2 * b2 - a3 * b3,
+            a0 * b1 + a1 * b0 + a2 * b3 - a3 * b2,
+            a0 * b2 - a1 * b3 + a2 * b0 + a3 * b1,
+            a0 * b3 + a1 * b2 - a2 * b1 + a3 * b0)
 
 
 @njit(cache=True)

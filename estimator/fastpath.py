@@ -1,5 +1,9 @@
 """The batched path of `Estimator.feed_many`: runs of plain IMU samples in one compiled loop.
 
+Where it is used: `rockethil estimate --replay`, the in-process runs of `rockethil run`'s offline path and
+Monte Carlo (`rockethil.offline.run_flight`) and `python tools/bench.py ekf`. The live UDP path feeds
+datagram by datagram (`Estimator.feed`), as it must answer each lockstep step.
+
 Most datagrams of a HIL stream carry nothing but HIL_SENSOR frames (the IMU at 1 kHz, the magnetometer
 and barometer at their own rates inside them), and most of those samples only move the filter forward:
 stream bookkeeping, nominal-state integration and, at its rate, the covariance propagation. Per datagram,
@@ -8,15 +12,22 @@ module does that work for whole runs of such datagrams:
 
 1. `scan` frames and checks a batch of datagrams at once (MAVLink 2 framing, CRC with HIL_SENSOR's
    CRC_EXTRA, sender, the plausibility limits of `estimator.decode.LIMITS`) and marks the datagrams
-   that consist of HIL_SENSOR frames only and pass every check: the *plain* ones.
+   whose leading frames are HIL_SENSOR frames that pass every check: the *plain* ones. What follows them
+   in the datagram (truth, GNSS, heartbeats: the *tail*) must be whole frames, none a HIL_SENSOR; the
+   caller decodes it with `estimator.decode.Decoder` after the sample (as `feed` would, in wire order).
 2. `advance` runs consecutive plain samples through the filter, in order, and stops *before* the first
-   sample that needs anything else: a fusion or rail update that is due, an estimate to log, lift-off,
-   a gap, a step that does not continue the time grid, a saturated accelerometer, a secondary IMU that
-   would be merged. That sample, and every datagram that is not plain, goes through `Estimator.feed`.
+   sample that needs anything else: a rail update that is due, lift-off, a gap, a step that does not
+   continue the time grid, a saturated accelerometer, a secondary IMU that would be merged, a full
+   buffer; and *after* a sample with a tail. That sample, and every datagram that is not plain, goes
+   through `Estimator.feed`.
 
 So the batched path never decides anything the per-datagram path would decide differently: it only does
-the cases in which `feed` does nothing but bookkeeping and prediction, with the same kernels in the same
-order, and `tests/estimator/test_feed_many.py` checks that both give the same results to the last bit.
+the cases in which `feed` does nothing but bookkeeping, prediction, magnetometer and barometer fusion and
+logging, with the same compiled kernels in the same order, and `tests/estimator/test_feed_many.py` checks that both give the same results to the last bit.
+
+numba caveat: `advance` compiles the kernels it calls (estimator.ekf, estimator.fusion) into its own
+cache entry, and numba's cache does not notice when those other files change. After editing a kernel,
+delete estimator/__pycache__ (a fresh clone has no cache); the equality test above catches a stale one.
 """
 
 from __future__ import annotations
