@@ -49,6 +49,10 @@ HIL_SENSOR_LEN = mavlink.MAVLink_hil_sensor_message.unpacker.size
 HIL_SENSOR_CRC_EXTRA = mavlink.MAVLink_hil_sensor_message.crc_extra
 assert HIL_SENSOR_DTYPE.itemsize == HIL_SENSOR_LEN == 65
 MAX_FRAMES = 2  # frames per plain datagram: the primary IMU and one secondary (e.g. a high-g accelerometer)
+#: CRC_EXTRA by message id, -1 for a message the dialect does not know (as the decoder's table)
+CRC_EXTRA = np.full(max(mavlink.mavlink_map) + 1, -1, dtype=np.int64)
+for _id, _cls in mavlink.mavlink_map.items():
+    CRC_EXTRA[_id] = _cls.crc_extra
 
 
 @njit(cache=True)
@@ -65,14 +69,16 @@ def _crc_x25(buf: np.ndarray, start: int, stop: int, extra: int) -> int:
 
 @njit(cache=True)
 def _frame(buf: np.ndarray, starts: np.ndarray, ends: np.ndarray, want_sys: int, want_comp: int,
-           payload: np.ndarray, dg_frames: np.ndarray, dg_tail: np.ndarray) -> None:
+           payload: np.ndarray, dg_frames: np.ndarray, dg_tail: np.ndarray, dg_foreign: np.ndarray) -> None:
     """Split each datagram d (buf[starts[d]:ends[d]]) into MAVLink 2 frames and copy the payloads of its
     leading HIL_SENSOR frames (zero-padded to 65 bytes) into payload[MAX_FRAMES d + k].
 
     dg_frames[d]: the number of leading frames that are unsigned HIL_SENSOR frames with a good CRC from
     the expected sender (0 = any), 1..MAX_FRAMES, or -1 if there are none or the rest of the datagram is
     not a sequence of whole frames none of which is a HIL_SENSOR. dg_tail[d]: the offset (in the datagram)
-    of the rest, the *tail* that `Estimator.feed_many` decodes itself, or -1 if there is none."""
+    of the rest, the *tail* that `Estimator.feed_many` decodes itself, or -1 if there is none or if it is
+    made only of frames the decoder would count as from a foreign sender and drop (known messages, unsigned,
+    good CRC: a recording's lockstep replies); dg_foreign[d]: the number of those."""
     for d in range(starts.shape[0]):
         i = starts[d]
         n = ends[d]
@@ -103,18 +109,36 @@ def _frame(buf: np.ndarray, starts: np.ndarray, ends: np.ndarray, want_sys: int,
             i += 12 + plen
         tail = i
         good = k > 0
+        foreign = 0  # tail frames the decoder would only count as foreign (known, unsigned, good CRC)
+        all_foreign = True
         while good and i < n:  # the tail: whole frames (any), none a HIL_SENSOR
             if buf[i] != 0xFD or i + 12 > n:
                 good = False
                 break
-            ln = 12 + buf[i + 1] + (13 if buf[i + 2] & 1 else 0)
+            plen = buf[i + 1]
+            ln = 12 + plen + (13 if buf[i + 2] & 1 else 0)
             msgid = buf[i + 7] | (buf[i + 8] << 8) | (buf[i + 9] << 16)
             if i + ln > n or msgid == MSG_HIL_SENSOR:
                 good = False
                 break
+            if all_foreign:
+                extra = CRC_EXTRA[msgid] if msgid < CRC_EXTRA.shape[0] else -1
+                is_foreign = (extra >= 0 and buf[i + 2] == 0
+                              and ((want_sys != 0 and buf[i + 5] != want_sys)
+                                   or (want_comp != 0 and buf[i + 6] != want_comp))
+                              and _crc_x25(buf, i + 1, i + 10 + plen, extra) == (buf[i + 10 + plen] | (buf[i + 11 + plen] << 8)))
+                if is_foreign:
+                    foreign += 1
+                else:
+                    all_foreign = False
             i += ln
         dg_frames[d] = k if good else -1
-        dg_tail[d] = tail - starts[d] if (good and tail < n) else -1
+        if good and tail < n and not all_foreign:
+            dg_tail[d] = tail - starts[d]
+            dg_foreign[d] = 0
+        else:  # no tail, or one the decoder would only count (the lockstep replies a .tlog records)
+            dg_tail[d] = -1
+            dg_foreign[d] = foreign if good else 0
 
 
 # columns of the batch array (`Batch.rows`), one row per datagram, its primary IMU sample
@@ -135,7 +159,8 @@ B_SEC_MAG = 17
 B_SEC_BARO = 18
 B_FRAMES = 19  # HIL_SENSOR frames in the datagram
 B_TAIL = 20  # offset of the other messages after them (`_frame`), or -1
-B_LEN = 21
+B_FOREIGN = 21  # frames after them that the decoder would count as from a foreign sender (no tail then)
+B_LEN = 22
 
 
 class Batch:
@@ -166,8 +191,9 @@ def scan(datagrams: list[bytes], primary: int, want_sys: int, want_comp: int) ->
     payload = np.zeros((MAX_FRAMES * n, HIL_SENSOR_LEN), dtype=np.uint8)
     frames = np.empty(n, dtype=np.int64)
     tails = np.empty(n, dtype=np.int64)
+    foreign = np.zeros(n, dtype=np.int64)
     if n:
-        _frame(buf, starts, ends, want_sys, want_comp, payload, frames, tails)
+        _frame(buf, starts, ends, want_sys, want_comp, payload, frames, tails, foreign)
     rec = payload.reshape(-1).view(HIL_SENSOR_DTYPE).reshape(n, MAX_FRAMES)
     f = rec["f"].astype(np.float64)  # (n, 2, 13), exactly what struct's 'f' gives
     fu = rec["fields_updated"].astype(np.int64)
@@ -210,6 +236,7 @@ def scan(datagrams: list[bytes], primary: int, want_sys: int, want_comp: int) ->
     r[:, B_SEC_BARO] = (secondary & has_baro).any(axis=1)
     r[:, B_FRAMES] = np.where(plain, frames, 0)
     r[:, B_TAIL] = tails
+    r[:, B_FOREIGN] = foreign
     b.plain = plain.tolist()
     return b
 

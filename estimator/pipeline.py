@@ -381,6 +381,7 @@ class Estimator:
         frames = int(r[:, FP.B_FRAMES].sum())
         c = self.decoder.c
         c.datagrams += m - int(r[-1, FP.B_TAIL] >= 0)  # a datagram with a tail is counted by its decode
+        c.foreign_sender += int(r[:, FP.B_FOREIGN].sum())
         c.messages += frames
         c.by_type["HIL_SENSOR"] = c.by_type.get("HIL_SENSOR", 0) + frames
         t_us = r[:, FP.B_T].astype(np.int64)

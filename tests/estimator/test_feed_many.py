@@ -121,6 +121,24 @@ def test_a_faulty_stream_gives_the_same_results(datagrams):
     assert np.array_equal(e1.filt.x, e2.filt.x) and np.array_equal(e1.filt.P, e2.filt.P)
 
 
+def test_a_recording_with_the_lockstep_replies_gives_the_same_results(datagrams):
+    """A `rockethil run` recording holds the estimator's HIL_ACTUATOR_CONTROLS replies after each sample
+    (another sender: counted as foreign and dropped); one of them corrupted is malformed instead."""
+    from estimator.decode import mavlink
+
+    mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=191)
+    out = []
+    for i, d in enumerate(datagrams[:8000]):
+        reply = mavlink.MAVLink_hil_actuator_controls_message(i * 1000, [0.0] * 16, 0, 1).pack(mav)
+        if i == 5000:
+            reply = reply[:-1] + bytes([reply[-1] ^ 0xFF])
+        out.append(d + reply)
+    e1, s1, e2, s2 = _both(out)
+    assert s1["link"]["foreign_sender"] == 7999 and s1["link"]["malformed"] == 1
+    _same(s1, s2)
+    assert np.array_equal(e1.filt.x, e2.filt.x) and np.array_equal(e1.filt.P, e2.filt.P)
+
+
 def test_without_magnetometer_or_barometer_the_same(datagrams):
     e1, s1, e2, s2 = _both(datagrams[:12000], use_mag=False, use_baro=False)
     _same(s1, s2)
