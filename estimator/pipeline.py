@@ -291,9 +291,10 @@ class Estimator:
     def feed_many(self, datagrams: list[bytes]) -> None:
         """Process datagrams in order, with the same result as `feed` on each of them in turn.
 
-        Runs of plain IMU datagrams (HIL_SENSOR frames only, nothing due but the prediction) go through
-        one compiled loop (`estimator.fastpath`); every other datagram, and the sample that stops a run,
-        through `feed`. For recordings and in-process runs, where the datagrams are at hand in batches.
+        Runs of plain IMU samples (datagrams that start with checked HIL_SENSOR frames, with nothing due
+        that the compiled loop does not do) go through one compiled loop (`estimator.fastpath`), the
+        messages after those frames through `_process`; every other datagram, and the sample that stops a
+        run, through `feed`. For recordings and in-process runs, where the datagrams are at hand in batches.
         """
         i, n = 0, len(datagrams)
         while i < n:
