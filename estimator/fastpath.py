@@ -41,13 +41,20 @@ from estimator import ekf as E
 from estimator.fusion import baro as baro_f
 from estimator.fusion import gate_update
 from estimator.fusion import mag as mag_f
-from estimator.decode import BITS_ACCEL, BITS_BARO, BITS_GYRO, BITS_MAG, BIT_RESET, LIMITS, MSG_HIL_SENSOR, mavlink
+from estimator.decode import (BITS_ACCEL, BITS_BARO, BITS_GYRO, BITS_MAG, BIT_RESET, LIMITS, MSG_HIL_SENSOR, MSG_SIM_STATE,
+                              mavlink)
 
 #: HIL_SENSOR payload as MAVLink 2 lays it out (fields by size: time_usec, 13 floats, fields_updated, id)
 HIL_SENSOR_DTYPE = np.dtype([("time_usec", "<u8"), ("f", "<f4", (13,)), ("fields_updated", "<u4"), ("id", "u1")])
 HIL_SENSOR_LEN = mavlink.MAVLink_hil_sensor_message.unpacker.size
 HIL_SENSOR_CRC_EXTRA = mavlink.MAVLink_hil_sensor_message.crc_extra
 assert HIL_SENSOR_DTYPE.itemsize == HIL_SENSOR_LEN == 65
+#: SIM_STATE payload (21 floats: q1..q4, roll, pitch, yaw, accelerations, rates, lat, lon, alt, std devs, vn,
+#: ve, vd; then lat_int, lon_int)
+SIM_STATE_DTYPE = np.dtype([("f", "<f4", (21,)), ("lat_int", "<i4"), ("lon_int", "<i4")])
+SIM_STATE_LEN = mavlink.MAVLink_sim_state_message.unpacker.size
+SIM_STATE_CRC_EXTRA = mavlink.MAVLink_sim_state_message.crc_extra
+assert SIM_STATE_DTYPE.itemsize == SIM_STATE_LEN == 92
 MAX_FRAMES = 2  # frames per plain datagram: the primary IMU and one secondary (e.g. a high-g accelerometer)
 #: CRC_EXTRA by message id, -1 for a message the dialect does not know (as the decoder's table)
 CRC_EXTRA = np.full(max(mavlink.mavlink_map) + 1, -1, dtype=np.int64)
@@ -69,7 +76,8 @@ def _crc_x25(buf: np.ndarray, start: int, stop: int, extra: int) -> int:
 
 @njit(cache=True)
 def _frame(buf: np.ndarray, starts: np.ndarray, ends: np.ndarray, want_sys: int, want_comp: int,
-           payload: np.ndarray, dg_frames: np.ndarray, dg_tail: np.ndarray, dg_foreign: np.ndarray) -> None:
+           payload: np.ndarray, dg_frames: np.ndarray, dg_tail: np.ndarray, dg_foreign: np.ndarray,
+           sim_payload: np.ndarray, dg_sim: np.ndarray) -> None:
     """Split each datagram d (buf[starts[d]:ends[d]]) into MAVLink 2 frames and copy the payloads of its
     leading HIL_SENSOR frames (zero-padded to 65 bytes) into payload[MAX_FRAMES d + k].
 
@@ -78,7 +86,9 @@ def _frame(buf: np.ndarray, starts: np.ndarray, ends: np.ndarray, want_sys: int,
     not a sequence of whole frames none of which is a HIL_SENSOR. dg_tail[d]: the offset (in the datagram)
     of the rest, the *tail* that `Estimator.feed_many` decodes itself, or -1 if there is none or if it is
     made only of frames the decoder would count as from a foreign sender and drop (known messages, unsigned,
-    good CRC: a recording's lockstep replies); dg_foreign[d]: the number of those."""
+    good CRC: a recording's lockstep replies); dg_foreign[d]: the number of those. dg_sim[d] = 1 when the
+    tail is one SIM_STATE of the expected sender (unsigned, good CRC; payload in sim_payload[d]) followed by
+    such foreign frames only: `advance` may then skip it when its truth is not due."""
     for d in range(starts.shape[0]):
         i = starts[d]
         n = ends[d]
@@ -110,7 +120,9 @@ def _frame(buf: np.ndarray, starts: np.ndarray, ends: np.ndarray, want_sys: int,
         tail = i
         good = k > 0
         foreign = 0  # tail frames the decoder would only count as foreign (known, unsigned, good CRC)
-        all_foreign = True
+        other = False  # a tail frame that is neither foreign nor the leading SIM_STATE
+        sim = False
+        first = True
         while good and i < n:  # the tail: whole frames (any), none a HIL_SENSOR
             if buf[i] != 0xFD or i + 12 > n:
                 good = False
@@ -121,24 +133,32 @@ def _frame(buf: np.ndarray, starts: np.ndarray, ends: np.ndarray, want_sys: int,
             if i + ln > n or msgid == MSG_HIL_SENSOR:
                 good = False
                 break
-            if all_foreign:
+            if not other:
                 extra = CRC_EXTRA[msgid] if msgid < CRC_EXTRA.shape[0] else -1
-                is_foreign = (extra >= 0 and buf[i + 2] == 0
-                              and ((want_sys != 0 and buf[i + 5] != want_sys)
-                                   or (want_comp != 0 and buf[i + 6] != want_comp))
-                              and _crc_x25(buf, i + 1, i + 10 + plen, extra) == (buf[i + 10 + plen] | (buf[i + 11 + plen] << 8)))
-                if is_foreign:
+                crc_ok = extra >= 0 and _crc_x25(buf, i + 1, i + 10 + plen, extra) == (
+                    buf[i + 10 + plen] | (buf[i + 11 + plen] << 8))
+                from_other = (want_sys != 0 and buf[i + 5] != want_sys) or (want_comp != 0 and buf[i + 6] != want_comp)
+                if crc_ok and buf[i + 2] == 0 and from_other:
                     foreign += 1
+                elif first and msgid == MSG_SIM_STATE and crc_ok and buf[i + 2] == 0:
+                    sim = True
+                    m = min(plen, SIM_STATE_LEN)
+                    for j in range(m):
+                        sim_payload[d, j] = buf[i + 10 + j]
+                    for j in range(m, SIM_STATE_LEN):
+                        sim_payload[d, j] = 0
                 else:
-                    all_foreign = False
+                    other = True
+            first = False
             i += ln
         dg_frames[d] = k if good else -1
-        if good and tail < n and not all_foreign:
-            dg_tail[d] = tail - starts[d]
+        dg_sim[d] = 1 if (good and sim and not other) else 0
+        if not good or other:  # the decoder takes the tail (foreign frames in it counted there)
+            dg_tail[d] = tail - starts[d] if (good and tail < n) else -1
             dg_foreign[d] = 0
-        else:  # no tail, or one the decoder would only count (the lockstep replies a .tlog records)
-            dg_tail[d] = -1
-            dg_foreign[d] = foreign if good else 0
+        else:  # no tail; or a SIM_STATE (`advance` may skip it) and frames the decoder would only count
+            dg_tail[d] = tail - starts[d] if sim else -1
+            dg_foreign[d] = foreign
 
 
 # columns of the batch array (`Batch.rows`), one row per datagram, its primary IMU sample
@@ -159,8 +179,9 @@ B_SEC_MAG = 17
 B_SEC_BARO = 18
 B_FRAMES = 19  # HIL_SENSOR frames in the datagram
 B_TAIL = 20  # offset of the other messages after them (`_frame`), or -1
-B_FOREIGN = 21  # frames after them that the decoder would count as from a foreign sender (no tail then)
-B_LEN = 22
+B_FOREIGN = 21  # frames after them that the decoder would count as from a foreign sender (not in a tail)
+B_SIM = 22  # 1.0 when the tail is a plausible SIM_STATE (+ foreign frames): skipped while truth is not due
+B_LEN = 23
 
 
 class Batch:
@@ -174,6 +195,24 @@ class Batch:
 def _within(v: np.ndarray, lim: float) -> np.ndarray:
     """-lim <= v <= lim on the last axis, all of it (False for NaN, as the chained comparison of decode)."""
     return np.all((v >= -lim) & (v <= lim), axis=-1)
+
+
+def _sim_state_plausible(rec: np.ndarray) -> np.ndarray:
+    """`estimator.decode.sim_state`'s checks on each SIM_STATE payload (n,): True where it gives a sample."""
+    f = rec["f"].astype(np.float64)
+    L = LIMITS
+    li = rec["lat_int"].astype(np.int64)
+    lo = rec["lon_int"].astype(np.int64)
+    ints = (li != 0) | (lo != 0)
+    ok_int = (li >= -900_000_000) & (li <= 900_000_000) & (lo >= -1_800_000_000) & (lo <= 1_800_000_000)
+    lat, lon = f[:, 13], f[:, 14]
+    ok_float = (lat >= -90.0) & (lat <= 90.0) & (lon >= -180.0) & (lon <= 180.0)
+    q = f[:, 0:4]
+    n2 = q[:, 0] * q[:, 0] + q[:, 1] * q[:, 1] + q[:, 2] * q[:, 2] + q[:, 3] * q[:, 3]
+    ok_q = np.all(np.isfinite(q), axis=1) & (n2 >= 0.9) & (n2 <= 1.1)
+    ok_alt = (f[:, 15] >= L.alt_min_m) & (f[:, 15] <= L.alt_max_m)
+    ok_vel = _within(f[:, 18:21], L.vel_mps)
+    return np.where(ints, ok_int, ok_float) & ok_q & ok_alt & ok_vel
 
 
 def scan(datagrams: list[bytes], primary: int, want_sys: int, want_comp: int) -> Batch:
@@ -192,8 +231,10 @@ def scan(datagrams: list[bytes], primary: int, want_sys: int, want_comp: int) ->
     frames = np.empty(n, dtype=np.int64)
     tails = np.empty(n, dtype=np.int64)
     foreign = np.zeros(n, dtype=np.int64)
+    sim_payload = np.zeros((n, SIM_STATE_LEN), dtype=np.uint8)
+    sim = np.zeros(n, dtype=np.int64)
     if n:
-        _frame(buf, starts, ends, want_sys, want_comp, payload, frames, tails, foreign)
+        _frame(buf, starts, ends, want_sys, want_comp, payload, frames, tails, foreign, sim_payload, sim)
     rec = payload.reshape(-1).view(HIL_SENSOR_DTYPE).reshape(n, MAX_FRAMES)
     f = rec["f"].astype(np.float64)  # (n, 2, 13), exactly what struct's 'f' gives
     fu = rec["fields_updated"].astype(np.int64)
@@ -237,6 +278,7 @@ def scan(datagrams: list[bytes], primary: int, want_sys: int, want_comp: int) ->
     r[:, B_FRAMES] = np.where(plain, frames, 0)
     r[:, B_TAIL] = tails
     r[:, B_FOREIGN] = foreign
+    r[:, B_SIM] = (sim != 0) & _sim_state_plausible(sim_payload.reshape(-1).view(SIM_STATE_DTYPE))
     b.plain = plain.tolist()
     return b
 
@@ -262,7 +304,10 @@ I_PREV_LOG = 15  # time of the last logged estimate, us
 I_LOG_PERIOD = 16
 I_N_LOG = 17  # rows of the log buffers filled (updated)
 I_N_REC = 18  # innovation records written (updated)
-I_LEN = 19
+I_LAST_TRUTH = 19  # time of the last truth comparison, us
+I_TRUTH_PERIOD = 20  # truth comparisons at most this often, us
+I_TAIL_LEFT = 21  # 1 when the last sample taken has a tail for the caller (updated)
+I_LEN = 22
 # float parameters
 F_GAP_S = 0  # an IMU interval longer than this is a gap
 F_COV_PERIOD = 1  # covariance propagation period, s
@@ -324,6 +369,7 @@ def advance(j0: int, B: np.ndarray, ip: np.ndarray, fp: np.ndarray, x: np.ndarra
     prev_log = ip[I_PREV_LOG]
     n_log = ip[I_N_LOG]
     n_rec = ip[I_N_REC]
+    tail_left = 0
     while j < n:
         b = B[j]
         if b[B_PLAIN] == 0.0 or b[B_RESET] != 0.0:
@@ -398,13 +444,17 @@ def advance(j0: int, B: np.ndarray, ip: np.ndarray, fp: np.ndarray, x: np.ndarra
             n_log += 1
         last = t
         j += 1
-        if b[B_TAIL] >= 0.0:  # the caller decodes the rest of this datagram before the next sample
+        if b[B_TAIL] >= 0.0:  # the rest of the datagram: the caller decodes it before the next sample ...
+            if b[B_SIM] != 0.0 and t - ip[I_LAST_TRUTH] < ip[I_TRUTH_PERIOD]:
+                continue  # ... unless it is a truth sample that `feed` would only count (not due)
+            tail_left = 1
             break
     ip[I_LAST_T] = last
     ip[I_LIFTOFF_COUNT] = count
     ip[I_PREV_LOG] = prev_log
     ip[I_N_LOG] = n_log
     ip[I_N_REC] = n_rec
+    ip[I_TAIL_LEFT] = tail_left
     return j
 
 

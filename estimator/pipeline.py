@@ -310,9 +310,9 @@ class Estimator:
                 if b.plain[j] and self._batch_ready():
                     k = self._advance_batch(b, j)
                     if k > j:
-                        tail = int(b.rows[k - 1, FP.B_TAIL])
-                        if tail >= 0:  # the other messages after the HIL_SENSOR frames it took
+                        if self._fp_ip[FP.I_TAIL_LEFT]:  # the other messages after the HIL_SENSOR frames it took
                             t = int(b.rows[k - 1, FP.B_T])
+                            tail = int(b.rows[k - 1, FP.B_TAIL])
                             self._process(self.decoder.decode(chunk[k - 1][tail:]), t, [t])
                         j = k
                         continue
@@ -355,6 +355,8 @@ class Estimator:
         ip[FP.I_LOG_PERIOD] = self.log_period_us
         ip[FP.I_N_LOG] = 0
         ip[FP.I_N_REC] = 0
+        ip[FP.I_LAST_TRUTH] = self.last_truth_t_us
+        ip[FP.I_TRUTH_PERIOD] = self.truth_period_us
         fp = self._fp_fp
         if fp is None:  # the run's constants, once
             fp = self._fp_fp = np.zeros(FP.F_LEN)
@@ -381,10 +383,16 @@ class Estimator:
         m = k - j0
         frames = int(r[:, FP.B_FRAMES].sum())
         c = self.decoder.c
-        c.datagrams += m - int(r[-1, FP.B_TAIL] >= 0)  # a datagram with a tail is counted by its decode
-        c.foreign_sender += int(r[:, FP.B_FOREIGN].sum())
+        left = int(ip[FP.I_TAIL_LEFT])  # the last datagram's tail is decoded (and counted) by the caller
+        own = r[:m - left]
+        c.datagrams += m - left
+        c.foreign_sender += int(own[:, FP.B_FOREIGN].sum())
         c.messages += frames
         c.by_type["HIL_SENSOR"] = c.by_type.get("HIL_SENSOR", 0) + frames
+        n_sim = int(own[:, FP.B_SIM].sum())  # SIM_STATEs skipped (truth not due): decoded, counted, unused
+        if n_sim:
+            c.messages += n_sim
+            c.by_type["SIM_STATE"] = c.by_type.get("SIM_STATE", 0) + n_sim
         t_us = r[:, FP.B_T].astype(np.int64)
         times = t_us.tolist()
         st.received += m

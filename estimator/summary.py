@@ -20,6 +20,8 @@ from estimator.ekf import qlog, qmul
 
 NEES_IDX = np.asarray(S.nees_indices(), dtype=np.int64)
 NEES_DOF = len(NEES_IDX)
+#: columns of a truth-comparison row (`truth_row`, `SummaryAccumulator.table`)
+TABLE_COLS = 21
 
 
 @njit(cache=True)
@@ -83,7 +85,7 @@ def truth_row(t_s: float, flying: bool, x: np.ndarray, P: np.ndarray, consts: np
               lon_rad: float, alt_m: float, v_ned: np.ndarray, has_v: bool, q_true_ned: np.ndarray):
     """One comparison with truth (position geodetic, velocity NED or none, attitude body-to-NED).
 
-    Returns (row (22,) as `SummaryAccumulator.table`, p_true n0 (3,), v_true n0 (3,), q_est body-to-NED
+    Returns (row (TABLE_COLS,) as `SummaryAccumulator.table`, p_true n0 (3,), v_true n0 (3,), q_est body-to-NED
     (4,)); consts as `LocalFrame.consts`."""
     c0 = consts[3:12].reshape((3, 3))  # C_n0_e
     r = geodetic_to_ecef(lat_rad, lon_rad, alt_m) - consts[0:3]
@@ -95,7 +97,7 @@ def truth_row(t_s: float, flying: bool, x: np.ndarray, P: np.ndarray, consts: np
     ev = v_true - x[S.XV:S.XV + 3]
     err9 = np.concatenate((c_ned_n0.T @ dtheta_ned, ev, ep))
     nv = nees(err9, P) if has_v else math.nan
-    row = np.empty(22)
+    row = np.empty(TABLE_COLS)
     row[0] = t_s
     row[1] = 1.0 if flying else 0.0
     row[2:5] = c_ned_n0 @ ep
@@ -142,9 +144,9 @@ class SummaryAccumulator:
         return rec, p_true, (v_true if has_v else None), q_est_ned
 
     def table(self) -> np.ndarray:
-        """(n, 22) array: t_s, flying, err_pos NED(3), err_vel NED(3), dtheta NED(3), nees, sig_pos(3),
+        """(n, TABLE_COLS) array: t_s, flying, err_pos NED(3), err_vel NED(3), dtheta NED(3), nees, sig_pos(3),
         sig_vel(3), sig_att(3)."""
-        return np.array(self.rows) if self.rows else np.zeros((0, 22))
+        return np.array(self.rows) if self.rows else np.zeros((0, TABLE_COLS))
 
     @staticmethod
     def _stats(a: np.ndarray, prefix: str) -> dict:

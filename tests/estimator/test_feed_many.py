@@ -139,6 +139,36 @@ def test_a_recording_with_the_lockstep_replies_gives_the_same_results(datagrams)
     assert np.array_equal(e1.filt.x, e2.filt.x) and np.array_equal(e1.filt.P, e2.filt.P)
 
 
+def test_truth_samples_skipped_or_taken_and_implausible_ones_give_the_same_results(datagrams):
+    """SIM_STATE after the HIL_SENSOR frames: the batched loop skips those whose truth is not due. Added
+    to the recording's plain datagrams, with implausible ones (NaN quaternion, latitude, altitude,
+    velocity out of range), float and integer positions, and one from another sender."""
+    from estimator.decode import mavlink
+
+    own = mavlink.MAVLink(None, srcSystem=1, srcComponent=51)
+    other = mavlink.MAVLink(None, srcSystem=7, srcComponent=51)
+    sc = FP.scan(datagrams[:9000], 0, 0, 0)
+    out = []
+    for i, d in enumerate(datagrams[:9000]):
+        if not sc.plain[i] or sc.rows[i, FP.B_TAIL] >= 0 or i % 3:
+            out.append(d)
+            continue
+        q = (float("nan"), 0.0, 0.0, 0.0) if i % 97 == 0 else (1.0, 0.0, 0.0, 0.0)
+        lat_int = 950_000_000 if i % 89 == 0 else (0 if i % 2 else 386_000_000)
+        lat = 100.0 if i % 83 == 0 else 38.6
+        alt = 3.0e6 if i % 79 == 0 else 930.0
+        vn = 2.0e4 if i % 73 == 0 else 0.0
+        mav = other if i % 71 == 0 else own
+        m = mavlink.MAVLink_sim_state_message(*q, 0, 0, 0, 0, 0, 0, 0, 0, 0, lat, 33.6, alt, 1, 1, vn, 0, 0,
+                                              lat_int, 336_000_000 if lat_int else 0)
+        out.append(d + m.pack(mav))
+    e1, s1, e2, s2 = _both(out)
+    assert s1["link"]["implausible"] > 20 and s1["link"]["foreign_sender"] > 5
+    _same(s1, s2)
+    assert np.array_equal(e1.filt.x, e2.filt.x) and np.array_equal(e1.filt.P, e2.filt.P)
+    assert np.array_equal(e1.summary.table(), e2.summary.table(), equal_nan=True)
+
+
 def test_without_magnetometer_or_barometer_the_same(datagrams):
     e1, s1, e2, s2 = _both(datagrams[:12000], use_mag=False, use_baro=False)
     _same(s1, s2)
