@@ -18,8 +18,10 @@ module does that work for whole runs of such datagrams:
 2. `advance` runs consecutive plain samples through the filter, in order, and stops *before* the first
    sample that needs anything else: a rail update that is due, lift-off, a gap, a step that does not
    continue the time grid, a saturated accelerometer, a secondary IMU that would be merged, a full
-   buffer; and *after* a sample with a tail. That sample, and every datagram that is not plain, goes
-   through `Estimator.feed`.
+   buffer; and *after* a sample with a tail, unless the tail is a SIM_STATE whose truth comparison is
+   not due (`feed` would only count it; the scan applies `decode.sim_state`'s checks to it, and an
+   implausible one stays a tail for the decoder to reject). That sample, and every datagram that is not
+   plain, goes through `Estimator.feed`.
 
 So the batched path never decides anything the per-datagram path would decide differently: it only does
 the cases in which `feed` does nothing but bookkeeping, prediction, magnetometer and barometer fusion and
@@ -53,7 +55,6 @@ assert HIL_SENSOR_DTYPE.itemsize == HIL_SENSOR_LEN == 65
 #: ve, vd; then lat_int, lon_int)
 SIM_STATE_DTYPE = np.dtype([("f", "<f4", (21,)), ("lat_int", "<i4"), ("lon_int", "<i4")])
 SIM_STATE_LEN = mavlink.MAVLink_sim_state_message.unpacker.size
-SIM_STATE_CRC_EXTRA = mavlink.MAVLink_sim_state_message.crc_extra
 assert SIM_STATE_DTYPE.itemsize == SIM_STATE_LEN == 92
 MAX_FRAMES = 2  # frames per plain datagram: the primary IMU and one secondary (e.g. a high-g accelerometer)
 #: CRC_EXTRA by message id, -1 for a message the dialect does not know (as the decoder's table)
