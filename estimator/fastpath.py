@@ -27,6 +27,10 @@ So the batched path never decides anything the per-datagram path would decide di
 the cases in which `feed` does nothing but bookkeeping, prediction, magnetometer and barometer fusion and
 logging, with the same compiled kernels in the same order, and `tests/estimator/test_feed_many.py` checks that both give the same results to the last bit.
 
+The scan repeats the decoder's plausibility checks for HIL_SENSOR and SIM_STATE (`_sensor_tick_fields`,
+`sim_state`) in numpy, from the same `LIMITS`: a check added there must be added here too (the equality
+tests compare both paths on implausible frames).
+
 numba caveat: `advance` compiles the kernels it calls (estimator.ekf, estimator.fusion) into its own
 cache entry, and numba's cache does not notice when those other files change. After editing a kernel,
 delete estimator/__pycache__ (a fresh clone has no cache); the equality test above catches a stale one.
