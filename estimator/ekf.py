@@ -66,35 +66,42 @@ Q_GPS_TAU = 9  # correlation time, s
 Q_LEN = 10
 
 
+@njit(cache=True, inline="always")
+def _qexp_s(v0: float, v1: float, v2: float) -> tuple[float, float, float, float]:
+    """Exp of a rotation vector (v0, v1, v2) rad -> unit quaternion (w, x, y, z) (Sola eq. 101)."""
+    ang = math.sqrt(v0 * v0 + v1 * v1 + v2 * v2)
+    if ang < 1e-9:
+        o0, o1, o2, o3 = 1.0, 0.5 * v0, 0.5 * v1, 0.5 * v2
+    else:
+        s = math.sin(0.5 * ang) / ang
+        o0, o1, o2, o3 = math.cos(0.5 * ang), s * v0, s * v1, s * v2
+    n = math.sqrt(o0 ** 2 + o1 ** 2 + o2 ** 2 + o3 ** 2)
+    return o0 / n, o1 / n, o2 / n, o3 / n
+
+
+@njit(cache=True, inline="always")
+def _qmul_s(a0, a1, a2, a3, b0, b1, b2, b3) -> tuple[float, float, float, float]:
+    """Hamilton product a (x) b of quaternions (w, x, y, z) given as scalars."""
+    return (a0 * b0 - a1 * b1 - a2 * b2 - a3 * b3,
+            a0 * b1 + a1 * b0 + a2 * b3 - a3 * b2,
+            a0 * b2 - a1 * b3 + a2 * b0 + a3 * b1,
+            a0 * b3 + a1 * b2 - a2 * b1 + a3 * b0)
+
+
 @njit(cache=True)
 def qmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Hamilton product a (x) b, [w, x, y, z]."""
+    """Hamilton product a (x) b, [w, x, y, z] (`_qmul_s` on arrays)."""
     out = np.empty(4)
-    out[0] = a[0] * b[0] - a[1] * b[1] - a[2] * b[2] - a[3] * b[3]
-    out[1] = a[0] * b[1] + a[1] * b[0] + a[2] * b[3] - a[3] * b[2]
-    out[2] = a[0] * b[2] - a[1] * b[3] + a[2] * b[0] + a[3] * b[1]
-    out[3] = a[0] * b[3] + a[1] * b[2] - a[2] * b[1] + a[3] * b[0]
+    out[0], out[1], out[2], out[3] = _qmul_s(a[0], a[1], a[2], a[3], b[0], b[1], b[2], b[3])
     return out
 
 
 @njit(cache=True)
 def qexp(v: np.ndarray) -> np.ndarray:
-    """Exp of a rotation vector (3,) rad -> unit quaternion [w, x, y, z] (Sola eq. 101)."""
-    ang = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+    """Exp of a rotation vector (3,) rad -> unit quaternion [w, x, y, z] (Sola eq. 101; `_qexp_s` on arrays)."""
     out = np.empty(4)
-    if ang < 1e-9:
-        out[0] = 1.0
-        out[1] = 0.5 * v[0]
-        out[2] = 0.5 * v[1]
-        out[3] = 0.5 * v[2]
-    else:
-        s = math.sin(0.5 * ang) / ang
-        out[0] = math.cos(0.5 * ang)
-        out[1] = s * v[0]
-        out[2] = s * v[1]
-        out[3] = s * v[2]
-    n = math.sqrt(out[0] ** 2 + out[1] ** 2 + out[2] ** 2 + out[3] ** 2)
-    return out / n
+    out[0], out[1], out[2], out[3] = _qexp_s(v[0], v[1], v[2])
+    return out
 
 
 @njit(cache=True)
@@ -267,28 +274,6 @@ def imu_step(x: np.ndarray, acc: np.ndarray, hist: np.ndarray, t_us: float, gyro
     acc[ACC_HIST_N] = min(acc[ACC_HIST_N] + 1.0, hist.shape[0])
 
 
-@njit(cache=True, inline="always")
-def _qexp_s(v0: float, v1: float, v2: float) -> tuple[float, float, float, float]:
-    """`qexp` in scalars."""
-    ang = math.sqrt(v0 * v0 + v1 * v1 + v2 * v2)
-    if ang < 1e-9:
-        o0, o1, o2, o3 = 1.0, 0.5 * v0, 0.5 * v1, 0.5 * v2
-    else:
-        s = math.sin(0.5 * ang) / ang
-        o0, o1, o2, o3 = math.cos(0.5 * ang), s * v0, s * v1, s * v2
-    n = math.sqrt(o0 ** 2 + o1 ** 2 + o2 ** 2 + o3 ** 2)
-    return o0 / n, o1 / n, o2 / n, o3 / n
-
-
-@njit(cache=True, inline="always")
-def _qmul_s(a0, a1, a2, a3, b0, b1, b2, b3) -> tuple[float, float, float, float]:
-    """`qmul` in scalars: a (x) b."""
-    return (a0 * b0 - a1 * b1 - a2 * b2 - a3 * b3,
-            a0 * b1 + a1 * b0 + a2 * b3 - a3 * b2,
-            a0 * b2 - a1 * b3 + a2 * b0 + a3 * b1,
-            a0 * b3 + a1 * b2 - a2 * b1 + a3 * b0)
-
-
 @njit(cache=True)
 def transition(x: np.ndarray, dv_n0: np.ndarray, dt: float, consts: np.ndarray, tau_gps: float,
                dth_b: np.ndarray) -> np.ndarray:
@@ -392,6 +377,7 @@ def sparse_sandwich(phi: np.ndarray, P: np.ndarray) -> None:
     n = phi.shape[0]
     rows = np.empty(n, np.int64)  # rows of F that are not zero
     cols = np.empty((n, n), np.int64)  # their non-zero columns
+    vals = np.empty((n, n))  # and values
     cnt = np.zeros(n, np.int64)
     nr = 0
     for i in range(n):
@@ -400,6 +386,7 @@ def sparse_sandwich(phi: np.ndarray, P: np.ndarray) -> None:
             v = phi[i, k] - (1.0 if k == i else 0.0)
             if v != 0.0:
                 cols[nr, c] = k
+                vals[nr, c] = v
                 c += 1
         if c:
             rows[nr] = i
@@ -407,22 +394,18 @@ def sparse_sandwich(phi: np.ndarray, P: np.ndarray) -> None:
             nr += 1
     g = np.zeros((nr, n))  # G = F P, its non-zero rows
     for r in range(nr):
-        i = rows[r]
         gr = g[r]
         for a in range(cnt[r]):
-            k = cols[r, a]
-            f = phi[i, k] - (1.0 if k == i else 0.0)
-            pk = P[k]
+            f = vals[r, a]
+            pk = P[cols[r, a]]
             for j in range(n):
                 gr[j] += f * pk[j]
     fgt = np.zeros((nr, nr))  # F G^T on the moved rows and columns
     for r in range(nr):
-        i = rows[r]
         for s in range(nr):
             v = 0.0
             for a in range(cnt[r]):
-                k = cols[r, a]
-                v += (phi[i, k] - (1.0 if k == i else 0.0)) * g[s, k]
+                v += vals[r, a] * g[s, cols[r, a]]
             fgt[r, s] = v
     for r in range(nr):
         i = rows[r]

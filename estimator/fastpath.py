@@ -176,17 +176,16 @@ B_MAG = 9  # (3) uT
 B_HAS_MAG = 12
 B_P = 13  # static pressure, Pa
 B_HAS_BARO = 14
-B_TEMP = 15  # degC
 #: a secondary frame that `Estimator._merge_secondary` could take something from (accelerometer,
 #: magnetometer or barometer): `advance` leaves such a sample to the Python path when it matters
-B_SEC_ANY = 16
-B_SEC_MAG = 17
-B_SEC_BARO = 18
-B_FRAMES = 19  # HIL_SENSOR frames in the datagram
-B_TAIL = 20  # offset of the other messages after them (`_frame`), or -1
-B_FOREIGN = 21  # frames after them that the decoder would count as from a foreign sender (not in a tail)
-B_SIM = 22  # 1.0 when the tail is a plausible SIM_STATE (+ foreign frames): skipped while truth is not due
-B_LEN = 23
+B_SEC_ANY = 15
+B_SEC_MAG = 16
+B_SEC_BARO = 17
+B_FRAMES = 18  # HIL_SENSOR frames in the datagram
+B_TAIL = 19  # offset of the other messages after them (`_frame`), or -1
+B_FOREIGN = 20  # frames after them that the decoder would count as from a foreign sender (not in a tail)
+B_SIM = 21  # 1.0 when the tail is a plausible SIM_STATE (+ foreign frames): skipped while truth is not due
+B_LEN = 22
 
 
 class Batch:
@@ -275,7 +274,6 @@ def scan(datagrams: list[bytes], primary: int, want_sys: int, want_comp: int) ->
     r[:, B_HAS_MAG] = has_mag[rows, k]
     r[:, B_P] = fp[:, 9] * 100.0  # HPA_TO_PA
     r[:, B_HAS_BARO] = has_baro[rows, k]
-    r[:, B_TEMP] = fp[:, 12]
     secondary = present & ~is_primary
     r[:, B_SEC_ANY] = secondary.any(axis=1)
     r[:, B_SEC_MAG] = (secondary & has_mag).any(axis=1)

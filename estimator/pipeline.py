@@ -221,7 +221,14 @@ class Estimator:
         self.last_truth_t_us = -(10**18)
         self.log_period_us = int(1e6 / self.opt.log_rate_hz)
         # work arrays of feed_many (estimator.fastpath.advance): parameters, and the estimates it logs
-        self._fp_ip = np.zeros(FP.I_LEN, dtype=np.int64)
+        ip = self._fp_ip = np.zeros(FP.I_LEN, dtype=np.int64)
+        ip[FP.I_LIFTOFF_N] = self.liftoff.n  # the run's constants; `_advance_batch` sets the rest per call
+        ip[FP.I_MAG_PERIOD] = self.mag_period_us
+        ip[FP.I_BARO_PERIOD] = self.baro_period_us
+        ip[FP.I_USE_MAG] = self.opt.use_mag
+        ip[FP.I_USE_BARO] = self.opt.use_baro
+        ip[FP.I_LOG_PERIOD] = self.log_period_us
+        ip[FP.I_TRUTH_PERIOD] = self.truth_period_us
         self._fp_fp: np.ndarray | None = None  # made at the first batch of the run (its fusion modules exist then)
         self._fp_log = (np.zeros(64, dtype=np.int64), np.zeros((64, S.NX)), np.zeros((64, S.NE, S.NE)))
         self._fp_rec = np.zeros((128, FP.R_LEN))
@@ -342,21 +349,14 @@ class Estimator:
         ip[FP.I_BIG_STEP] = st.big_step_us
         ip[FP.I_NOMINAL] = st.nominal_step_us
         ip[FP.I_LIFTOFF_COUNT] = self.liftoff.count
-        ip[FP.I_LIFTOFF_N] = self.liftoff.n
         ip[FP.I_FLYING] = self.liftoff.flying
         ip[FP.I_LAST_MAG] = self.last_mag_t_us
         ip[FP.I_LAST_BARO] = self.last_baro_t_us
-        ip[FP.I_MAG_PERIOD] = self.mag_period_us
-        ip[FP.I_BARO_PERIOD] = self.baro_period_us
-        ip[FP.I_USE_MAG] = o.use_mag
-        ip[FP.I_USE_BARO] = o.use_baro
         ip[FP.I_RAIL_LAST] = -1 if self.rail_f.last_t_us is None else self.rail_f.last_t_us
         ip[FP.I_PREV_LOG] = self.prev_log_t_us
-        ip[FP.I_LOG_PERIOD] = self.log_period_us
         ip[FP.I_N_LOG] = 0
         ip[FP.I_N_REC] = 0
         ip[FP.I_LAST_TRUTH] = self.last_truth_t_us
-        ip[FP.I_TRUTH_PERIOD] = self.truth_period_us
         fp = self._fp_fp
         if fp is None:  # the run's constants, once
             fp = self._fp_fp = np.zeros(FP.F_LEN)
@@ -395,11 +395,11 @@ class Estimator:
             c.by_type["SIM_STATE"] = c.by_type.get("SIM_STATE", 0) + n_sim
         t_us = r[:, FP.B_T].astype(np.int64)
         times = t_us.tolist()
+        t_last = times[-1]
         st.received += m
-        st.last_t_us = times[-1]
+        st.last_t_us = t_last
         st.remember_many(times)
         self.liftoff.count = int(ip[FP.I_LIFTOFF_COUNT])
-        t_last = times[-1]
         self.t_us = t_last
         has_baro = r[:, FP.B_HAS_BARO] != 0.0
         has_mag = r[:, FP.B_HAS_MAG] != 0.0

@@ -4,8 +4,9 @@ Everything is buffered in Python lists and sent with `rr.send_columns` (integer-
 `rr.TimeColumn("sim_time", duration=...)`) when the buffered span exceeds `flush_sim_s` (20 s) of simulation
 time or `flush_wall_s` (1 s) of wall time, so logging costs a few microseconds per sample and a hard kill loses
 at most about a second. (Each flush costs about a millisecond per entity in rerun: a replay at tens of times
-real time flushes on the wall clock, not every few seconds of simulation.) `close()` flushes and disconnects (the file's footer is written). A file that cannot be
-created, or a viewer URL rerun refuses, raises OSError with rerun's reason.
+real time flushes on the wall clock, not every few seconds of simulation.) `close()` flushes and disconnects
+(the file's footer is written). A file that cannot be created, or a viewer URL rerun refuses, raises OSError
+with rerun's reason.
 
 Entities (3D in the launch-site NED frame n0, metres, float32; never ECEF):
   world                      ViewCoordinates FRD (x north, y east, z down)
@@ -202,7 +203,7 @@ class RerunSink(Sink):
             self._s("raw/gps_vel").add(fix.t_us, fix.v_ned_mps)
 
     def estimate(self, t_us, x, P) -> None:
-        # the nominal state's first rows (EST_ROW); the columns sent are made from them at the flush
+        # the nominal state's first _EST_LEN values; the columns sent are made from them at the flush
         self._est.add(t_us, x[:_EST_LEN].copy())
         if t_us - self.last_path_est >= self.path_period_us:
             self.last_path_est = t_us
