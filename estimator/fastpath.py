@@ -18,14 +18,15 @@ module does that work for whole runs of such datagrams:
 2. `advance` runs consecutive plain samples through the filter, in order, and stops *before* the first
    sample that needs anything else: a rail update that is due, lift-off, a gap, a step that does not
    continue the time grid, a saturated accelerometer, a secondary IMU that would be merged, a full
-   buffer; and *after* a sample with a tail, unless the tail is a SIM_STATE whose truth comparison is
-   not due (`feed` would only count it; the scan applies `decode.sim_state`'s checks to it, and an
-   implausible one stays a tail for the decoder to reject). That sample, and every datagram that is not
-   plain, goes through `Estimator.feed`.
+   buffer; and *after* a sample with a tail, unless the tail is a SIM_STATE (the scan applies
+   `decode.sim_state`'s checks to it, and an implausible one stays a tail for the decoder to reject):
+   `advance` then makes the truth comparison itself when it is due (`Estimator._truth`, with the compiled
+   `summary.truth_row`) and only counts the message when not, as `feed` would. That sample, and every
+   datagram that is not plain, goes through `Estimator.feed`.
 
 So the batched path never decides anything the per-datagram path would decide differently: it only does
-the cases in which `feed` does nothing but bookkeeping, prediction, magnetometer and barometer fusion and
-logging, with the same compiled kernels in the same order, and `tests/estimator/test_feed_many.py` checks that both give the same results to the last bit.
+the cases in which `feed` does nothing but bookkeeping, prediction, magnetometer and barometer fusion,
+truth comparison and logging, with the same compiled kernels in the same order, and `tests/estimator/test_feed_many.py` checks that both give the same results to the last bit.
 
 The scan repeats the decoder's plausibility checks for HIL_SENSOR and SIM_STATE (`_sensor_tick_fields`,
 `sim_state`) in numpy, from the same `LIMITS`: a check added there must be added here too (the equality
@@ -44,11 +45,13 @@ import numpy as np
 from numba import njit
 
 from estimator import ekf as E
+from estimator import state as S
 from estimator.fusion import baro as baro_f
 from estimator.fusion import gate_update
 from estimator.fusion import mag as mag_f
 from estimator.decode import (BITS_ACCEL, BITS_BARO, BITS_GYRO, BITS_MAG, BIT_RESET, LIMITS, MSG_HIL_SENSOR, MSG_SIM_STATE,
                               mavlink)
+from estimator.summary import TABLE_COLS, truth_row
 
 #: HIL_SENSOR payload as MAVLink 2 lays it out (fields by size: time_usec, 13 floats, fields_updated, id)
 HIL_SENSOR_DTYPE = np.dtype([("time_usec", "<u8"), ("f", "<f4", (13,)), ("fields_updated", "<u4"), ("id", "u1")])
@@ -184,8 +187,14 @@ B_SEC_BARO = 17
 B_FRAMES = 18  # HIL_SENSOR frames in the datagram
 B_TAIL = 19  # offset of the other messages after them (`_frame`), or -1
 B_FOREIGN = 20  # frames after them that the decoder would count as from a foreign sender (not in a tail)
-B_SIM = 21  # 1.0 when the tail is a plausible SIM_STATE (+ foreign frames): skipped while truth is not due
-B_LEN = 22
+B_SIM = 21  # 1.0 when the tail is a plausible SIM_STATE (+ foreign frames): `advance` compares with it or skips it
+# that SIM_STATE as `estimator.decode.sim_state` gives it (B_SIM rows only)
+B_TLAT = 22  # geodetic latitude, rad
+B_TLON = 23  # longitude, rad
+B_TALT = 24  # height, m
+B_TV = 25  # (3) velocity NED, m/s
+B_TQ = 28  # (4) attitude body to NED [w, x, y, z]
+B_LEN = 32
 
 
 class Batch:
@@ -217,6 +226,21 @@ def _sim_state_plausible(rec: np.ndarray) -> np.ndarray:
     ok_alt = (f[:, 15] >= L.alt_min_m) & (f[:, 15] <= L.alt_max_m)
     ok_vel = _within(f[:, 18:21], L.vel_mps)
     return np.where(ints, ok_int, ok_float) & ok_q & ok_alt & ok_vel
+
+
+def _sim_state_values(rec: np.ndarray, r: np.ndarray) -> None:
+    """The truth sample of each SIM_STATE payload (n,) into the B_T* columns of r, with the arithmetic of
+    `estimator.decode.sim_state` (integer 1e-7 deg positions when either is non-zero) and of
+    `SummaryAccumulator.add` (degrees to radians)."""
+    f = rec["f"].astype(np.float64)
+    li = rec["lat_int"].astype(np.int64)
+    lo = rec["lon_int"].astype(np.int64)
+    ints = (li != 0) | (lo != 0)
+    r[:, B_TLAT] = np.radians(np.where(ints, li.astype(np.float64) * 1e-7, f[:, 13]))
+    r[:, B_TLON] = np.radians(np.where(ints, lo.astype(np.float64) * 1e-7, f[:, 14]))
+    r[:, B_TALT] = f[:, 15]
+    r[:, B_TV:B_TV + 3] = f[:, 18:21]
+    r[:, B_TQ:B_TQ + 4] = f[:, 0:4]
 
 
 def scan(datagrams: list[bytes], primary: int, want_sys: int, want_comp: int) -> Batch:
@@ -281,7 +305,9 @@ def scan(datagrams: list[bytes], primary: int, want_sys: int, want_comp: int) ->
     r[:, B_FRAMES] = np.where(plain, frames, 0)
     r[:, B_TAIL] = tails
     r[:, B_FOREIGN] = foreign
-    r[:, B_SIM] = (sim != 0) & _sim_state_plausible(sim_payload.reshape(-1).view(SIM_STATE_DTYPE))
+    srec = sim_payload.reshape(-1).view(SIM_STATE_DTYPE)
+    r[:, B_SIM] = (sim != 0) & _sim_state_plausible(srec)
+    _sim_state_values(srec, r)
     b.plain = plain.tolist()
     return b
 
@@ -310,7 +336,8 @@ I_N_REC = 18  # innovation records written (updated)
 I_LAST_TRUTH = 19  # time of the last truth comparison, us
 I_TRUTH_PERIOD = 20  # truth comparisons at most this often, us
 I_TAIL_LEFT = 21  # 1 when the last sample taken has a tail for the caller (updated)
-I_LEN = 22
+I_N_TRUTH = 22  # truth comparisons written (updated)
+I_LEN = 23
 # float parameters
 F_GAP_S = 0  # an IMU interval longer than this is a gap
 F_COV_PERIOD = 1  # covariance propagation period, s
@@ -338,11 +365,22 @@ R_LEN = 14
 SENSOR_MAG = 0.0
 SENSOR_BARO = 1.0
 
+# columns of the truth comparisons `advance` writes (one per SIM_STATE it compares with, as
+# `Estimator._truth` does; the caller hands them to the summary and the sinks)
+T_T = 0  # time, us
+T_ROW = 1  # (TABLE_COLS) `summary.truth_row`'s row
+T_P = T_ROW + TABLE_COLS  # (3) true position n0, m
+T_V = T_P + 3  # (3) true velocity n0, m/s
+T_QT = T_V + 3  # (4) true attitude body to NED
+T_QE = T_QT + 4  # (4) estimated attitude body to NED
+T_X = T_QE + 4  # (NX) the nominal state
+T_LEN = T_X + S.NX
+
 
 @njit(cache=True)
 def advance(j0: int, B: np.ndarray, ip: np.ndarray, fp: np.ndarray, x: np.ndarray, P: np.ndarray, acc: np.ndarray,
             hist: np.ndarray, consts: np.ndarray, qp: np.ndarray, log_t: np.ndarray, log_x: np.ndarray,
-            log_p: np.ndarray, rec: np.ndarray) -> int:
+            log_p: np.ndarray, rec: np.ndarray, tb: np.ndarray) -> int:
     """Run the plain samples j0, j0 + 1, ... of the batch array B (`Batch.rows`) through the filter;
     return the index of the first sample not taken (the caller hands it to `Estimator.feed`).
 
@@ -372,6 +410,7 @@ def advance(j0: int, B: np.ndarray, ip: np.ndarray, fp: np.ndarray, x: np.ndarra
     prev_log = ip[I_PREV_LOG]
     n_log = ip[I_N_LOG]
     n_rec = ip[I_N_REC]
+    n_truth = ip[I_N_TRUTH]
     tail_left = 0
     while j < n:
         b = B[j]
@@ -448,8 +487,26 @@ def advance(j0: int, B: np.ndarray, ip: np.ndarray, fp: np.ndarray, x: np.ndarra
         last = t
         j += 1
         if b[B_TAIL] >= 0.0:  # the rest of the datagram: the caller decodes it before the next sample ...
-            if b[B_SIM] != 0.0 and t - ip[I_LAST_TRUTH] < ip[I_TRUTH_PERIOD]:
-                continue  # ... unless it is a truth sample that `feed` would only count (not due)
+            if b[B_SIM] != 0.0:  # ... unless it is a truth sample
+                if t - ip[I_LAST_TRUTH] < ip[I_TRUTH_PERIOD]:
+                    continue  # not due: `feed` would only count it
+                if n_truth < tb.shape[0]:  # Estimator._truth
+                    ip[I_LAST_TRUTH] = t
+                    if acc[E.ACC_DT] > 0.0:
+                        E.propagate_covariance(P, x, acc, consts, qp)
+                    row, p_true, v_true, q_est = truth_row(t * 1e-6, flying, x, P, consts, b[B_TLAT], b[B_TLON],
+                                                           b[B_TALT], b[B_TV:B_TV + 3].copy(), True,
+                                                           b[B_TQ:B_TQ + 4].copy())
+                    o = tb[n_truth]
+                    o[T_T] = t
+                    o[T_ROW:T_ROW + TABLE_COLS] = row
+                    o[T_P:T_P + 3] = p_true
+                    o[T_V:T_V + 3] = v_true
+                    o[T_QT:T_QT + 4] = b[B_TQ:B_TQ + 4]
+                    o[T_QE:T_QE + 4] = q_est
+                    o[T_X:T_X + S.NX] = x
+                    n_truth += 1
+                    continue
             tail_left = 1
             break
     ip[I_LAST_T] = last
@@ -457,6 +514,7 @@ def advance(j0: int, B: np.ndarray, ip: np.ndarray, fp: np.ndarray, x: np.ndarra
     ip[I_PREV_LOG] = prev_log
     ip[I_N_LOG] = n_log
     ip[I_N_REC] = n_rec
+    ip[I_N_TRUTH] = n_truth
     ip[I_TAIL_LEFT] = tail_left
     return j
 

@@ -29,7 +29,7 @@ from estimator.fusion.gps import GpsFusion, GpsParams
 from estimator.fusion.mag import MagFusion, MagParams
 from estimator.fusion.rail import RailFusion, RailParams
 from estimator.stream import OK, RESTART, StreamTracker
-from estimator.summary import SummaryAccumulator
+from estimator.summary import TABLE_COLS, SummaryAccumulator
 
 
 def wmm_field(lat_deg: float, lon_deg: float, alt_m: float, utc_unix_us: int | None
@@ -232,6 +232,7 @@ class Estimator:
         self._fp_fp: np.ndarray | None = None  # made at the first batch of the run (its fusion modules exist then)
         self._fp_log = (np.zeros(64, dtype=np.int64), np.zeros((64, S.NX)), np.zeros((64, S.NE, S.NE)))
         self._fp_rec = np.zeros((128, FP.R_LEN))
+        self._fp_truth = np.zeros((64, FP.T_LEN))
         self.summary.new_run()
         for s in self.sinks:
             s.new_run()
@@ -356,6 +357,7 @@ class Estimator:
         ip[FP.I_PREV_LOG] = self.prev_log_t_us
         ip[FP.I_N_LOG] = 0
         ip[FP.I_N_REC] = 0
+        ip[FP.I_N_TRUTH] = 0
         ip[FP.I_LAST_TRUTH] = self.last_truth_t_us
         fp = self._fp_fp
         if fp is None:  # the run's constants, once
@@ -373,7 +375,7 @@ class Estimator:
         log_t, log_x, log_p = self._fp_log
         recs = self._fp_rec
         k = FP.advance(j0, b.rows, ip, fp, f.x, f.P, f.acc, f.hist, f.consts, f.qparams, log_t, log_x, log_p,
-                       recs)
+                       recs, self._fp_truth)
         if k == j0:
             return k
         self.last_mag_t_us = int(ip[FP.I_LAST_MAG])
@@ -422,7 +424,23 @@ class Estimator:
                 s.innovations(g)
             for i in range(n_log):
                 s.estimate(int(log_t[i]), log_x[i], log_p[i])
+        n_truth = int(ip[FP.I_N_TRUTH])
+        if n_truth:
+            self._truth_rows(n_truth)
         return k
+
+    def _truth_rows(self, n: int) -> None:
+        """The first n truth comparisons of `fastpath.advance` into the summary and the sinks (the rest of
+        `_truth` for a SIM_STATE)."""
+        self.summary.truth_source = "SIM_STATE"
+        flying = self.liftoff.flying
+        for o in self._fp_truth[:n]:
+            t = int(o[FP.T_T])
+            rec = self.summary.add_row(o[FP.T_ROW:FP.T_ROW + TABLE_COLS].copy(), o[FP.T_X:FP.T_X + S.NX].copy(), flying)
+            for s in self.sinks:
+                s.truth(t, o[FP.T_P:FP.T_P + 3].copy(), o[FP.T_V:FP.T_V + 3].copy(),
+                        tuple(o[FP.T_QT:FP.T_QT + 4].tolist()), o[FP.T_QE:FP.T_QE + 4].copy(), rec)
+        self.last_truth_t_us = t
 
     def _innovation_records(self, n: int) -> list[list[Innovation]]:
         """The first n records of `fastpath.advance` counted and turned into Innovations, grouped by sample."""

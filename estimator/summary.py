@@ -137,11 +137,14 @@ class SummaryAccumulator:
             t_us * 1e-6, flying, x, P, consts, math.radians(lat_deg), math.radians(lon_deg), alt_m,
             np.asarray(v_ned_mps, dtype=np.float64) if has_v else np.zeros(3), has_v,
             np.asarray(q_true_ned, dtype=np.float64))
+        return self.add_row(row, x.copy(), flying), p_true, (v_true if has_v else None), q_est_ned
+
+    def add_row(self, row: np.ndarray, x: np.ndarray, flying: bool) -> dict:
+        """Record one `truth_row` (kept, not copied) of the state x; returns its record (see `add`)."""
         self.rows.append(row)
-        rec = {"x": x.copy(), "flying": flying, "err_pos_ned_m": row[2:5], "err_vel_ned_mps": row[5:8],
-               "err_att_ned_rad": row[8:11], "sig_pos_ned_m": row[12:15], "sig_vel_ned_mps": row[15:18],
-               "sig_att_ned_rad": row[18:21], "nees": float(row[11])}
-        return rec, p_true, (v_true if has_v else None), q_est_ned
+        return {"x": x, "flying": flying, "err_pos_ned_m": row[2:5], "err_vel_ned_mps": row[5:8],
+                "err_att_ned_rad": row[8:11], "sig_pos_ned_m": row[12:15], "sig_vel_ned_mps": row[15:18],
+                "sig_att_ned_rad": row[18:21], "nees": float(row[11])}
 
     def table(self) -> np.ndarray:
         """(n, TABLE_COLS) array: t_s, flying, err_pos NED(3), err_vel NED(3), dtheta NED(3), nees, sig_pos(3),
