@@ -208,3 +208,18 @@ def test_scan_leaves_every_datagram_it_cannot_vouch_for_to_the_decoder(datagrams
     r = sc.rows[7]
     assert r[FP.B_T] == tk.t_us and tuple(r[FP.B_ACCEL:FP.B_ACCEL + 3]) == tk.accel_mps2
     assert tuple(r[FP.B_MAG:FP.B_MAG + 3]) == tk.mag_uT and r[FP.B_P] == tk.pressure_pa
+
+
+def test_a_full_truth_buffer_leaves_the_comparison_to_feed(datagrams):
+    """GIVEN room for one truth comparison per compiled run WHEN fed in batches THEN the comparisons that
+    do not fit are made by the decoder's path (`_process`), with the same results; and the loop does make
+    some itself (its buffer row is written)."""
+    one = Estimator(EstimatorOptions(**OPTIONS))
+    for d in datagrams[:8000]:
+        one.feed(d)
+    many = Estimator(EstimatorOptions(**OPTIONS))
+    many._fp_truth = np.zeros((1, FP.T_LEN))  # the stream has no restart: the run keeps this buffer
+    many.feed_many(datagrams[:8000])
+    assert many._fp_truth[0, FP.T_T] > 0
+    assert np.array_equal(one.filt.x, many.filt.x) and np.array_equal(one.filt.P, many.filt.P)
+    _same(one.finish(), many.finish())
