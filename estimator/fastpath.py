@@ -337,7 +337,12 @@ I_LAST_TRUTH = 19  # time of the last truth comparison, us
 I_TRUTH_PERIOD = 20  # truth comparisons at most this often, us
 I_TAIL_LEFT = 21  # 1 when the last sample taken has a tail for the caller (updated)
 I_N_TRUTH = 22  # truth comparisons written (updated)
-I_LEN = 23
+# before the filter starts (`advance_static`): the rest accumulator, and whether a position is known
+I_T0 = 23  # time of its first sample, us (-1: none yet; updated)
+I_N_IMU = 24  # samples in it (updated)
+I_N_MAG = 25  # magnetometer readings in it (updated)
+I_HAVE_POS = 26  # 1 when a pad or a GPS fix is known (the alignment can start)
+I_LEN = 27
 # float parameters
 F_GAP_S = 0  # an IMU interval longer than this is a gap
 F_COV_PERIOD = 1  # covariance propagation period, s
@@ -349,7 +354,12 @@ F_MAG_VAR = 6  # magnetometer noise variance, uT^2
 F_MAG_GATE = 7  # its chi-square gate (3 dof)
 F_BARO_VAR = 8  # barometer noise variance, m^2
 F_BARO_GATE = 9  # (1 dof)
-F_LEN = 10
+F_ALIGN_S = 10  # rest data needed for the static alignment, s
+F_LEN = 11
+#: `align.is_static_sample`'s defaults, as `Estimator._sensor` calls it
+STATIC_G_REF = 9.80
+STATIC_F_TOL = 1.5
+STATIC_W_MAX = 0.2
 
 # columns of the innovation records `advance` writes (one per fused or rejected magnetometer/barometer
 # sample; the caller turns them into `estimator.fusion.Innovation`s and counts them)
@@ -378,6 +388,100 @@ T_LEN = T_X + S.NX
 
 
 @njit(cache=True)
+def _next_sample(b: np.ndarray, last: int, ip: np.ndarray, fp: np.ndarray) -> bool:
+    """Whether batch row b is a plain sample that `feed` would take as the next one of the stream and
+    integrate as it is: no RESET, the next step of the time grid (`StreamTracker.accept`: no loss, no
+    step to confirm), no gap, nothing for `Estimator._merge_secondary` to change."""
+    if b[B_PLAIN] == 0.0 or b[B_RESET] != 0.0:
+        return False
+    step = np.int64(b[B_T]) - last
+    if not (0 < step <= ip[I_BIG_STEP]):
+        return False
+    per = ip[I_PERIOD]
+    tol = ip[I_TOL]
+    nom = ip[I_NOMINAL]
+    kk = (step + (per >> 1)) // per
+    if not (kk > 0 and -tol <= step - kk * per <= tol) or step > nom + (nom >> 1):
+        return False
+    if b[B_SEC_ANY] != 0.0:  # a saturated primary, or mag/baro from the secondary
+        lim = fp[F_ACCEL_RANGE]
+        if abs(b[B_ACCEL]) >= lim or abs(b[B_ACCEL + 1]) >= lim or abs(b[B_ACCEL + 2]) >= lim:
+            return False
+        if (b[B_SEC_MAG] != 0.0 and b[B_HAS_MAG] == 0.0) or (b[B_SEC_BARO] != 0.0 and b[B_HAS_BARO] == 0.0):
+            return False
+    return step * 1e-6 <= fp[F_GAP_S]
+
+
+@njit(cache=True)
+def _liftoff_count(b: np.ndarray, count: int, fp: np.ndarray) -> int:
+    """`LiftoffDetector.update` before lift-off: the count of samples in a row above the threshold."""
+    if math.sqrt(b[B_ACCEL] ** 2 + b[B_ACCEL + 1] ** 2 + b[B_ACCEL + 2] ** 2) - fp[F_G_REF] > fp[F_LIFTOFF_THR]:
+        return count + 1
+    return 0
+
+
+@njit(cache=True)
+def advance_static(j0: int, B: np.ndarray, ip: np.ndarray, fp: np.ndarray, sums: np.ndarray) -> int:
+    """Before the filter starts: run the plain samples j0, j0 + 1, ... of B through what
+    `Estimator._sensor` does with a sample at rest, on the pad before lift-off: accept it, count it in the
+    lift-off detector, add it to the rest accumulator (`align.StaticAccumulator`; sums = f_sum (3),
+    w_sum (3), m_sum (3), updated in place with ip[I_T0], ip[I_N_IMU], ip[I_N_MAG]). Stops before a
+    sample that does not look static (`align.is_static_sample`), that lifts off, or with which the static
+    alignment can start (`Estimator._try_init`), and, as `advance`, before any other sample `feed` must
+    see, and after a tail (a SIM_STATE tail: only its time is kept, in ip[I_LAST_TRUTH], as `_truth` does
+    without a filter). Returns the index of the first sample not taken."""
+    n = B.shape[0]
+    j = j0
+    last = ip[I_LAST_T]
+    count = ip[I_LIFTOFF_COUNT]
+    t0 = ip[I_T0]
+    n_imu = ip[I_N_IMU]
+    n_mag = ip[I_N_MAG]
+    tail_left = 0
+    while j < n:
+        b = B[j]
+        if not _next_sample(b, last, ip, fp):
+            break
+        t = np.int64(b[B_T])
+        c = _liftoff_count(b, count, fp)
+        if c >= ip[I_LIFTOFF_N]:
+            break
+        f = math.sqrt(b[B_ACCEL] ** 2 + b[B_ACCEL + 1] ** 2 + b[B_ACCEL + 2] ** 2)
+        w = math.sqrt(b[B_GYRO] ** 2 + b[B_GYRO + 1] ** 2 + b[B_GYRO + 2] ** 2)
+        if not (abs(f - STATIC_G_REF) < STATIC_F_TOL and w < STATIC_W_MAX):
+            break
+        t0_new = t if t0 < 0 else t0
+        if ip[I_HAVE_POS] != 0 and (t - t0_new) * 1e-6 >= fp[F_ALIGN_S] and n_imu + 1 >= 10:
+            break  # `_try_init` would start the filter with this sample
+        count = c
+        t0 = t0_new
+        n_imu += 1
+        for i in range(3):
+            sums[i] += b[B_ACCEL + i]
+            sums[3 + i] += b[B_GYRO + i]
+        if b[B_HAS_MAG] != 0.0:
+            n_mag += 1
+            for i in range(3):
+                sums[6 + i] += b[B_MAG + i]
+        last = t
+        j += 1
+        if b[B_TAIL] >= 0.0:
+            if b[B_SIM] != 0.0:
+                if t - ip[I_LAST_TRUTH] >= ip[I_TRUTH_PERIOD]:
+                    ip[I_LAST_TRUTH] = t
+                continue
+            tail_left = 1
+            break
+    ip[I_LAST_T] = last
+    ip[I_LIFTOFF_COUNT] = count
+    ip[I_T0] = t0
+    ip[I_N_IMU] = n_imu
+    ip[I_N_MAG] = n_mag
+    ip[I_TAIL_LEFT] = tail_left
+    return j
+
+
+@njit(cache=True)
 def advance(j0: int, B: np.ndarray, ip: np.ndarray, fp: np.ndarray, x: np.ndarray, P: np.ndarray, acc: np.ndarray,
             hist: np.ndarray, consts: np.ndarray, qp: np.ndarray, log_t: np.ndarray, log_x: np.ndarray,
             log_p: np.ndarray, rec: np.ndarray, tb: np.ndarray) -> int:
@@ -399,13 +503,8 @@ def advance(j0: int, B: np.ndarray, ip: np.ndarray, fp: np.ndarray, x: np.ndarra
     n = B.shape[0]
     j = j0
     last = ip[I_LAST_T]
-    per = ip[I_PERIOD]
-    tol = ip[I_TOL]
-    half = per >> 1
-    nom = ip[I_NOMINAL]
     flying = ip[I_FLYING] != 0
     count = ip[I_LIFTOFF_COUNT]
-    lim = fp[F_ACCEL_RANGE]
     lp = ip[I_LOG_PERIOD]
     prev_log = ip[I_PREV_LOG]
     n_log = ip[I_N_LOG]
@@ -414,33 +513,17 @@ def advance(j0: int, B: np.ndarray, ip: np.ndarray, fp: np.ndarray, x: np.ndarra
     tail_left = 0
     while j < n:
         b = B[j]
-        if b[B_PLAIN] == 0.0 or b[B_RESET] != 0.0:
+        if not _next_sample(b, last, ip, fp):
             break
         t = np.int64(b[B_T])
-        step = t - last
-        if not (0 < step <= ip[I_BIG_STEP]):
-            break
-        kk = (step + half) // per
-        if not (kk > 0 and -tol <= step - kk * per <= tol) or step > nom + (nom >> 1):
-            break
         has_mag = b[B_HAS_MAG] != 0.0
         has_baro = b[B_HAS_BARO] != 0.0
-        if b[B_SEC_ANY] != 0.0:  # Estimator._merge_secondary: a saturated primary, or mag/baro from the secondary
-            if abs(b[B_ACCEL]) >= lim or abs(b[B_ACCEL + 1]) >= lim or abs(b[B_ACCEL + 2]) >= lim:
-                break
-            if (b[B_SEC_MAG] != 0.0 and not has_mag) or (b[B_SEC_BARO] != 0.0 and not has_baro):
-                break
         dt = (t - last) * 1e-6
-        if dt > fp[F_GAP_S]:
-            break
         c = count
         if not flying:
-            if math.sqrt(b[B_ACCEL] ** 2 + b[B_ACCEL + 1] ** 2 + b[B_ACCEL + 2] ** 2) - fp[F_G_REF] > fp[F_LIFTOFF_THR]:
-                c += 1
-                if c >= ip[I_LIFTOFF_N]:
-                    break
-            else:
-                c = 0
+            c = _liftoff_count(b, c, fp)
+            if c >= ip[I_LIFTOFF_N]:
+                break
         mag_due = has_mag and ip[I_USE_MAG] != 0 and t - ip[I_LAST_MAG] >= ip[I_MAG_PERIOD]
         baro_due = has_baro and ip[I_USE_BARO] != 0 and t - ip[I_LAST_BARO] >= ip[I_BARO_PERIOD]
         if n_rec + mag_due + baro_due > rec.shape[0]:

@@ -229,7 +229,14 @@ class Estimator:
         ip[FP.I_USE_BARO] = self.opt.use_baro
         ip[FP.I_LOG_PERIOD] = self.log_period_us
         ip[FP.I_TRUTH_PERIOD] = self.truth_period_us
-        self._fp_fp: np.ndarray | None = None  # made at the first batch of the run (its fusion modules exist then)
+        fp = self._fp_fp = np.zeros(FP.F_LEN)
+        fp[FP.F_GAP_S] = self.opt.gap_s
+        fp[FP.F_COV_PERIOD] = self.cov_period_s
+        fp[FP.F_G_REF] = self.liftoff.g_ref
+        fp[FP.F_LIFTOFF_THR] = self.liftoff.threshold
+        fp[FP.F_ACCEL_RANGE] = self.opt.accel_range_mps2
+        fp[FP.F_ALIGN_S] = self.opt.align_s
+        self._fp_fusion = False  # the fusion constants of fp: set at the first batch with a filter
         self._fp_log = (np.zeros(64, dtype=np.int64), np.zeros((64, S.NX)), np.zeros((64, S.NE, S.NE)))
         self._fp_rec = np.zeros((128, FP.R_LEN))
         self._fp_truth = np.zeros((64, FP.T_LEN))
@@ -331,18 +338,23 @@ class Estimator:
             i += j
 
     def _batch_ready(self) -> bool:
-        """Whether `fastpath.advance` may take samples now: a running filter, an unsigned stream from a
-        known sender, a learned time grid with no candidate timeline pending."""
+        """Whether the compiled loops may take samples now: an unsigned stream from a known sender, a
+        learned time grid with no candidate timeline pending; and a running filter (`fastpath.advance`)
+        or, before it starts, a vehicle on the pad that is not yet seen moving (`fastpath.advance_static`)."""
         st = self.stream
-        return (self.filt is not None and self.decoder.key is None and not self.decoder._lock
-                and st.grid.tol_us is not None and st.nominal_step_us is not None and not st.cand
-                and self.t_us is not None and self.t_us == st.last_t_us and self.prev_imu is not None
-                and self.rail_f is not None)
+        if not (self.decoder.key is None and not self.decoder._lock and st.grid.tol_us is not None
+                and st.nominal_step_us is not None and not st.cand and self.t_us is not None
+                and self.t_us == st.last_t_us and self.prev_imu is not None):
+            return False
+        if self.filt is not None:
+            return self.rail_f is not None
+        return not self.liftoff.flying and self.gps_fast_run < MOVING_GPS_FIXES
 
     def _advance_batch(self, b: FP.Batch, j0: int) -> int:
-        """`fastpath.advance` from sample j0 of batch b, then the bookkeeping `feed` would have done for
-        the samples it took. Returns the index of the first sample not taken."""
-        st, o, f = self.stream, self.opt, self.filt
+        """`fastpath.advance` (or, before the filter starts, `advance_static`) from sample j0 of batch b,
+        then the bookkeeping `feed` would have done for the samples it took. Returns the index of the first
+        sample not taken."""
+        st, f = self.stream, self.filt
         ip = self._fp_ip
         ip[FP.I_LAST_T] = st.last_t_us
         ip[FP.I_PERIOD] = st.grid.period_us
@@ -350,6 +362,10 @@ class Estimator:
         ip[FP.I_BIG_STEP] = st.big_step_us
         ip[FP.I_NOMINAL] = st.nominal_step_us
         ip[FP.I_LIFTOFF_COUNT] = self.liftoff.count
+        ip[FP.I_LAST_TRUTH] = self.last_truth_t_us
+        fp = self._fp_fp
+        if f is None:
+            return self._advance_static(b, j0)
         ip[FP.I_FLYING] = self.liftoff.flying
         ip[FP.I_LAST_MAG] = self.last_mag_t_us
         ip[FP.I_LAST_BARO] = self.last_baro_t_us
@@ -358,16 +374,9 @@ class Estimator:
         ip[FP.I_N_LOG] = 0
         ip[FP.I_N_REC] = 0
         ip[FP.I_N_TRUTH] = 0
-        ip[FP.I_LAST_TRUTH] = self.last_truth_t_us
-        fp = self._fp_fp
-        if fp is None:  # the run's constants, once
-            fp = self._fp_fp = np.zeros(FP.F_LEN)
-            fp[FP.F_GAP_S] = o.gap_s
-            fp[FP.F_COV_PERIOD] = self.cov_period_s
-            fp[FP.F_G_REF] = self.liftoff.g_ref
-            fp[FP.F_LIFTOFF_THR] = self.liftoff.threshold
+        if not self._fp_fusion:  # the fusion constants, once the filter (and its fusion modules) exist
+            self._fp_fusion = True
             fp[FP.F_RAIL_DUE] = 1.0 / self.rail_f.p.rate_hz - 1e-9
-            fp[FP.F_ACCEL_RANGE] = o.accel_range_mps2
             fp[FP.F_MAG_VAR] = self.mag_f.p.noise_uT**2
             fp[FP.F_MAG_GATE] = chi2_gate(3, self.mag_f.p.gate_prob)
             fp[FP.F_BARO_VAR] = self.baro_f.p.noise_m**2
@@ -380,7 +389,50 @@ class Estimator:
             return k
         self.last_mag_t_us = int(ip[FP.I_LAST_MAG])
         self.last_baro_t_us = int(ip[FP.I_LAST_BARO])
-        # the bookkeeping of feed / _sensor for samples j0 .. k-1
+        self._taken(b, j0, k)
+        n_log = int(ip[FP.I_N_LOG])
+        if n_log:
+            self.prev_log_t_us = int(ip[FP.I_PREV_LOG])
+        groups = self._innovation_records(int(ip[FP.I_N_REC]))
+        for s in self.sinks:
+            for g in groups:
+                s.innovations(g)
+            if n_log:
+                s.estimate_block(log_t[:n_log], log_x[:n_log], log_p[:n_log])
+        n_truth = int(ip[FP.I_N_TRUTH])
+        if n_truth:
+            self._truth_rows(n_truth)
+        return k
+
+    def _advance_static(self, b: FP.Batch, j0: int) -> int:
+        """`_advance_batch` before the filter starts: `fastpath.advance_static`, then the bookkeeping of the
+        rest accumulator (see `_sensor`)."""
+        ip = self._fp_ip
+        a = self.static
+        ip[FP.I_T0] = -1 if a.t0_us is None else a.t0_us
+        ip[FP.I_N_IMU] = a.n_imu
+        ip[FP.I_N_MAG] = a.n_mag
+        ip[FP.I_HAVE_POS] = self.opt.pad is not None or self.last_gps is not None
+        sums = np.concatenate((a.f_sum, a.w_sum, a.m_sum))
+        k = FP.advance_static(j0, b.rows, ip, self._fp_fp, sums)
+        if k == j0:
+            return k
+        a.t0_us = int(ip[FP.I_T0])
+        a.n_imu = int(ip[FP.I_N_IMU])
+        a.n_mag = int(ip[FP.I_N_MAG])
+        a.f_sum, a.w_sum, a.m_sum = sums[0:3], sums[3:6], sums[6:9]
+        self.imu_moving_run = 0  # every sample taken looked static
+        if ip[FP.I_LAST_TRUTH] != self.last_truth_t_us:  # `_truth` without a filter
+            self.last_truth_t_us = int(ip[FP.I_LAST_TRUTH])
+            self.summary.truth_source = "SIM_STATE"
+        self._taken(b, j0, k)
+        return k
+
+    def _taken(self, b: FP.Batch, j0: int, k: int) -> np.ndarray:
+        """The bookkeeping of feed / _sensor for the samples j0 .. k-1 that a compiled loop took (counters,
+        stream, lift-off count, last readings, raw channels to the sinks); returns their rows."""
+        ip = self._fp_ip
+        st = self.stream
         r = b.rows[j0:k]
         m = k - j0
         frames = int(r[:, FP.B_FRAMES].sum())
@@ -391,7 +443,7 @@ class Estimator:
         c.foreign_sender += int(own[:, FP.B_FOREIGN].sum())
         c.messages += frames
         c.by_type["HIL_SENSOR"] = c.by_type.get("HIL_SENSOR", 0) + frames
-        n_sim = int(own[:, FP.B_SIM].sum())  # SIM_STATEs skipped (truth not due): decoded, counted, unused
+        n_sim = int(own[:, FP.B_SIM].sum())  # SIM_STATEs the loop took (compared or not due): counted as decoded
         if n_sim:
             c.messages += n_sim
             c.by_type["SIM_STATE"] = c.by_type.get("SIM_STATE", 0) + n_sim
@@ -413,21 +465,10 @@ class Estimator:
             self.last_mag = (times[hm[-1]], r[hm[-1], FP.B_MAG:FP.B_MAG + 3].copy())
         self.prev_imu = (t_last, r[-1, FP.B_GYRO:FP.B_GYRO + 3].copy(), r[-1, FP.B_ACCEL:FP.B_ACCEL + 3].copy())
         self.sensor_ticks_in_last_datagram = [t_last]
-        n_log = int(ip[FP.I_N_LOG])
-        if n_log:
-            self.prev_log_t_us = int(ip[FP.I_PREV_LOG])
-        groups = self._innovation_records(int(ip[FP.I_N_REC]))
         for s in self.sinks:
             s.raw_imu_block(t_us, r[:, FP.B_GYRO:FP.B_GYRO + 3], r[:, FP.B_ACCEL:FP.B_ACCEL + 3],
                             r[:, FP.B_MAG:FP.B_MAG + 3], has_mag, r[:, FP.B_P], has_baro)
-            for g in groups:
-                s.innovations(g)
-            for i in range(n_log):
-                s.estimate(int(log_t[i]), log_x[i], log_p[i])
-        n_truth = int(ip[FP.I_N_TRUTH])
-        if n_truth:
-            self._truth_rows(n_truth)
-        return k
+        return r
 
     def _truth_rows(self, n: int) -> None:
         """The first n truth comparisons of `fastpath.advance` into the summary and the sinks (the rest of

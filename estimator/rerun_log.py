@@ -155,6 +155,18 @@ class RerunSink(Sink):
                 not self.n_ticks & 63 and time.monotonic() - self.last_flush_wall >= self.flush_wall_s):
             self.flush()
 
+    def _tick_block(self, t_us: int, n: int) -> None:
+        """n ticks at once, the last at t_us: one flush check (on the wall clock if the count passed a
+        multiple of 64, as `_tick` checks it)."""
+        self.last_t_us = t_us
+        before = self.n_ticks
+        self.n_ticks += n
+        if self.last_flush_t_us is None:
+            self.last_flush_t_us = t_us
+        elif t_us - self.last_flush_t_us >= self.flush_sim_us or (
+                (self.n_ticks >> 6) != (before >> 6) and time.monotonic() - self.last_flush_wall >= self.flush_wall_s):
+            self.flush()
+
     # ---------------------------------------------------------------- hooks
     def new_run(self) -> None:
         self.flush()
@@ -209,6 +221,21 @@ class RerunSink(Sink):
             self.last_path_est = t_us
             self.path_est.append(x[S.XP:S.XP + 3].astype(np.float32))
         self._tick(t_us)
+
+    def estimate_block(self, t_us, x, P) -> None:
+        """`estimate` for consecutive rows (see `Sink.estimate_block`): the rows at once, the path decimated
+        as `estimate` does, one flush check for the block."""
+        tl = t_us.tolist()
+        if not tl:
+            return
+        self._est.t.extend(tl)
+        self._est.v.extend(x[:, :_EST_LEN].tolist())
+        last = self.last_path_est
+        for i, t in enumerate(tl):
+            if t - last >= self.path_period_us:
+                last = self.last_path_est = t
+                self.path_est.append(x[i, S.XP:S.XP + 3].astype(np.float32))
+        self._tick_block(tl[-1], len(tl))
 
     def innovations(self, records) -> None:
         for r in records:

@@ -223,3 +223,37 @@ def test_a_full_truth_buffer_leaves_the_comparison_to_feed(datagrams):
     assert many._fp_truth[0, FP.T_T] > 0
     assert np.array_equal(one.filt.x, many.filt.x) and np.array_equal(one.filt.P, many.filt.P)
     _same(one.finish(), many.finish())
+
+
+def test_before_alignment_the_rest_accumulator_and_its_stops_are_the_same(datagrams):
+    """The loop before the filter starts (`fastpath.advance_static`): GIVEN no surveyed pad (the alignment
+    waits for a GPS fix), a knock on the pad with no surveyed launcher (samples that do not look static
+    restart nothing but are not accumulated; the heading comes from the mean field), or a start in flight
+    (in-flight alignment) WHEN fed in batches THEN the same rest accumulator, alignment, state and summary
+    as datagram by datagram."""
+    from estimator.decode import mavlink
+
+    knocked = list(datagrams[:9000])
+    for i in range(700, 730):  # 30 samples of a knock on the pad: |f| 2 m/s^2 above g (not a lift-off) and
+        parser = mavlink.MAVLink(None)  # 0.5 rad/s in turn; the recording's frames otherwise
+        msgs = parser.parse_buffer(datagrams[i])
+        out = b""
+        for m in msgs:
+            if m.id == 0 and i % 2:
+                m.xacc += 2.0
+            elif m.id == 0:
+                m.xgyro = 0.5
+            mav = mavlink.MAVLink(None, srcSystem=m.get_srcSystem(), srcComponent=m.get_srcComponent())
+            mav.seq = m.get_seq()
+            out += m.pack(mav)
+        knocked[i] = out
+    cases = [(datagrams[:9000], dict(pad=None)), (knocked, dict(launcher_deg=None)), (datagrams[11000:], {})]
+    for out, opts in cases:
+        e1, s1, e2, s2 = _both(out, **opts)
+        assert s1["alignment"] is not None and s1["liftoff_s"] is None or s1["liftoff_s"] > 10.0
+        _same(s1, s2)
+        assert np.array_equal(e1.filt.x, e2.filt.x) and np.array_equal(e1.filt.P, e2.filt.P)
+        a1, a2 = e1.static, e2.static
+        assert (a1.n_imu, a1.n_mag, a1.t0_us) == (a2.n_imu, a2.n_mag, a2.t0_us)
+        assert np.array_equal(np.r_[a1.f_sum, a1.w_sum, a1.m_sum], np.r_[a2.f_sum, a2.w_sum, a2.m_sum])
+    assert s2["alignment"] == "in_flight"
