@@ -251,7 +251,7 @@ def scan(datagrams: list[bytes], primary: int, want_sys: int, want_comp: int) ->
     else (other messages, signatures, implausible values, garbage) is left to the decoder itself.
     """
     n = len(datagrams)
-    lens = np.fromiter((len(d) for d in datagrams), dtype=np.int64, count=n)
+    lens = np.fromiter(map(len, datagrams), dtype=np.int64, count=n)
     ends = np.cumsum(lens)
     starts = ends - lens
     buf = np.frombuffer(b"".join(datagrams), dtype=np.uint8)
