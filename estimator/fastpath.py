@@ -23,6 +23,9 @@ module does that work for whole runs of such datagrams:
    `advance` then makes the truth comparison itself when it is due (`Estimator._truth`, with the compiled
    `summary.truth_row`) and only counts the message when not, as `feed` would. That sample, and every
    datagram that is not plain, goes through `Estimator.feed`.
+3. `advance_static` does the same before the filter starts, for a vehicle at rest on the pad: the lift-off
+   count and the rest accumulator of the static alignment. It stops before a sample that does not look
+   static, a lift-off, and the sample with which the alignment can start (`Estimator._try_init`).
 
 So the batched path never decides anything the per-datagram path would decide differently: it only does
 the cases in which `feed` does nothing but bookkeeping, prediction, magnetometer and barometer fusion,
@@ -32,9 +35,10 @@ The scan repeats the decoder's plausibility checks for HIL_SENSOR and SIM_STATE 
 `sim_state`) in numpy, from the same `LIMITS`: a check added there must be added here too (the equality
 tests compare both paths on implausible frames).
 
-numba caveat: `advance` compiles the kernels it calls (estimator.ekf, estimator.fusion) into its own
-cache entry, and numba's cache does not notice when those other files change. After editing a kernel,
-delete estimator/__pycache__ (a fresh clone has no cache); the equality test above catches a stale one.
+numba caveat: `advance` compiles the kernels it calls (estimator.ekf, estimator.fusion, summary.truth_row)
+and the constants it reads (align.is_static_sample's thresholds) into its own cache entry, and numba's
+cache does not notice when those other files change. After editing them, delete estimator/__pycache__ (a
+fresh clone has no cache); the equality tests above catch a stale one.
 """
 
 from __future__ import annotations
@@ -45,6 +49,7 @@ import numpy as np
 from numba import njit
 
 from estimator import ekf as E
+from estimator.align import is_static_sample
 from estimator import state as S
 from estimator.fusion import baro as baro_f
 from estimator.fusion import gate_update
@@ -356,10 +361,8 @@ F_BARO_VAR = 8  # barometer noise variance, m^2
 F_BARO_GATE = 9  # (1 dof)
 F_ALIGN_S = 10  # rest data needed for the static alignment, s
 F_LEN = 11
-#: `align.is_static_sample`'s defaults, as `Estimator._sensor` calls it
-STATIC_G_REF = 9.80
-STATIC_F_TOL = 1.5
-STATIC_W_MAX = 0.2
+#: `align.is_static_sample`'s thresholds, as `Estimator._sensor` calls it (with its defaults)
+STATIC_G_REF, STATIC_F_TOL, STATIC_W_MAX = is_static_sample.__defaults__
 
 # columns of the innovation records `advance` writes (one per fused or rejected magnetometer/barometer
 # sample; the caller turns them into `estimator.fusion.Innovation`s and counts them)
