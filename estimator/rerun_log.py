@@ -26,6 +26,7 @@ import time
 import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
+from numba import njit
 
 from estimator import state as S
 from estimator.align import quat_to_euler_rows
@@ -83,21 +84,52 @@ def _rerun_reason(msg: str) -> str:
 class _Stream:
     """Rows of one buffered stream: times (int us) and values (k floats per row)."""
 
-    __slots__ = ("t", "v")
+    __slots__ = ("t", "v", "blocks")
 
     def __init__(self) -> None:
         self.t: list[int] = []
         self.v: list = []
+        self.blocks: list[tuple[np.ndarray, np.ndarray]] = []  # (times (k,), values (k, m)), owned
 
     def add(self, t_us: int, values) -> None:
         self.t.append(t_us)
         self.v.append(values)
 
+    def add_block(self, t_us: np.ndarray, values: np.ndarray) -> None:
+        """k rows at once: int times (k,), float values (k, m); the arrays are kept, not copied."""
+        self.blocks.append((t_us, values))
+
+    def __bool__(self) -> bool:
+        return bool(self.t or self.blocks)
+
     def take(self):
-        t = np.asarray(self.t, dtype=np.int64) * 1000
-        v = np.asarray(self.v, dtype=np.float64)
-        self.t, self.v = [], []
-        return t.astype("timedelta64[ns]"), v
+        """All rows buffered so far, in time order: (times as timedelta64[ns] (n,), values (n, m))."""
+        ts = [b[0] for b in self.blocks]
+        vs = [b[1] for b in self.blocks]
+        if self.t:
+            ts.append(np.asarray(self.t, dtype=np.int64))
+            vs.append(np.asarray(self.v, dtype=np.float64).reshape(len(self.t), -1))
+        self.t, self.v, self.blocks = [], [], []
+        t = np.concatenate(ts).astype(np.int64)
+        v = np.concatenate(vs).astype(np.float64, copy=False)
+        if len(ts) > 1:  # rows and blocks from both paths of the estimator: back in time order
+            order = np.argsort(t, kind="stable")
+            t, v = t[order], v[order]
+        return (t * 1000).astype("timedelta64[ns]"), v
+
+
+@njit(cache=True)
+def _decimate(t_us: np.ndarray, last_us: int, period_us: int) -> tuple[np.ndarray, int]:
+    """Indices of the rows kept when a row is kept once period_us has passed since the last kept one
+    (starting from last_us), and the new last kept time (`RerunSink.raw_imu`'s decimation)."""
+    keep = np.empty(t_us.shape[0], dtype=np.int64)
+    n = 0
+    for i in range(t_us.shape[0]):
+        if t_us[i] - last_us >= period_us:
+            last_us = t_us[i]
+            keep[n] = i
+            n += 1
+    return keep[:n], last_us
 
 
 class RerunSink(Sink):
@@ -186,21 +218,17 @@ class RerunSink(Sink):
 
     def raw_imu_block(self, t_us, gyro, accel, mag_uT, has_mag, pressure_pa, has_baro) -> None:
         """`raw_imu` for consecutive rows (see `Sink.raw_imu_block`): the magnetometer and barometer rows at
-        once, then the IMU decimated to 100 Hz, each kept row with its flush check."""
-        tl = t_us.tolist()
+        once, then the IMU decimated to 100 Hz; one flush check for the block."""
+        t_us = np.asarray(t_us, dtype=np.int64)
         if has_mag.any():
-            self._mag.t.extend(t_us[has_mag].tolist())
-            self._mag.v.extend(mag_uT[has_mag].tolist())
+            self._mag.add_block(t_us[has_mag], mag_uT[has_mag])
         if has_baro.any():
-            self._baro.t.extend(t_us[has_baro].tolist())
-            self._baro.v.extend(pressure_pa[has_baro, None].tolist())
-        last = self._last_raw_t_us
-        for i, t in enumerate(tl):
-            if t - last >= 10_000:
-                last = self._last_raw_t_us = t
-                self._gyro.add(t, gyro[i].tolist())
-                self._accel.add(t, accel[i].tolist())
-                self._tick(t)
+            self._baro.add_block(t_us[has_baro], pressure_pa[has_baro, None])
+        keep, self._last_raw_t_us = _decimate(t_us, self._last_raw_t_us, 10_000)
+        if keep.size:
+            self._gyro.add_block(t_us[keep], gyro[keep])
+            self._accel.add_block(t_us[keep], accel[keep])
+            self._tick_block(int(t_us[keep[-1]]), keep.size)
 
     def initialised(self, frame, t_us) -> None:
         self.frame = frame
@@ -225,11 +253,10 @@ class RerunSink(Sink):
     def estimate_block(self, t_us, x, P) -> None:
         """`estimate` for consecutive rows (see `Sink.estimate_block`): the rows at once, the path decimated
         as `estimate` does, one flush check for the block."""
-        tl = t_us.tolist()
-        if not tl:
+        if not len(t_us):
             return
-        self._est.t.extend(tl)
-        self._est.v.extend(x[:, :_EST_LEN].tolist())
+        tl = t_us.tolist()
+        self._est.add_block(np.array(t_us, dtype=np.int64), x[:, :_EST_LEN].copy())
         last = self.last_path_est
         for i, t in enumerate(tl):
             if t - last >= self.path_period_us:
@@ -276,7 +303,7 @@ class RerunSink(Sink):
         self.last_flush_wall = time.monotonic()
         self.last_flush_t_us = self.last_t_us
         for name, s in self.streams.items():
-            if not s.t:
+            if not s:
                 continue
             t, v = s.take()
             if name == "est":
