@@ -16,7 +16,7 @@ module does that work for whole runs of such datagrams:
    in the datagram (truth, GNSS, heartbeats: the *tail*) must be whole frames, none a HIL_SENSOR; the
    caller decodes it with `estimator.decode.Decoder` after the sample (as `feed` would, in wire order).
 2. `advance` runs consecutive plain samples through the filter, in order, and stops *before* the first
-   sample that needs anything else: a rail update that is due, lift-off, a gap, a step that does not
+   sample that needs anything else: lift-off, a gap, a step that does not
    continue the time grid, a saturated accelerometer, a secondary IMU that would be merged, a full
    buffer; and *after* a sample with a tail, unless the tail is a SIM_STATE (the scan applies
    `decode.sim_state`'s checks to it, and an implausible one stays a tail for the decoder to reject):
@@ -28,8 +28,8 @@ module does that work for whole runs of such datagrams:
    static, a lift-off, and the sample with which the alignment can start (`Estimator._try_init`).
 
 So the batched path never decides anything the per-datagram path would decide differently: it only does
-the cases in which `feed` does nothing but bookkeeping, prediction, magnetometer and barometer fusion,
-truth comparison and logging, with the same compiled kernels in the same order, and `tests/estimator/test_feed_many.py` checks that both give the same results to the last bit.
+the cases in which `feed` does nothing but bookkeeping, prediction, magnetometer, barometer and rail
+fusion, truth comparison and logging, with the same compiled kernels in the same order, and `tests/estimator/test_feed_many.py` checks that both give the same results to the last bit.
 
 The scan repeats the decoder's plausibility checks for HIL_SENSOR and SIM_STATE (`_sensor_tick_fields`,
 `sim_state`) in numpy, from the same `LIMITS`: a check added there must be added here too (the equality
@@ -347,7 +347,8 @@ I_T0 = 23  # time of its first sample, us (-1: none yet; updated)
 I_N_IMU = 24  # samples in it (updated)
 I_N_MAG = 25  # magnetometer readings in it (updated)
 I_HAVE_POS = 26  # 1 when a pad or a GPS fix is known (the alignment can start)
-I_LEN = 27
+I_HAS_PAD = 27  # 1 when the rail updates include the surveyed pad position (`RailFusion.pad`)
+I_LEN = 28
 # float parameters
 F_GAP_S = 0  # an IMU interval longer than this is a gap
 F_COV_PERIOD = 1  # covariance propagation period, s
@@ -360,14 +361,18 @@ F_MAG_GATE = 7  # its chi-square gate (3 dof)
 F_BARO_VAR = 8  # barometer noise variance, m^2
 F_BARO_GATE = 9  # (1 dof)
 F_ALIGN_S = 10  # rest data needed for the static alignment, s
-F_LEN = 11
+F_RAIL_VEL_VAR = 11  # rail updates (`RailFusion.fuse`): zero-velocity variance, (m/s)^2
+F_RAIL_POS_VAR = 12  # pad-position variance, m^2
+F_RAIL_GATE = 13  # their chi-square gate (3 dof)
+F_PAD = 14  # (3) the pad position, n0, m
+F_LEN = 17
 #: `align.is_static_sample`'s thresholds, as `Estimator._sensor` calls it (with its defaults)
 STATIC_G_REF, STATIC_F_TOL, STATIC_W_MAX = is_static_sample.__defaults__
 
 # columns of the innovation records `advance` writes (one per fused or rejected magnetometer/barometer
 # sample; the caller turns them into `estimator.fusion.Innovation`s and counts them)
 R_T = 0
-R_SENSOR = 1  # SENSOR_MAG or SENSOR_BARO
+R_SENSOR = 1  # SENSOR_MAG, SENSOR_BARO, SENSOR_RAIL_VEL or SENSOR_PAD_POS
 R_Z = 2  # (3) observation (baro: first element)
 R_R = 5  # (3) innovation
 R_VAR = 8  # (3) innovation variance
@@ -377,6 +382,8 @@ R_OK = 13  # fused
 R_LEN = 14
 SENSOR_MAG = 0.0
 SENSOR_BARO = 1.0
+SENSOR_RAIL_VEL = 2.0
+SENSOR_PAD_POS = 3.0
 
 # columns of the truth comparisons `advance` writes (one per SIM_STATE it compares with, as
 # `Estimator._truth` does; the caller hands them to the summary and the sinks)
@@ -496,10 +503,16 @@ def advance(j0: int, B: np.ndarray, ip: np.ndarray, fp: np.ndarray, x: np.ndarra
     count it in the lift-off detector without lifting off, integrate it (`Ekf.imu`), propagate the
     covariance when its period is full, fuse its magnetometer and barometer readings when their periods
     come (as `MagFusion.fuse` and `BaroFusion.fuse`, through the same compiled prediction and update;
-    each leaves a record in rec, row ip[I_N_REC] on), and log the estimate when its period comes (the
-    state is then copied into log_t / log_x / log_p, row ip[I_N_LOG] on). The caller hands the records
-    and the logged states to the counters and sinks. Anything else stops the run before the sample, and
-    so does a full buffer.
+    each leaves a record in rec, row ip[I_N_REC] on), make the rail updates before lift-off when they are
+    due (`RailFusion.fuse`: zero velocity, then the pad position if ip[I_HAS_PAD]; records too), and log
+    the estimate when its period comes (the state is then copied into log_t / log_x / log_p, row
+    ip[I_N_LOG] on). The caller hands the records and the logged states to the counters and sinks.
+    Anything else stops the run before the sample, and so does a full buffer.
+
+    A sample whose tail is a plausible SIM_STATE (B_SIM) is compared with it when the truth period has
+    passed (`Estimator._truth`: covariance brought up to date, `summary.truth_row`; a row of tb, row
+    ip[I_N_TRUTH] on), and only counted when not; the run goes on after it. With tb full, the tail is
+    left to the caller.
     """
     gwork = np.empty(3)
     awork = np.empty(3)
@@ -529,9 +542,9 @@ def advance(j0: int, B: np.ndarray, ip: np.ndarray, fp: np.ndarray, x: np.ndarra
                 break
         mag_due = has_mag and ip[I_USE_MAG] != 0 and t - ip[I_LAST_MAG] >= ip[I_MAG_PERIOD]
         baro_due = has_baro and ip[I_USE_BARO] != 0 and t - ip[I_LAST_BARO] >= ip[I_BARO_PERIOD]
-        if n_rec + mag_due + baro_due > rec.shape[0]:
-            break
-        if not flying and (ip[I_RAIL_LAST] < 0 or (t - ip[I_RAIL_LAST]) * 1e-6 >= fp[F_RAIL_DUE]):
+        rail_due = not flying and (ip[I_RAIL_LAST] < 0 or (t - ip[I_RAIL_LAST]) * 1e-6 >= fp[F_RAIL_DUE])
+        n_rail = (1 + (ip[I_HAS_PAD] != 0)) if rail_due else 0
+        if n_rec + mag_due + baro_due + n_rail > rec.shape[0]:
             break
         log_due = t // lp != prev_log // lp
         if log_due and n_log >= log_t.shape[0]:
@@ -564,6 +577,24 @@ def advance(j0: int, B: np.ndarray, ip: np.ndarray, fp: np.ndarray, x: np.ndarra
             nis, tr, ok, var = gate_update(x, P, hist, H, rr, R1, fp[F_BARO_GATE], False)
             _record(rec, n_rec, t, SENSOR_BARO, z, rr, var, nis, tr, ok)
             n_rec += 1
+        if rail_due:  # RailFusion.fuse: zero velocity, then the pad position
+            ip[I_RAIL_LAST] = t
+            if acc[E.ACC_DT] > 0.0:
+                E.propagate_covariance(P, x, acc, consts, qp)
+            for k in range(n_rail):
+                i0 = S.EV if k == 0 else S.EP
+                x0 = S.XV if k == 0 else S.XP
+                H = np.zeros((3, S.NE))
+                z = np.empty(3)
+                rr = np.empty(3)
+                for i in range(3):
+                    H[i, i0 + i] = 1.0
+                    z[i] = 0.0 if k == 0 else fp[F_PAD + i]
+                    rr[i] = z[i] - x[x0 + i]
+                R3 = np.eye(3) * (fp[F_RAIL_VEL_VAR] if k == 0 else fp[F_RAIL_POS_VAR])
+                nis, tr, ok, var = gate_update(x, P, hist, H, rr, R3, fp[F_RAIL_GATE], False)
+                _record(rec, n_rec, t, SENSOR_RAIL_VEL if k == 0 else SENSOR_PAD_POS, z, rr, var, nis, tr, ok)
+                n_rec += 1
         if log_due:
             prev_log = t
             log_t[n_log] = t

@@ -381,6 +381,13 @@ class Estimator:
             fp[FP.F_MAG_GATE] = chi2_gate(3, self.mag_f.p.gate_prob)
             fp[FP.F_BARO_VAR] = self.baro_f.p.noise_m**2
             fp[FP.F_BARO_GATE] = chi2_gate(1, self.baro_f.p.gate_prob)
+            rp = self.rail_f.p
+            fp[FP.F_RAIL_VEL_VAR] = rp.vel_sigma_mps**2
+            fp[FP.F_RAIL_POS_VAR] = rp.pos_sigma_m**2
+            fp[FP.F_RAIL_GATE] = chi2_gate(3, rp.gate_prob)
+            if self.rail_f.pad is not None:
+                fp[FP.F_PAD:FP.F_PAD + 3] = self.rail_f.pad
+            self._fp_ip[FP.I_HAS_PAD] = self.rail_f.pad is not None
         log_t, log_x, log_p = self._fp_log
         recs = self._fp_rec
         k = FP.advance(j0, b.rows, ip, fp, f.x, f.P, f.acc, f.hist, f.consts, f.qparams, log_t, log_x, log_p,
@@ -389,6 +396,8 @@ class Estimator:
             return k
         self.last_mag_t_us = int(ip[FP.I_LAST_MAG])
         self.last_baro_t_us = int(ip[FP.I_LAST_BARO])
+        if ip[FP.I_RAIL_LAST] >= 0:
+            self.rail_f.last_t_us = int(ip[FP.I_RAIL_LAST])
         self._taken(b, j0, k)
         n_log = int(ip[FP.I_N_LOG])
         if n_log:
@@ -487,14 +496,15 @@ class Estimator:
         """The first n records of `fastpath.advance` counted and turned into Innovations, grouped by sample."""
         groups: list[list[Innovation]] = []
         t_prev = None
+        sensors = {FP.SENSOR_MAG: ("mag", 3, self.mag_f.count), FP.SENSOR_BARO: ("baro", 1, self.baro_f.count),
+                   FP.SENSOR_RAIL_VEL: ("rail_vel", 3, self.rail_f.vel), FP.SENSOR_PAD_POS: ("pad_pos", 3, self.rail_f.pos)}
         for row in self._fp_rec[:n]:
-            mag = row[FP.R_SENSOR] == FP.SENSOR_MAG
-            m = 3 if mag else 1
+            name, m, counter = sensors[float(row[FP.R_SENSOR])]
             ok = bool(row[FP.R_OK])
             nis = float(row[FP.R_NIS])
-            (self.mag_f if mag else self.baro_f).count.count(ok, nis, m)
+            counter.count(ok, nis, m)
             t = int(row[FP.R_T])
-            rec = Innovation("mag" if mag else "baro", t, row[FP.R_Z:FP.R_Z + m].copy(), row[FP.R_R:FP.R_R + m].copy(),
+            rec = Innovation(name, t, row[FP.R_Z:FP.R_Z + m].copy(), row[FP.R_R:FP.R_R + m].copy(),
                              row[FP.R_VAR:FP.R_VAR + m].copy(), nis, float(row[FP.R_TR]), ok)
             if t == t_prev:
                 groups[-1].append(rec)
