@@ -29,6 +29,9 @@ from estimator.state import (
 #: accel_misalign / gyro_misalign component k -> (row, column) of M_a / M_g, as numba-friendly tuples (state.MISALIGN_IJ)
 _MI = (0, 0, 1, 1, 2, 2)
 _MJ = (1, 2, 0, 2, 0, 1)
+#: the rows of `transition`'s Phi that are not the identity's: attitude, velocity, position, GNSS error
+PHI_ROWS = np.array(sorted([*range(ETH, ETH + 3), *range(EV, EV + 3), *range(EP, EP + 3), *range(EGB, EGB + 3)]),
+                    dtype=np.int64)
 
 #: history ring length (IMU samples) for the delayed GPS measurement
 HIST_LEN = 1024
@@ -287,6 +290,7 @@ def transition(x: np.ndarray, dv_n0: np.ndarray, dt: float, consts: np.ndarray, 
     Phi = I + F dt (+ the dt^2 terms of the position row), with [C f]x dt replaced by [dv_n0]x
     (the accumulated increment); the misalignment column uses the body increment C^T dv_n0 (the
     attitude changes by well under a degree over one covariance interval).
+    Only the rows PHI_ROWS differ from the identity (`sparse_sandwich` scans those).
     """
     phi = np.eye(NE)
     q = x[XQ:XQ + 4]
@@ -366,8 +370,9 @@ def process_noise(dt: float, qp: np.ndarray) -> np.ndarray:
 
 
 @njit(cache=True)
-def sparse_sandwich(phi: np.ndarray, P: np.ndarray) -> None:
-    """P <- phi P phi^T in place, for a symmetric P and a phi that is the identity but for a few rows.
+def sparse_sandwich(phi: np.ndarray, P: np.ndarray, scan_rows: np.ndarray) -> None:
+    """P <- phi P phi^T in place, for a symmetric P and a phi that is the identity but for the rows
+    scan_rows (ascending; the others are not read).
 
     With phi = I + F: phi P phi^T = P + G + G^T + F G^T, G = F P. Only the rows of the attitude,
     velocity, position and GNSS-error states move (F's other rows are zero), each touching a dozen
@@ -375,12 +380,13 @@ def sparse_sandwich(phi: np.ndarray, P: np.ndarray) -> None:
     The moved rows and columns are symmetrised.
     """
     n = phi.shape[0]
-    rows = np.empty(n, np.int64)  # rows of F that are not zero
-    cols = np.empty((n, n), np.int64)  # their non-zero columns
-    vals = np.empty((n, n))  # and values
-    cnt = np.zeros(n, np.int64)
+    m = scan_rows.shape[0]
+    rows = np.empty(m, np.int64)  # rows of F that are not zero
+    cols = np.empty((m, n), np.int64)  # their non-zero columns
+    vals = np.empty((m, n))  # and values
+    cnt = np.zeros(m, np.int64)
     nr = 0
-    for i in range(n):
+    for i in scan_rows:
         c = 0
         for k in range(n):
             v = phi[i, k] - (1.0 if k == i else 0.0)
@@ -437,7 +443,7 @@ def propagate_covariance(P: np.ndarray, x: np.ndarray, acc: np.ndarray, consts: 
     if dt <= 0.0:
         return
     phi = transition(x, acc[ACC_DV:ACC_DV + 3].copy(), dt, consts, qp[Q_GPS_TAU], acc[ACC_DTH:ACC_DTH + 3].copy())
-    sparse_sandwich(phi, P)
+    sparse_sandwich(phi, P, PHI_ROWS)
     P += process_noise(dt, qp)
     acc[ACC_DV:ACC_DV + 3] = 0.0
     acc[ACC_DTH:ACC_DTH + 3] = 0.0

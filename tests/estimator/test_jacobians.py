@@ -111,3 +111,20 @@ def test_transition_matches_finite_differences_of_the_mechanisation():
             sl = S.ERROR[blk].idx
             tol = 0.03 * np.max(np.abs(pred[sl])) + 1e-9 + 1e-4 * scales[j]
             np.testing.assert_allclose(de[sl], pred[sl], atol=tol, err_msg=f"{S.error_names()[j]} -> {blk}")
+
+
+def test_transition_moves_only_the_rows_the_sandwich_scans_and_the_sandwich_is_the_dense_product():
+    """GIVEN random states and increments WHEN Phi is built THEN its rows outside `ekf.PHI_ROWS` are the
+    identity's (`sparse_sandwich` reads only those rows), and the sparse Phi P Phi^T equals the dense one."""
+    fr = LocalFrame(39.0, -104.0, 1500.0)
+    rng = np.random.default_rng(11)
+    other = np.setdiff1d(np.arange(S.NE), E.PHI_ROWS)
+    for _ in range(20):
+        x = _state(rng)
+        phi = E.transition(x, rng.normal(size=3), 0.005, fr.consts(), 100.0, rng.normal(size=3) * 1e-3)
+        assert np.array_equal(phi[other], np.eye(S.NE)[other])
+        a = rng.normal(size=(S.NE, S.NE))
+        P = a @ a.T
+        Ps = P.copy()
+        E.sparse_sandwich(phi, Ps, E.PHI_ROWS)
+        np.testing.assert_allclose(Ps, phi @ P @ phi.T, rtol=1e-12, atol=1e-12 * np.abs(P).max())
