@@ -215,8 +215,10 @@ def _within(v: np.ndarray, lim: float) -> np.ndarray:
     return np.all((v >= -lim) & (v <= lim), axis=-1)
 
 
-def _sim_state_plausible(rec: np.ndarray) -> np.ndarray:
-    """`estimator.decode.sim_state`'s checks on each SIM_STATE payload (n,): True where it gives a sample."""
+def _sim_states(rec: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """Each SIM_STATE payload (n,) as `estimator.decode.sim_state` reads it: its truth sample into the
+    B_T* columns of r (integer 1e-7 deg positions when either is non-zero, else the float ones; degrees
+    to radians as `SummaryAccumulator.add`), and the decoder's checks: True where it gives a sample."""
     f = rec["f"].astype(np.float64)
     L = LIMITS
     li = rec["lat_int"].astype(np.int64)
@@ -230,22 +232,12 @@ def _sim_state_plausible(rec: np.ndarray) -> np.ndarray:
     ok_q = np.all(np.isfinite(q), axis=1) & (n2 >= 0.9) & (n2 <= 1.1)
     ok_alt = (f[:, 15] >= L.alt_min_m) & (f[:, 15] <= L.alt_max_m)
     ok_vel = _within(f[:, 18:21], L.vel_mps)
-    return np.where(ints, ok_int, ok_float) & ok_q & ok_alt & ok_vel
-
-
-def _sim_state_values(rec: np.ndarray, r: np.ndarray) -> None:
-    """The truth sample of each SIM_STATE payload (n,) into the B_T* columns of r, with the arithmetic of
-    `estimator.decode.sim_state` (integer 1e-7 deg positions when either is non-zero) and of
-    `SummaryAccumulator.add` (degrees to radians)."""
-    f = rec["f"].astype(np.float64)
-    li = rec["lat_int"].astype(np.int64)
-    lo = rec["lon_int"].astype(np.int64)
-    ints = (li != 0) | (lo != 0)
-    r[:, B_TLAT] = np.radians(np.where(ints, li.astype(np.float64) * 1e-7, f[:, 13]))
-    r[:, B_TLON] = np.radians(np.where(ints, lo.astype(np.float64) * 1e-7, f[:, 14]))
+    r[:, B_TLAT] = np.radians(np.where(ints, li.astype(np.float64) * 1e-7, lat))
+    r[:, B_TLON] = np.radians(np.where(ints, lo.astype(np.float64) * 1e-7, lon))
     r[:, B_TALT] = f[:, 15]
     r[:, B_TV:B_TV + 3] = f[:, 18:21]
-    r[:, B_TQ:B_TQ + 4] = f[:, 0:4]
+    r[:, B_TQ:B_TQ + 4] = q
+    return np.where(ints, ok_int, ok_float) & ok_q & ok_alt & ok_vel
 
 
 def scan(datagrams: list[bytes], primary: int, want_sys: int, want_comp: int) -> Batch:
@@ -310,9 +302,7 @@ def scan(datagrams: list[bytes], primary: int, want_sys: int, want_comp: int) ->
     r[:, B_FRAMES] = np.where(plain, frames, 0)
     r[:, B_TAIL] = tails
     r[:, B_FOREIGN] = foreign
-    srec = sim_payload.reshape(-1).view(SIM_STATE_DTYPE)
-    r[:, B_SIM] = (sim != 0) & _sim_state_plausible(srec)
-    _sim_state_values(srec, r)
+    r[:, B_SIM] = (sim != 0) & _sim_states(sim_payload.reshape(-1).view(SIM_STATE_DTYPE), r)
     b.plain = plain.tolist()
     return b
 
@@ -423,9 +413,16 @@ def _next_sample(b: np.ndarray, last: int, ip: np.ndarray, fp: np.ndarray) -> bo
 
 
 @njit(cache=True)
-def _liftoff_count(b: np.ndarray, count: int, fp: np.ndarray) -> int:
-    """`LiftoffDetector.update` before lift-off: the count of samples in a row above the threshold."""
-    if math.sqrt(b[B_ACCEL] ** 2 + b[B_ACCEL + 1] ** 2 + b[B_ACCEL + 2] ** 2) - fp[F_G_REF] > fp[F_LIFTOFF_THR]:
+def _norm3(b: np.ndarray, i: int) -> float:
+    """|(b[i], b[i + 1], b[i + 2])|, written as `LiftoffDetector.update` and `is_static_sample` write it."""
+    return math.sqrt(b[i] ** 2 + b[i + 1] ** 2 + b[i + 2] ** 2)
+
+
+@njit(cache=True)
+def _liftoff_count(f_mps2: float, count: int, fp: np.ndarray) -> int:
+    """`LiftoffDetector.update` before lift-off, for a sample of |f| = f_mps2: the count of samples in a row
+    above the threshold."""
+    if f_mps2 - fp[F_G_REF] > fp[F_LIFTOFF_THR]:
         return count + 1
     return 0
 
@@ -453,11 +450,11 @@ def advance_static(j0: int, B: np.ndarray, ip: np.ndarray, fp: np.ndarray, sums:
         if not _next_sample(b, last, ip, fp):
             break
         t = np.int64(b[B_T])
-        c = _liftoff_count(b, count, fp)
+        f = _norm3(b, B_ACCEL)
+        c = _liftoff_count(f, count, fp)
         if c >= ip[I_LIFTOFF_N]:
             break
-        f = math.sqrt(b[B_ACCEL] ** 2 + b[B_ACCEL + 1] ** 2 + b[B_ACCEL + 2] ** 2)
-        w = math.sqrt(b[B_GYRO] ** 2 + b[B_GYRO + 1] ** 2 + b[B_GYRO + 2] ** 2)
+        w = _norm3(b, B_GYRO)
         if not (abs(f - STATIC_G_REF) < STATIC_F_TOL and w < STATIC_W_MAX):
             break
         t0_new = t if t0 < 0 else t0
@@ -537,7 +534,7 @@ def advance(j0: int, B: np.ndarray, ip: np.ndarray, fp: np.ndarray, x: np.ndarra
         dt = (t - last) * 1e-6
         c = count
         if not flying:
-            c = _liftoff_count(b, c, fp)
+            c = _liftoff_count(_norm3(b, B_ACCEL), c, fp)
             if c >= ip[I_LIFTOFF_N]:
                 break
         mag_due = has_mag and ip[I_USE_MAG] != 0 and t - ip[I_LAST_MAG] >= ip[I_MAG_PERIOD]

@@ -437,9 +437,9 @@ class Estimator:
         self._taken(b, j0, k)
         return k
 
-    def _taken(self, b: FP.Batch, j0: int, k: int) -> np.ndarray:
+    def _taken(self, b: FP.Batch, j0: int, k: int) -> None:
         """The bookkeeping of feed / _sensor for the samples j0 .. k-1 that a compiled loop took (counters,
-        stream, lift-off count, last readings, raw channels to the sinks); returns their rows."""
+        stream, lift-off count, last readings, raw channels to the sinks)."""
         ip = self._fp_ip
         st = self.stream
         r = b.rows[j0:k]
@@ -477,7 +477,6 @@ class Estimator:
         for s in self.sinks:
             s.raw_imu_block(t_us, r[:, FP.B_GYRO:FP.B_GYRO + 3], r[:, FP.B_ACCEL:FP.B_ACCEL + 3],
                             r[:, FP.B_MAG:FP.B_MAG + 3], has_mag, r[:, FP.B_P], has_baro)
-        return r
 
     def _truth_rows(self, n: int) -> None:
         """The first n truth comparisons of `fastpath.advance` into the summary and the sinks (the rest of

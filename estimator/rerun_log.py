@@ -121,7 +121,8 @@ class _Stream:
 @njit(cache=True)
 def _decimate(t_us: np.ndarray, last_us: int, period_us: int) -> tuple[np.ndarray, int]:
     """Indices of the rows kept when a row is kept once period_us has passed since the last kept one
-    (starting from last_us), and the new last kept time (`RerunSink.raw_imu`'s decimation)."""
+    (starting from last_us), and the new last kept time (the decimation of `RerunSink.raw_imu` and of the
+    estimated path in `estimate`)."""
     keep = np.empty(t_us.shape[0], dtype=np.int64)
     n = 0
     for i in range(t_us.shape[0]):
@@ -179,17 +180,11 @@ class RerunSink(Sink):
         return s
 
     def _tick(self, t_us: int) -> None:
-        self.last_t_us = t_us
-        self.n_ticks += 1
-        if self.last_flush_t_us is None:
-            self.last_flush_t_us = t_us
-        elif t_us - self.last_flush_t_us >= self.flush_sim_us or (
-                not self.n_ticks & 63 and time.monotonic() - self.last_flush_wall >= self.flush_wall_s):
-            self.flush()
+        self._tick_block(t_us, 1)
 
     def _tick_block(self, t_us: int, n: int) -> None:
-        """n ticks at once, the last at t_us: one flush check (on the wall clock if the count passed a
-        multiple of 64, as `_tick` checks it)."""
+        """n ticks at once, the last at t_us: one flush check (on the wall clock only when the count passed
+        a multiple of 64, so the clock is read about once per 64 ticks)."""
         self.last_t_us = t_us
         before = self.n_ticks
         self.n_ticks += n
@@ -255,14 +250,11 @@ class RerunSink(Sink):
         as `estimate` does, one flush check for the block."""
         if not len(t_us):
             return
-        tl = t_us.tolist()
-        self._est.add_block(np.array(t_us, dtype=np.int64), x[:, :_EST_LEN].copy())
-        last = self.last_path_est
-        for i, t in enumerate(tl):
-            if t - last >= self.path_period_us:
-                last = self.last_path_est = t
-                self.path_est.append(x[i, S.XP:S.XP + 3].astype(np.float32))
-        self._tick_block(tl[-1], len(tl))
+        t_us = np.array(t_us, dtype=np.int64)
+        self._est.add_block(t_us, x[:, :_EST_LEN].copy())
+        keep, self.last_path_est = _decimate(t_us, self.last_path_est, self.path_period_us)
+        self.path_est.extend(x[keep, S.XP:S.XP + 3].astype(np.float32))
+        self._tick_block(int(t_us[-1]), len(t_us))
 
     def innovations(self, records) -> None:
         for r in records:
