@@ -55,6 +55,18 @@ def assert_strict_lockstep(res, s, complete=False):
         assert 0 <= res["replies"] - ls["replies"] <= ls["free_run_steps"] + 1
 
 
+def injections_received(res, s):
+    """How many of the autopilot's injections the emulator can have read in full, and whether one more
+    may have arrived in part. The autopilot injects right after its reply number 10j-5 (j = 1, 2, ...),
+    and datagrams on 127.0.0.1 arrive in order; a run that ends on its duration stops reading with its
+    last replies (and the injection after one of them) still in flight."""
+    r = s["lockstep"]["replies"]
+    full = (r + 4) // 10  # injection j was followed by reply 10j-4, which the emulator read
+    partial = r % 10 == 5 and full < res["injected"]
+    assert full <= res["injected"]
+    return full, partial
+
+
 def test_px4_tcp_lockstep_and_fins_change_the_trajectory(tmp_path):
     common = ["--silent", "14", "--controls", "0,0.8,0"]
     rc, text, armed, s = px4_run(tmp_path, common + ["--arm-at", "0.9"], ["--duration", "2.5"], "armed")
@@ -122,10 +134,10 @@ def test_signing_accepts_signed_rejects_unsigned_forged_replayed(tmp_path):
                                           "--controls", "0.1,0.1,0.1"],
                                ["--duration", "0.6", "--signing-key", keyfile])
     assert rc == 0, text
-    n = res["injected"]
-    assert n >= 5
-    rej = s["received"]["rejected"]
-    assert rej["unsigned"] == n and rej["bad_signature"] == n and rej["replayed"] == n
+    assert res["injected"] >= 5
+    n, partial = injections_received(res, s)
+    rej = s["received"]["rejected"]  # sent in this order: unsigned, forged, replayed
+    assert n <= rej["replayed"] <= rej["bad_signature"] <= rej["unsigned"] <= n + partial
     assert_strict_lockstep(res, s)  # the forgeries released no step
     assert s["commands"]["applied"] == s["lockstep"]["replies"]
     assert res["signed_in"] > 0 and res["bad"] == 0  # the autopilot verified every packet with the key
@@ -134,11 +146,12 @@ def test_signing_accepts_signed_rejects_unsigned_forged_replayed(tmp_path):
 def test_malformed_commands_never_crash_nor_swallow_good_ones(tmp_path):
     rc, text, res, s = udp_run(tmp_path, ["--silent", "0", "--inject", "malformed"], ["--duration", "0.6"])
     assert rc == 0, text
-    n = res["injected"]
-    assert n >= 5
-    m = s["received"]["malformed"]
-    assert m["bad_crc"] == n and m["unknown_msg"] == n and m["garbage"] >= n
-    assert m["truncated"] >= n  # the cut packet (and garbage that happens to hold a start marker)
+    assert res["injected"] >= 5
+    n, partial = injections_received(res, s)
+    m = s["received"]["malformed"]  # sent in this order: garbage, truncated, bad CRC, unknown id
+    assert n <= m["unknown_msg"] <= m["bad_crc"] <= n + partial
+    assert m["garbage"] >= m["bad_crc"]
+    assert m["truncated"] >= m["bad_crc"]  # the cut packet (and garbage that happens to hold a start marker)
     assert_strict_lockstep(res, s)  # each good reply after a truncated datagram still counted
 
 
