@@ -249,15 +249,31 @@ def _listen(est, args) -> None:
     from estimator.decode import actuator_reply, new_sender
 
     host, port = _parse_udp(args.listen or DEFAULT_LISTEN)
-    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    try:
-        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 8 * 1024 * 1024)
-    except OSError:
-        pass
-    try:
-        sock.bind((host, port))
-    except OSError as exc:
-        raise UserError(f"--listen {args.listen!r}: cannot bind ({exc.strerror})") from None
+
+    def bind():
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 8 * 1024 * 1024)
+        except OSError:
+            pass
+        try:
+            s.bind((host, port))
+        except OSError as exc:
+            s.close()
+            raise UserError(f"--listen {args.listen!r}: cannot bind ({exc.strerror})") from None
+        return s
+
+    # compile (or load) every kernel before the port is bound: nothing is sent to it until then (a
+    # sender, or `rockethil run`, waits for the port), so a first run after an install cannot lose the
+    # start of a real-time flight while compiling. A port that cannot be bound is reported first.
+    bind().close()
+    if not args.quiet:
+        print("estimate: loading the filter's compiled kernels (the first run after an install compiles "
+              "them: about a minute)", file=sys.stderr, flush=True)
+    from estimator.warmup import warm_up
+
+    warm_up(est.opt)
+    sock = bind()
     if not args.quiet:
         print(f"estimate: listening on udp:{host}:{sock.getsockname()[1]}", file=sys.stderr, flush=True)
     sender = new_sender()

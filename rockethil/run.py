@@ -53,6 +53,9 @@ STOP_GRACE_S = 10.0
 DRAIN_QUIET_S = 1.5
 DRAIN_MAX_S = 120.0
 IDLE_TIMEOUT_S = 2.0
+#: how long the estimator may take to start listening (s): the first run after an install compiles the
+#: filter's kernels first (about a minute on 2 cores)
+ESTIMATOR_READY_S = 600.0
 #: lockstep: how long the emulator waits for the estimator's reply before giving up (s)
 LOCKSTEP_TIMEOUT_S = 60.0
 
@@ -450,13 +453,20 @@ def main(args) -> int:
               f"{'lockstep' if args.lockstep else f'speed x{args.speed:g}' if args.speed else 'real time'})",
               file=sys.stderr)
         estimator = Child("estimate", est_argv, out / "estimate.log", progress.feed)
-        # wait until the estimator holds the port (or dies)
-        deadline = time.monotonic() + 60.0
+        # wait until the estimator holds the port (or dies): it binds it once its compiled kernels are
+        # loaded, which on the first run after an install means compiled (about a minute)
+        t_wait = time.monotonic()
+        told = False
         while not udp_port_taken(port):
             if estimator.poll() is not None or interrupted:
                 break
-            if time.monotonic() > deadline:
-                raise UserError(f"estimator did not open UDP 127.0.0.1:{port} within 60 s")
+            waited = time.monotonic() - t_wait
+            if waited > ESTIMATOR_READY_S:
+                raise UserError(f"estimator did not open UDP 127.0.0.1:{port} within {ESTIMATOR_READY_S:g} s")
+            if waited > 5.0 and not told and not args.quiet:
+                told = True
+                print("rockethil run: waiting for the estimator to compile its kernels (first run after an "
+                      "install only)", file=sys.stderr)
             time.sleep(0.05)
         if estimator.poll() is None and not interrupted:
             emulator = Child("emulate", emu_argv, out / "emulate.log", progress.feed)
