@@ -6,8 +6,8 @@ behind a real-time stream by that minute, and the socket's buffer (a few seconds
 overflowed: the start of the flight was lost. `warm_up` runs a short synthetic flight through a
 throw-away `Estimator` first, so every kernel the stream will need is ready before the socket is bound.
 
-The flight is a vertical rocket at rest on the pad (long enough for the static alignment), then a few
-seconds of powered climb: HIL_SENSOR at 1 kHz with the magnetometer and barometer, HIL_GPS and
+The flight is a rocket at rest on its rail (at the surveyed pad and launcher attitude of the options, if
+they give them) long enough for the static alignment, then a second of powered climb: HIL_SENSOR at 1 kHz with the magnetometer and barometer, HIL_GPS and
 GPS_INPUT at 10 Hz, SIM_STATE at 50 Hz, one datagram per tick as the emulator sends them, encoded with
 pymavlink. It only has to reach the same code; its numbers are plausible, not a simulation (the
 estimator never imports `sim`). With a warm cache the whole warm-up takes a fraction of a second.
@@ -21,53 +21,76 @@ import os
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
-#: launch site of the synthetic flight (deg, deg, m)
+#: launch site of the synthetic flight (deg, deg, m) when the options survey none
 SITE = (40.0, 30.0, 100.0)
 #: s at rest before the climb (the static alignment needs `EstimatorOptions.align_s`, 2 s by default)
 REST_S = 2.3
-#: s of climb, and its acceleration (m/s^2): past lift-off and a few GNSS fixes in flight
+#: s of climb, and its acceleration along body x (m/s^2): past lift-off and a few GNSS fixes in flight
 CLIMB_S = 1.0
 CLIMB_ACCEL_MPS2 = 40.0
 G_MPS2 = 9.80665
 #: Earth field at the site, NED, gauss (about the WMM's at 40 N 30 E)
 MAG_NED_GAUSS = (0.26, 0.02, 0.38)
-#: body x up (pitch +90 deg), body-to-NED quaternion (w, x, y, z)
-Q_UP = (math.sqrt(0.5), 0.0, math.sqrt(0.5), 0.0)
+#: attitude on the rail when the options survey no launcher: vertical (elevation, azimuth, roll deg)
+VERTICAL = (90.0, 0.0, 0.0)
 _ALL_BITS = 0x1FFF  # accel, gyro, mag, baro and temperature groups present
 
 
-def datagrams(rest_s: float = REST_S, climb_s: float = CLIMB_S) -> list[bytes]:
-    """The synthetic flight as MAVLink 2 datagrams, one per 1 kHz tick."""
+def _quat_zyx(yaw: float, pitch: float, roll: float) -> tuple[float, float, float, float]:
+    """Body-to-NED quaternion (w, x, y, z) of ZYX Euler angles (rad)."""
+    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
+    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
+    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
+    return (cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
+            cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy)
+
+
+def _to_body(q, v):
+    """NED vector -> body axes (the transpose of q's rotation)."""
+    w, x, y, z = q
+    r = ((w * w + x * x - y * y - z * z, 2 * (x * y - w * z), 2 * (x * z + w * y)),
+         (2 * (x * y + w * z), w * w - x * x + y * y - z * z, 2 * (y * z - w * x)),
+         (2 * (x * z - w * y), 2 * (y * z + w * x), w * w - x * x - y * y + z * z))
+    return tuple(r[0][i] * v[0] + r[1][i] * v[1] + r[2][i] * v[2] for i in range(3))
+
+
+def datagrams(site=SITE, launcher_deg=VERTICAL, rest_s: float = REST_S, climb_s: float = CLIMB_S) -> list[bytes]:
+    """The synthetic flight from `site` (lat deg, lon deg, alt m) on a rail at `launcher_deg` (elevation,
+    azimuth, roll deg) as MAVLink 2 datagrams, one per 1 kHz tick: at rest, then a straight climb along
+    the rail with the specific force, positions and velocities that go with it."""
+    import pymap3d
+
     mav = mavlink.MAVLink(None, 1, 200)
-    lat0, lon0, alt0 = SITE
-    # body x up, y east, z south (pitch +90 deg about y): NED (n, e, d) -> body (-d, e, n)
-    mn, me, md = MAG_NED_GAUSS
-    mag_body = (-md, me, mn)
+    lat0, lon0, alt0 = site
+    el, az, roll = (math.radians(a) for a in launcher_deg)
+    q = _quat_zyx(az, el, roll)
+    u = (math.cos(el) * math.cos(az), math.cos(el) * math.sin(az), -math.sin(el))  # body x, NED
+    f_rest = _to_body(q, (0.0, 0.0, -G_MPS2))
+    mag_body = _to_body(q, MAG_NED_GAUSS)
+    a = CLIMB_ACCEL_MPS2
     out = []
     n_rest = int(round(rest_s * 1000))
-    n = n_rest + int(round(climb_s * 1000))
-    for k in range(n):
+    for k in range(n_rest + int(round(climb_s * 1000))):
         t_us = (k + 1) * 1000
         tc = max(0.0, (k - n_rest) * 1e-3)  # climb time
-        h = 0.5 * CLIMB_ACCEL_MPS2 * tc * tc
-        vu = CLIMB_ACCEL_MPS2 * tc
-        f_x = G_MPS2 + (CLIMB_ACCEL_MPS2 if k >= n_rest else 0.0)
-        p_hpa = 1013.25 * (1.0 - 2.25577e-5 * (alt0 + h)) ** 5.25588
-        sensor = mavlink.MAVLink_hil_sensor_message(
-            t_us, f_x, 0.0, 0.0, 0.0, 0.0, 0.0, *mag_body, p_hpa, 0.0, alt0 + h, 15.0,
-            _ALL_BITS | (0x80000000 if k == 0 else 0), 0)
-        packets = [sensor.pack(mav)]
+        s, v = 0.5 * a * tc * tc, a * tc  # along the rail
+        lat, lon, alt = pymap3d.ned2geodetic(s * u[0], s * u[1], s * u[2], lat0, lon0, alt0)
+        vn, ve, vd = v * u[0], v * u[1], v * u[2]
+        f = (f_rest[0] + (a if k >= n_rest else 0.0), f_rest[1], f_rest[2])
+        p_hpa = 1013.25 * (1.0 - 2.25577e-5 * alt) ** 5.25588
+        packets = [mavlink.MAVLink_hil_sensor_message(
+            t_us, *f, 0.0, 0.0, 0.0, *mag_body, p_hpa, 0.0, alt, 15.0,
+            _ALL_BITS | (0x80000000 if k == 0 else 0), 0).pack(mav)]
+        lat_e7, lon_e7 = int(round(lat * 1e7)), int(round(lon * 1e7))
         if k % 20 == 0:
             packets.append(mavlink.MAVLink_sim_state_message(
-                *Q_UP, 0.0, math.pi / 2, 0.0, f_x, 0.0, 0.0, 0.0, 0.0, 0.0, lat0, lon0, alt0 + h, 0.0, 0.0,
-                0.0, 0.0, -vu, int(round(lat0 * 1e7)), int(round(lon0 * 1e7))).pack(mav))
+                *q, roll, el, az, *f, 0.0, 0.0, 0.0, lat, lon, alt, 0.0, 0.0, vn, ve, vd, lat_e7, lon_e7).pack(mav))
         if k % 100 == 0:
-            lat_e7, lon_e7, alt_mm = int(round(lat0 * 1e7)), int(round(lon0 * 1e7)), int(round((alt0 + h) * 1e3))
-            vd_cms = int(round(-vu * 100))
+            cms = [int(round(c * 100)) for c in (math.hypot(vn, ve), vn, ve, vd)]
             packets.append(mavlink.MAVLink_hil_gps_message(
-                t_us, 3, lat_e7, lon_e7, alt_mm, 150, 250, 0, 0, 0, vd_cms, 0, 12, 0, 0).pack(mav))
+                t_us, 3, lat_e7, lon_e7, int(round(alt * 1e3)), 150, 250, *cms, 0, 12, 0, 0).pack(mav))
             packets.append(mavlink.MAVLink_gps_input_message(
-                t_us, 0, 0, 0, 0, 3, lat_e7, lon_e7, alt0 + h, 0.8, 1.2, 0.0, 0.0, -vu, 0.1, 1.5, 2.5, 12).pack(mav))
+                t_us, 0, 0, 0, 0, 3, lat_e7, lon_e7, alt, 0.8, 1.2, vn, ve, vd, 0.1, 1.5, 2.5, 12).pack(mav))
         out.append(b"".join(packets))
     return out
 
@@ -81,6 +104,6 @@ def warm_up(options) -> dict:
     from estimator.pipeline import Estimator
 
     est = Estimator(replace(options, signing_key=None, gps_outage=None), [])
-    for d in datagrams():
+    for d in datagrams(options.pad or SITE, options.launcher_deg or VERTICAL):
         est.feed(d)
     return est.finish()
