@@ -315,6 +315,7 @@ def trajectory_from_rows(t_us: np.ndarray, rows: np.ndarray, events: list[Event]
 _run = kernel.run_packed
 _BLOCK_ROWS = 512  # output rows per block of `Simulation.step` truths
 _STEP_N_MAX = 64  # most ticks per `Simulation.step_n` call
+_MAX_BUFFER_ROWS = 1 << 20  # rows of one `simulate` output buffer (N_OUT float64 each: 450 MB of address space)
 
 
 def _entry_point(*args):
@@ -499,17 +500,27 @@ def simulate(cfg: SimConfig, rate_hz: float | None = None, chunk_ticks: int = 50
     every = decimation(cfg, rate_hz)
     sim = Simulation(cfg)  # the same packed state and kernel entry point as stepping
     S, PT, n_p, P, EV = sim._S, sim._PT, sim._np, sim.P, sim.EV
-    rows = [sim._out.copy()[None, :]]
+    dt_us = cfg.simulation.dt_us
+    n_total = int(math.ceil(cfg.simulation.t_end_s / (dt_us * 1e-6) - 1e-9))
+    # the kernel writes its rows straight into one buffer sized for the whole run (only the pages it
+    # writes are touched); a run longer than _MAX_BUFFER_ROWS rows continues in further buffers
+    cap = min(n_total // every + 2, _MAX_BUFFER_ROWS)
+    full: list[np.ndarray] = []  # filled buffers before the current one
+    buf = np.empty((cap, L.N_OUT))
+    buf[0] = sim._out
+    k_buf = 1
     ticks = [np.array([0], dtype=np.int64)]
     events: list[Event] = []
     n = 0
-    dt_us = cfg.simulation.dt_us
-    n_total = int(math.ceil(cfg.simulation.t_end_s / (dt_us * 1e-6) - 1e-9))
     while True:
         n_run = min(chunk_ticks, max(n_total - n, 1))
-        buf = np.empty((n_run // every + 2, L.N_OUT))
+        if cap - k_buf < n_run // every + 2:
+            full.append(buf[:k_buf])
+            buf = np.empty((max(cap, n_run // every + 2), L.N_OUT))
+            cap, k_buf = buf.shape[0], 0
         evbits = np.zeros(n_run, dtype=np.int64)
-        ran, k = _run(n, n_run, every, S, PT, n_p, True, buf, 0, evbits, True)
+        ran, k = _run(n, n_run, every, S, PT, n_p, True, buf, k_buf, evbits, True)
+        k_buf += k
         idx = np.flatnonzero(evbits[:ran])
         for i in idx:
             events.extend(events_from_bits(int(evbits[i]), n + int(i), EV, P))
@@ -519,11 +530,10 @@ def simulate(cfg: SimConfig, rate_hz: float | None = None, chunk_ticks: int = 50
         done = bool(last_bits & L.EV_END) or bool(last_bits & L.EV_IMPACT and cfg.simulation.stop_at_impact)
         if done and (sel.size == 0 or sel[-1] != n + ran):
             sel = np.append(sel, n + ran)
-        rows.append(buf[:k])
         ticks.append(sel[:k])
         n += ran
         if done or ran == 0:
             break
     meta = make_meta(cfg, P)
-    allrows = np.concatenate(rows)
+    allrows = np.concatenate(full + [buf[:k_buf]]) if full else buf[:k_buf]
     return trajectory_from_rows(np.concatenate(ticks) * dt_us, allrows, events, meta)

@@ -53,6 +53,21 @@ def test_step_equals_simulate_bit_for_bit(tmp_path):
     assert np.array_equal(dec.t_us, traj.t_us[::20]) and np.array_equal(dec.ned_m, traj.ned_m[::20])
 
 
+def test_simulate_output_spread_over_buffers_is_the_same(tmp_path, monkeypatch):
+    """A run longer than one output buffer (and than one kernel call) continues in further buffers."""
+    import sim.simulation as simulation
+
+    cfg = thesis(tmp_path, "[simulation]\nt_end_s = 12.0\n")
+    whole = simulate(cfg)
+    monkeypatch.setattr(simulation, "_MAX_BUFFER_ROWS", 2500)
+    for rate, chunk in ((None, 1000), (None, 3333), (50.0, 700)):
+        parts = simulate(cfg, rate_hz=rate, chunk_ticks=chunk)
+        every = 1 if rate is None else 20
+        assert len(parts) == 12000 // every + 1
+        for name in Trajectory.column_names():
+            assert np.array_equal(getattr(parts, name), getattr(whole, name)[::every]), (rate, chunk, name)
+
+
 def test_commanded_fins_equal_schedule(tmp_path):
     # fins commanded by the caller (as the emulator does) give the schedule's trajectory when they
     # carry the same deflection
