@@ -146,6 +146,7 @@ class Emulator:
         self.allow_hsq_requests = cfg.allow_state_quaternion_requests
 
         self.truth = self.sim.truth()
+        self.sensors.warm_up(self.truth)  # before the pacer's clock starts (the simulator's kernel is loaded)
         self.ticks = 0
         self.datagrams_sent = 0
         self.bytes_sent = 0

@@ -85,6 +85,13 @@ class SensorSuite:
         self._periods = [period for _, _, _, period in self.sensors]
         self._any_every = math.gcd(*self._periods) if self._periods else 0
 
+    def warm_up(self, truth) -> None:
+        """Compile (or load from numba's cache) every sensor model's kernels before a real-time run
+        starts its clock: one tick of a throw-away copy of this suite at `truth` (this suite's random
+        streams and state are not touched). On the first run after an install this takes seconds; a
+        paced stream would otherwise stall for them at its first tick."""
+        SensorSuite(self.cfg, self.seed, self.meta, self.dt_us).step(truth)
+
     # ------------------------------------------------------------ tick mode
     def step(self, truth) -> list:
         """Samples due at this tick (a `sim.truth.Truth`): IMU, mag, baro measured now; GPS fixes whose
