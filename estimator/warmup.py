@@ -7,7 +7,7 @@ overflowed: the start of the flight was lost. `warm_up` runs a short synthetic f
 throw-away `Estimator` first, so every kernel the stream will need is ready before the socket is bound.
 
 The flight is a rocket at rest on its rail (at the surveyed pad and launcher attitude of the options, if
-they give them) long enough for the static alignment, then a second of powered climb: HIL_SENSOR at 1 kHz with the magnetometer and barometer, HIL_GPS and
+they give them) long enough for a static alignment, then a powered climb: HIL_SENSOR at 1 kHz with the magnetometer and barometer, HIL_GPS and
 GPS_INPUT at 10 Hz, SIM_STATE at 50 Hz, one datagram per tick as the emulator sends them, encoded with
 pymavlink. It only has to reach the same code; its numbers are plausible, not a simulation (the
 estimator never imports `sim`). With a warm cache the whole warm-up takes a fraction of a second.
@@ -23,10 +23,12 @@ from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
 #: launch site of the synthetic flight (deg, deg, m) when the options survey none
 SITE = (40.0, 30.0, 100.0)
-#: s at rest before the climb (the static alignment needs `EstimatorOptions.align_s`, 2 s by default)
-REST_S = 2.3
+#: s at rest before the climb, and the static alignment's averaging time in the throw-away estimator (a
+#: real run's `EstimatorOptions.align_s` is 2 s; the code is the same, and a shorter flight encodes faster)
+REST_S = 0.5
+ALIGN_S = 0.3
 #: s of climb, and its acceleration along body x (m/s^2): past lift-off and a few GNSS fixes in flight
-CLIMB_S = 1.0
+CLIMB_S = 0.6
 CLIMB_ACCEL_MPS2 = 40.0
 G_MPS2 = 9.80665
 #: Earth field at the site, NED, gauss (about the WMM's at 40 N 30 E)
@@ -74,15 +76,16 @@ def datagrams(site=SITE, launcher_deg=VERTICAL, rest_s: float = REST_S, climb_s:
         t_us = (k + 1) * 1000
         tc = max(0.0, (k - n_rest) * 1e-3)  # climb time
         s, v = 0.5 * a * tc * tc, a * tc  # along the rail
-        lat, lon, alt = pymap3d.ned2geodetic(s * u[0], s * u[1], s * u[2], lat0, lon0, alt0)
+        alt = alt0 - s * u[2]
         vn, ve, vd = v * u[0], v * u[1], v * u[2]
         f = (f_rest[0] + (a if k >= n_rest else 0.0), f_rest[1], f_rest[2])
         p_hpa = 1013.25 * (1.0 - 2.25577e-5 * alt) ** 5.25588
         packets = [mavlink.MAVLink_hil_sensor_message(
             t_us, *f, 0.0, 0.0, 0.0, *mag_body, p_hpa, 0.0, alt, 15.0,
             _ALL_BITS | (0x80000000 if k == 0 else 0), 0).pack(mav)]
-        lat_e7, lon_e7 = int(round(lat * 1e7)), int(round(lon * 1e7))
         if k % 20 == 0:
+            lat, lon, alt = pymap3d.ned2geodetic(s * u[0], s * u[1], s * u[2], lat0, lon0, alt0)
+            lat_e7, lon_e7 = int(round(lat * 1e7)), int(round(lon * 1e7))
             packets.append(mavlink.MAVLink_sim_state_message(
                 *q, roll, el, az, *f, 0.0, 0.0, 0.0, lat, lon, alt, 0.0, 0.0, vn, ve, vd, lat_e7, lon_e7).pack(mav))
         if k % 100 == 0:
@@ -103,7 +106,7 @@ def warm_up(options) -> dict:
 
     from estimator.pipeline import Estimator
 
-    est = Estimator(replace(options, signing_key=None, gps_outage=None), [])
+    est = Estimator(replace(options, signing_key=None, gps_outage=None, align_s=ALIGN_S), [])
     for d in datagrams(options.pad or SITE, options.launcher_deg or VERTICAL):
         est.feed(d)
     return est.finish()
