@@ -452,12 +452,20 @@ def main(args) -> int:
         print(f"rockethil run: output {out}/  (UDP 127.0.0.1:{port}, "
               f"{'lockstep' if args.lockstep else f'speed x{args.speed:g}' if args.speed else 'real time'})",
               file=sys.stderr)
-        estimator = Child("estimate", est_argv, out / "estimate.log", progress.feed)
-        # wait until the estimator holds the port (or dies): it binds it once its compiled kernels are
-        # loaded, which on the first run after an install means compiled (about a minute)
+        listening = threading.Event()
+
+        def on_estimator_line(name: str, line: str) -> None:
+            if line.startswith("estimate: listening on"):
+                listening.set()
+            progress.feed(name, line)
+
+        estimator = Child("estimate", est_argv, out / "estimate.log", on_estimator_line)
+        # wait until the estimator listens (or dies): it binds the port once its compiled kernels are
+        # loaded, which on the first run after an install means compiled (about a minute), and then says
+        # so (before that, the port may be held for an instant by its check that the port is free)
         t_wait = time.monotonic()
         told = False
-        while not udp_port_taken(port):
+        while not (listening.is_set() and udp_port_taken(port)):
             if estimator.poll() is not None or interrupted:
                 break
             waited = time.monotonic() - t_wait
