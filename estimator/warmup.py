@@ -7,9 +7,9 @@ overflowed: the start of the flight was lost. `warm_up` runs a short synthetic f
 throw-away `Estimator` first, so every kernel the stream will need is ready before the socket is bound.
 
 The flight is a rocket at rest on its rail (at the surveyed pad and launcher attitude of the options, if
-they give them) long enough for a static alignment, then a powered climb: HIL_SENSOR at 1 kHz with the magnetometer and barometer, HIL_GPS and
-GPS_INPUT at 10 Hz, SIM_STATE at 50 Hz, one datagram per tick as the emulator sends them, encoded with
-pymavlink. It only has to reach the same code; its numbers are plausible, not a simulation (the
+they give them) long enough for a static alignment, then a powered climb: HIL_SENSOR at 1 kHz with the
+magnetometer and barometer, HIL_GPS and GPS_INPUT at 10 Hz, SIM_STATE at 50 Hz, one datagram per tick as
+the emulator sends them, encoded with pymavlink. It only has to reach the same code; its numbers are plausible, not a simulation (the
 estimator never imports `sim`). With a warm cache the whole warm-up takes a fraction of a second.
 """
 
@@ -38,37 +38,25 @@ VERTICAL = (90.0, 0.0, 0.0)
 _ALL_BITS = 0x1FFF  # accel, gyro, mag, baro and temperature groups present
 
 
-def _quat_zyx(yaw: float, pitch: float, roll: float) -> tuple[float, float, float, float]:
-    """Body-to-NED quaternion (w, x, y, z) of ZYX Euler angles (rad)."""
-    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
-    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
-    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
-    return (cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
-            cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy)
-
-
-def _to_body(q, v):
-    """NED vector -> body axes (the transpose of q's rotation)."""
-    w, x, y, z = q
-    r = ((w * w + x * x - y * y - z * z, 2 * (x * y - w * z), 2 * (x * z + w * y)),
-         (2 * (x * y + w * z), w * w - x * x + y * y - z * z, 2 * (y * z - w * x)),
-         (2 * (x * z - w * y), 2 * (y * z + w * x), w * w - x * x - y * y + z * z))
-    return tuple(r[0][i] * v[0] + r[1][i] * v[1] + r[2][i] * v[2] for i in range(3))
-
-
 def datagrams(site=SITE, launcher_deg=VERTICAL, rest_s: float = REST_S, climb_s: float = CLIMB_S) -> list[bytes]:
     """The synthetic flight from `site` (lat deg, lon deg, alt m) on a rail at `launcher_deg` (elevation,
     azimuth, roll deg) as MAVLink 2 datagrams, one per 1 kHz tick: at rest, then a straight climb along
     the rail with the specific force, positions and velocities that go with it."""
+    import numpy as np
     import pymap3d
+
+    from estimator.align import euler_to_quat
+    from estimator.ekf import qdcm
 
     mav = mavlink.MAVLink(None, 1, 200)
     lat0, lon0, alt0 = site
     el, az, roll = (math.radians(a) for a in launcher_deg)
-    q = _quat_zyx(az, el, roll)
-    u = (math.cos(el) * math.cos(az), math.cos(el) * math.sin(az), -math.sin(el))  # body x, NED
-    f_rest = _to_body(q, (0.0, 0.0, -G_MPS2))
-    mag_body = _to_body(q, MAG_NED_GAUSS)
+    q_arr = euler_to_quat(roll, el, az)  # as `Estimator` reads `launcher_deg`
+    c_bn = qdcm(q_arr)
+    q = tuple(q_arr.tolist())
+    u = tuple(c_bn[:, 0].tolist())  # body x, NED
+    f_rest = tuple((c_bn.T @ np.array([0.0, 0.0, -G_MPS2])).tolist())
+    mag_body = tuple((c_bn.T @ np.array(MAG_NED_GAUSS)).tolist())
     a = CLIMB_ACCEL_MPS2
     out = []
     n_rest = int(round(rest_s * 1000))
