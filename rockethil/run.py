@@ -462,10 +462,11 @@ def main(args) -> int:
         estimator = Child("estimate", est_argv, out / "estimate.log", on_estimator_line)
         # wait until the estimator listens (or dies): it binds the port once its compiled kernels are
         # loaded, which on the first run after an install means compiled (about a minute), and then says
-        # so (before that, the port may be held for an instant by its check that the port is free)
+        # so. The line, not the port, is the signal: its check that the port is free holds the port for
+        # an instant before the warm-up.
         t_wait = time.monotonic()
         told = False
-        while not (listening.is_set() and udp_port_taken(port)):
+        while not listening.is_set():
             if estimator.poll() is not None or interrupted:
                 break
             waited = time.monotonic() - t_wait
