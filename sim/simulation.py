@@ -504,9 +504,8 @@ def simulate(cfg: SimConfig, rate_hz: float | None = None, chunk_ticks: int = 50
     n_total = int(math.ceil(cfg.simulation.t_end_s / (dt_us * 1e-6) - 1e-9))
     # the kernel writes its rows straight into one buffer sized for the whole run (only the pages it
     # writes are touched); a run longer than _MAX_BUFFER_ROWS rows continues in further buffers
-    cap = min(n_total // every + 2, _MAX_BUFFER_ROWS)
     full: list[np.ndarray] = []  # filled buffers before the current one
-    buf = np.empty((cap, L.N_OUT))
+    buf = np.empty((min(n_total // every + 2, _MAX_BUFFER_ROWS), L.N_OUT))
     buf[0] = sim._out
     k_buf = 1
     ticks = [np.array([0], dtype=np.int64)]
@@ -514,10 +513,10 @@ def simulate(cfg: SimConfig, rate_hz: float | None = None, chunk_ticks: int = 50
     n = 0
     while True:
         n_run = min(chunk_ticks, max(n_total - n, 1))
-        if cap - k_buf < n_run // every + 2:
+        if buf.shape[0] - k_buf < n_run // every + 2:
             full.append(buf[:k_buf])
-            buf = np.empty((max(cap, n_run // every + 2), L.N_OUT))
-            cap, k_buf = buf.shape[0], 0
+            buf = np.empty((max(buf.shape[0], n_run // every + 2), L.N_OUT))
+            k_buf = 0
         evbits = np.zeros(n_run, dtype=np.int64)
         ran, k = _run(n, n_run, every, S, PT, n_p, True, buf, k_buf, evbits, True)
         k_buf += k
