@@ -39,17 +39,10 @@ Where the thesis text slips (derived here, not copied):
 from __future__ import annotations
 
 import math
+from functools import partial
 
 import numpy as np
 from numba import njit
-
-# Every kernel function is compiled with numba's reference counting off (`_nrt=False`): none of them
-# allocates an array; they only read and write the arrays `run_packed` receives and views of them.
-# With it on, each call of a compiled function that passes arrays, and each slice, made atomic
-# increments and decrements of the arrays' reference counts: four derivative evaluations per tick
-# with six arrays each. perf put 14 % of the offline flight in numba's NRT_incref/NRT_decref; without
-# them the flight ran about 20 % faster in paired runs (sixth session), with a bit-identical
-# trajectory. A function that allocates would fail to compile under this flag, not misbehave.
 
 from sim.layout import (
     C_CD, C_CL_ALPHA, C_CL_DELTA, C_CL_P, C_CM_ALPHA, C_CM_DELTA, C_CM_Q, C_CN_BETA, C_CN_DELTA, C_CN_R, C_CP,
@@ -64,6 +57,16 @@ from sim.layout import (
     P_M_DRY, P_M_PROP, P_OMEGA, P_Q_RAIL, P_R0E, P_RAIL_LEN, P_RAIL_U, P_SC0, P_SHEAR, P_SHEAR_H0, P_SREF,
     P_STOP_IMPACT, P_T_BURN, P_T_END, P_T_IGN, P_THR_N, P_THR_OFF, P_VMIN, P_WIND, X_Q, X_R, X_V, X_W,
 )
+
+# Every kernel function is compiled by `_kernel`: cached, numpy's error model, and numba's reference
+# counting off (`_nrt=False`). None of them allocates an array; they only read and write the arrays
+# `run_packed` receives and views of them. With reference counting on, each call of a compiled
+# function that passes arrays, and each slice, made atomic increments and decrements of the arrays'
+# reference counts: four derivative evaluations per tick with six arrays each. perf put 14 % of the
+# offline flight in numba's NRT_incref/NRT_decref; without them the flight ran about 20 % faster in
+# paired runs (sixth session), with a bit-identical trajectory. A function that allocates fails to
+# compile under this flag (a typing error), it does not misbehave.
+_kernel = partial(njit, cache=True, error_model="numpy", _nrt=False)
 
 GAMMA_AIR = 1.4  # ratio of specific heats (US Standard Atmosphere 1976)
 R_AIR = 287.05287  # specific gas constant of air, J/(kg K) (US 1976: R*/M0)
@@ -120,7 +123,7 @@ N_WK = W_CFIN + 3
 
 
 # ====================================================================== small vector helpers
-@njit(cache=True, error_model="numpy", _nrt=False, inline="always")
+@_kernel(inline="always")
 def quat_mul(a0, a1, a2, a3, b0, b1, b2, b3):
     """Hamilton product a * b of quaternions [w, x, y, z]."""
     return (
@@ -131,7 +134,7 @@ def quat_mul(a0, a1, a2, a3, b0, b1, b2, b3):
     )
 
 
-@njit(cache=True, error_model="numpy", _nrt=False)
+@_kernel
 def quat_to_dcm(q0, q1, q2, q3, C):
     """Fill C (9, row-major) with the rotation matrix of unit quaternion q: v_to = C v_from."""
     C[0] = q0 * q0 + q1 * q1 - q2 * q2 - q3 * q3
@@ -145,7 +148,7 @@ def quat_to_dcm(q0, q1, q2, q3, C):
     C[8] = q0 * q0 - q1 * q1 - q2 * q2 + q3 * q3
 
 
-@njit(cache=True, error_model="numpy", _nrt=False)
+@_kernel
 def q_ned_to_ecef(lat, lon):
     """Quaternion of the NED-to-ECEF rotation at (lat, lon) rad: Rz(lon) * Ry(-lat - pi/2)."""
     hz = 0.5 * lon
@@ -153,7 +156,7 @@ def q_ned_to_ecef(lat, lon):
     return quat_mul(math.cos(hz), 0.0, 0.0, math.sin(hz), math.cos(hy), 0.0, math.sin(hy), 0.0)
 
 
-@njit(cache=True, error_model="numpy", _nrt=False, inline="always")
+@_kernel(inline="always")
 def geodetic_sc(P, x, y, z):
     """ECEF (m) -> (h m, sin lat, cos lat, sin lon, cos lon) on the model's ellipsoid.
 
@@ -198,7 +201,7 @@ def geodetic_sc(P, x, y, z):
     return p * cl + z * sl - a * math.sqrt(1.0 - e2 * sl * sl), sl, cl, so, co
 
 
-@njit(cache=True, error_model="numpy", _nrt=False, inline="always")
+@_kernel(inline="always")
 def geodetic_ref(P, aux, x, y, z, h, sl, cl, so, co):
     """Store (x, y, z) ECEF and its geodetic position as the reference of `geodetic_lin`."""
     e2 = P[P_F] * (2.0 - P[P_F])
@@ -221,7 +224,7 @@ def geodetic_ref(P, aux, x, y, z, h, sl, cl, so, co):
     aux[A_GREF_OK] = 1.0 if ok else 0.0
 
 
-@njit(cache=True, error_model="numpy", _nrt=False, inline="always")
+@_kernel(inline="always")
 def geodetic_lin(aux, x, y, z):
     """(h, sin lat, cos lat, sin lon, cos lon) at ECEF (x, y, z) near the `geodetic_ref` point.
 
@@ -253,7 +256,7 @@ def geodetic_lin(aux, x, y, z):
     return h, sl1, cl1, y / p, x / p
 
 
-@njit(cache=True, error_model="numpy", _nrt=False)
+@_kernel
 def q_ned_to_ecef_sc(sl, cl, so, co):
     """`q_ned_to_ecef` from sin/cos of latitude and longitude (half-angle formulas, no trig calls).
 
@@ -278,7 +281,7 @@ def q_ned_to_ecef_sc(sl, cl, so, co):
     return quat_mul(cz, 0.0, 0.0, sz, cy, 0.0, sy, 0.0)
 
 
-@njit(cache=True, error_model="numpy", _nrt=False, inline="always")
+@_kernel(inline="always")
 def dcm_to_quat(C, o):
     """Unit quaternion [w, x, y, z] with w >= 0 of the rotation matrix C[o:o + 9] (row-major,
     v_to = C v_from; the inverse of `quat_to_dcm`). Shepperd's method: the largest of 4w^2, 4x^2,
@@ -320,14 +323,14 @@ def dcm_to_quat(C, o):
     return q0, q1, q2, q3
 
 
-@njit(cache=True, error_model="numpy", _nrt=False)
+@_kernel
 def ecef_to_geodetic(P, x, y, z):
     """ECEF (m) -> (lat rad, lon rad, h m) on the model's ellipsoid (see `geodetic_sc`)."""
     h, sl, cl, so, co = geodetic_sc(P, x, y, z)
     return math.atan2(sl, cl), math.atan2(so, co), h
 
 
-@njit(cache=True, error_model="numpy", _nrt=False)
+@_kernel
 def geodetic_to_ecef(P, lat, lon, h):
     """(lat rad, lon rad, h m) -> ECEF (m) on the model's ellipsoid (sphere when P[P_F] == 0)."""
     a = P[P_A]
@@ -338,7 +341,7 @@ def geodetic_to_ecef(P, lat, lon, h):
     return (n + h) * cl * math.cos(lon), (n + h) * cl * math.sin(lon), (n * (1.0 - e2) + h) * sl
 
 
-@njit(cache=True, error_model="numpy", _nrt=False, inline="always")
+@_kernel(inline="always")
 def gravitation(P, x, y, z):
     """Gravitation (m/s^2) at (x, y, z) m, in the same Earth-centred axes (z = spin axis).
 
@@ -356,7 +359,7 @@ def gravitation(P, x, y, z):
     return kxy * x, kxy * y, k * (1.0 + j * (3.0 - zz)) * z
 
 
-@njit(cache=True, error_model="numpy", _nrt=False, inline="always")
+@_kernel(inline="always")
 def atmosphere(P, TB, h):
     """US Standard Atmosphere 1976 at geometric height h (m): (p Pa, rho kg/m^3, T K, a m/s).
 
@@ -394,7 +397,7 @@ def atmosphere(P, TB, h):
     return math.exp(TB[off + i] + w * dlp), math.exp(TB[off + n + i] + w * dlr), T, a
 
 
-@njit(cache=True, error_model="numpy", _nrt=False, inline="always")
+@_kernel(inline="always")
 def motor(P, TB, t, ts):
     """Thrust (N) and burnt fraction of the propellant at run time t (s).
 
@@ -426,7 +429,7 @@ def motor(P, TB, t, ts):
     return thrust, min(max(frac, 0.0), 1.0)
 
 
-@njit(cache=True, error_model="numpy", _nrt=False, inline="always")
+@_kernel(inline="always")
 def mass_properties(P, frac):
     """Mass (kg), CG (m aft of the nose) and principal inertia (kg m^2, body axes, about the CG).
 
@@ -449,7 +452,7 @@ def mass_properties(P, frac):
     return m, cg, P[P_I_DRY] + 0.5 * mp * r * r, P[P_I_DRY + 1] + trans, P[P_I_DRY + 2] + trans
 
 
-@njit(cache=True, error_model="numpy", _nrt=False, inline="always")
+@_kernel(inline="always")
 def mach_index(P, TB, mach):
     """(i, w): interval and weight of `mach` on the coefficient Mach grid (clamped at the ends)."""
     off = int(P[P_AERO_OFF])
@@ -464,7 +467,7 @@ def mach_index(P, TB, mach):
     return i, (mach - TB[off + i]) / (TB[off + i + 1] - TB[off + i])
 
 
-@njit(cache=True, error_model="numpy", _nrt=False, inline="always")
+@_kernel(inline="always")
 def coef_at(P, TB, i, w, k):
     """Coefficient row k (sim.layout C_*) at Mach interval i, weight w (from `mach_index`)."""
     n = int(P[P_AERO_N])
@@ -474,14 +477,14 @@ def coef_at(P, TB, i, w, k):
     return TB[row] + w * (TB[row + 1] - TB[row])
 
 
-@njit(cache=True, error_model="numpy", _nrt=False)
+@_kernel
 def coef(P, TB, mach, k):
     """Aerodynamic coefficient row k at Mach number `mach` (linear in Mach, clamped at the ends)."""
     i, w = mach_index(P, TB, mach)
     return coef_at(P, TB, i, w, k)
 
 
-@njit(cache=True, error_model="numpy", _nrt=False)
+@_kernel
 def fin_schedule(P, TB, t):
     """Scheduled fin deflection (roll, pitch, yaw) rad at run time t s (zero outside segments)."""
     off = int(P[P_FIN_OFF])
@@ -498,7 +501,7 @@ def fin_schedule(P, TB, t):
 
 
 # ====================================================================== forces and derivative
-@njit(cache=True, error_model="numpy", _nrt=False, inline="always")
+@_kernel(inline="always")
 def forces(t, ts, X, fin, P, TB, t_chute, aux, lin):
     """Forces and moments on the vehicle in state X (inertial, see sim.layout) at run time t s
     (ts: the time that selects the thrust-curve segment, see `motor`).
@@ -758,7 +761,7 @@ def forces(t, ts, X, fin, P, TB, t_chute, aux, lin):
     aux[A_SOUND] = a_snd
 
 
-@njit(cache=True, error_model="numpy", _nrt=False)
+@_kernel
 def deriv(t, ts, X, fin, P, TB, t_chute, aux, dX, lin):
     """Time derivative dX of the free-flight state X (inertial frame) at run time t (lin: 0, 1 or 2,
     see `forces`)."""
@@ -796,7 +799,7 @@ def deriv(t, ts, X, fin, P, TB, t_chute, aux, dX, lin):
 
 
 # ====================================================================== rail
-@njit(cache=True, error_model="numpy", _nrt=False)
+@_kernel
 def rail_state(P, t, s, sdot, X, C9):
     """Fill the inertial state X of a vehicle at distance s (m), speed sdot (m/s) along the rail.
 
@@ -835,7 +838,7 @@ def rail_state(P, t, s, sdot, X, C9):
     X[X_W + 2] = C9[8] * w_e
 
 
-@njit(cache=True, error_model="numpy", _nrt=False)
+@_kernel
 def rail_accel(t, ts, s, sdot, fin, P, TB, aux):
     """Acceleration along the rail (m/s^2, relative to the Earth) at distance s, speed sdot.
 
@@ -889,7 +892,7 @@ def rail_accel(t, ts, s, sdot, fin, P, TB, aux):
 
 
 # ====================================================================== ground
-@njit(cache=True, error_model="numpy", _nrt=False)
+@_kernel
 def _land(P, X, EV, aux, t):
     """Freeze the vehicle on the ground: store its ECEF position and body-to-ECEF attitude."""
     EV[E_MODE] = MODE_LANDED
@@ -905,7 +908,7 @@ def _land(P, X, EV, aux, t):
     EV[E_LAND_Q + 3] = a3
 
 
-@njit(cache=True, error_model="numpy", _nrt=False)
+@_kernel
 def _landed_state(P, EV, t, X, C9):
     """Inertial state of a vehicle fixed to the Earth at the stored landing point."""
     w_e = P[P_OMEGA] if int(P[P_EARTH]) != EARTH_FLAT else 0.0
@@ -934,7 +937,7 @@ def _landed_state(P, EV, t, X, C9):
 
 
 # ====================================================================== physics at a tick
-@njit(cache=True, error_model="numpy", _nrt=False)
+@_kernel
 def post(t, X, EV, fin, P, TB, aux):
     """Physics at the tick (for output and events): fills aux incl. A_FE (specific force, body, with
     any rail or ground reaction) and A_DX (derivative; omega_dot in A_DX + X_W)."""
@@ -976,7 +979,7 @@ def post(t, X, EV, fin, P, TB, aux):
 
 
 # ====================================================================== one tick
-@njit(cache=True, error_model="numpy", _nrt=False)
+@_kernel
 def tick(n, X, EV, fin_cmd, use_schedule, P, TB, OUT, WK):
     """Advance the state by one tick, from t = n dt to (n + 1) dt; the physics at the new time is left
     in WK's aux record for `output` (called by `run_packed` only for the rows it needs; OUT unused).
@@ -1113,7 +1116,7 @@ def tick(n, X, EV, fin_cmd, use_schedule, P, TB, OUT, WK):
 
 
 # ====================================================================== output row
-@njit(cache=True, error_model="numpy", _nrt=False)
+@_kernel
 def output(t, X, EV, fin, P, aux, OUT):
     """Fill OUT (sim.layout.O_*) at run time t from the state and the physics in aux (`post`)."""
     mode = int(EV[E_MODE])
@@ -1246,7 +1249,7 @@ def output(t, X, EV, fin, P, aux, OUT):
     OUT[O_EULER + 2] = math.atan2(2.0 * (qb0 * qb3 + qb1 * qb2), 1.0 - 2.0 * (qb2 * qb2 + qb3 * qb3))
 
 
-@njit(cache=True, error_model="numpy", _nrt=False)
+@_kernel
 def initial_output(X, EV, fin, P, TB, OUT, WK):
     """OUT at t = 0 (before the first tick); primes the event state."""
     aux = WK[W_AUX:W_AUX + N_AUX]
@@ -1256,7 +1259,7 @@ def initial_output(X, EV, fin, P, TB, OUT, WK):
     output(0.0, X, EV, fin, P, aux, OUT)
 
 
-@njit(cache=True, error_model="numpy", _nrt=False)
+@_kernel
 def run_packed(n0, n_max, every, S, PT, n_p, use_schedule, OUT_ROWS, k0, EVBITS, stop_when_done):
     """The one compiled entry point used from Python: run up to n_max ticks from tick n0.
 
