@@ -19,7 +19,7 @@ the Monte Carlo and the live link run the same code.
 from __future__ import annotations
 
 import time
-from collections import Counter
+from collections import Counter, deque
 from datetime import datetime, timezone
 
 import numpy as np
@@ -43,6 +43,12 @@ from emulator.link.servo import Servo
 from emulator.link.tlog import TlogWriter
 from emulator.link.transport import LinkClosed, Transport
 from emulator.sensors.samples import BaroSample, GpsSample, ImuSample, MagSample
+
+
+#: after the last tick, the emulator reads the autopilot's replies still in flight until the reply to
+#: the last HIL_SENSOR arrives, nothing has come for DRAIN_QUIET_S, or DRAIN_MAX_S have passed
+DRAIN_QUIET_S = 0.25
+DRAIN_MAX_S = 2.0
 
 
 def _instance(sample) -> int:
@@ -160,8 +166,15 @@ class Emulator:
         self._pending_out: list = []  # messages (acknowledgements) to send with the next datagram
         self._wall_start = None
         self._cpu_start = None
+        self._wall_end = None  # when the last tick went out (the summary's wall time stops there)
+        self._cpu_end = None
         self._last_progress = 0.0
         self._finished = False
+        self._last_id0_us = None  # time_usec of the last id-0 HIL_SENSOR sent
+        self._recent_id0_us: deque[int] = deque(maxlen=256)  # ... and of those before it
+        self.last_reply_us = None  # time_usec of the last HIL_ACTUATOR_CONTROLS received
+        self.drain_s = 0.0  # wall time spent after the last tick reading the autopilot's last replies
+        self.drain_end = None  # why that ended: "last reply", "quiet", "limit", "link closed" (None: no drain)
 
     # ------------------------------------------------------------------ set-up helpers
     def _utc_start(self) -> datetime:
@@ -207,6 +220,7 @@ class Emulator:
         c = self.commands
         c["received"] += 1
         self.last_reply_wall = time.monotonic()
+        self.last_reply_us = int(msg.time_usec)
         self.lockstep.on_reply()
         if int(msg.mode) & MAV_MODE_FLAG_SAFETY_ARMED:
             c["armed"] += 1
@@ -315,6 +329,8 @@ class Emulator:
                 out.append(pack_fields(enc.HIL_SENSOR, enc.hil_sensor_fields(imu, mag, baro, reset)))
                 if inst == 0:
                     has_id0 = True
+                    self._last_id0_us = imu.t_us
+                    self._recent_id0_us.append(imu.t_us)
             if self.truth_every.due(truth.t_us):
                 out.append(pack_fields(enc.SIM_STATE, enc.sim_state_fields(truth)))
         if self.hsq_every.due(truth.t_us):
@@ -409,17 +425,24 @@ class Emulator:
     #: set (by a signal handler of the CLI, or another thread) to end `run` after the current step: the
     #: loop stops between steps, never inside one (no half-sent tick, no half-written .tlog record)
     stop_requested = False
+    interrupted = False
+    error: str | None = None
+    link_closed: str | None = None
 
     def run(self) -> dict:
         """Step until the simulator is done (or the duration is reached); return `summary()`.
 
-        A lockstep timeout ends the run: the summary then carries the message in ``error``; Ctrl-C
-        (SIGINT) ends it with ``interrupted`` set."""
+        A run that ends on its own then reads the autopilot's last replies (`_drain`). A lockstep
+        timeout ends the run: the summary then carries the message in ``error``; Ctrl-C (SIGINT) ends
+        it with ``interrupted`` set."""
         try:
             while not self.stop_requested and self.step() is not None:
                 pass
+            self._stop_clock()
             if self.stop_requested:
                 self.interrupted = True
+            else:
+                self._drain()
         except LinkClosed as exc:
             if self.progress is not None:
                 self.progress(f"emulate: link closed: {exc}")
@@ -429,9 +452,50 @@ class Emulator:
         except KeyboardInterrupt:  # Ctrl-C / forwarded SIGINT: stop cleanly, keep the summary
             self.interrupted = True
         finally:
+            self._stop_clock()
             self._finished = True
             self.close()
         return self.summary()
+
+    def _stop_clock(self) -> None:
+        """Fix the end of the run's wall and CPU time (the summary's rates stop at the last tick)."""
+        if self._wall_end is None:
+            self._wall_end = time.monotonic()
+            self._cpu_end = time.process_time()
+
+    def _drain(self) -> None:
+        """After the last tick, read the autopilot's replies still in flight, so that the summary and
+        the .tlog count them (in lockstep, up to `free_run_steps` replies trail the last step).
+
+        An autopilot that stamps its HIL_ACTUATOR_CONTROLS with the time_usec of the HIL_SENSOR it
+        answers (PX4 in lockstep: its clock is that time) tells when the reply to the last step is in:
+        then the drain waits for that reply, up to DRAIN_MAX_S. Otherwise it reads until nothing has
+        come for DRAIN_QUIET_S. Nothing is sent. Skipped when no autopilot ever replied; a link the
+        autopilot closes meanwhile ends it quietly (the run is over)."""
+        if not self.commands["received"] or self._last_id0_us is None:
+            return
+        t0 = time.monotonic()
+        t_end = t0 + DRAIN_MAX_S
+        stamped = self.last_reply_us in self._recent_id0_us
+        quiet_until = t_end if stamped else t0 + DRAIN_QUIET_S
+        self.drain_end = "limit" if stamped else "quiet"
+        try:
+            while True:
+                if stamped and self.last_reply_us >= self._last_id0_us:
+                    self._take(0.0)  # what came with the last reply
+                    self.drain_end = "last reply"
+                    return
+                now = time.monotonic()
+                if now >= quiet_until:
+                    return
+                if self._take(min(0.02, quiet_until - now)) and not stamped:
+                    quiet_until = min(time.monotonic() + DRAIN_QUIET_S, t_end)
+                    if quiet_until == t_end:
+                        self.drain_end = "limit"
+        except LinkClosed:
+            self.drain_end = "link closed"
+        finally:
+            self.drain_s = time.monotonic() - t0
 
     def close(self) -> None:
         if self.tlog is not None:
@@ -439,8 +503,10 @@ class Emulator:
             self.tlog = None
 
     def summary(self) -> dict:
-        wall = (time.monotonic() - self._wall_start) if self._wall_start is not None else 0.0
-        cpu = (time.process_time() - self._cpu_start) if self._cpu_start is not None else 0.0
+        wall_now = self._wall_end if self._wall_end is not None else time.monotonic()
+        cpu_now = self._cpu_end if self._cpu_end is not None else time.process_time()
+        wall = (wall_now - self._wall_start) if self._wall_start is not None else 0.0
+        cpu = (cpu_now - self._cpu_start) if self._cpu_start is not None else 0.0
         sim_s = self.truth.t_us * 1e-6
         sent = dict(self.packer.counts)
         return {
@@ -463,9 +529,10 @@ class Emulator:
             "received": self.receiver.stats.summary(),
             "signing": self.signing_key is not None,
             "events": [getattr(e, "name", str(e)) for e in getattr(self.sim, "events", [])],
-            "link_closed": getattr(self, "link_closed", None),
-            "error": getattr(self, "error", None),
-            "interrupted": getattr(self, "interrupted", False),
+            "link_closed": self.link_closed,
+            "error": self.error,
+            "interrupted": self.interrupted,
+            "drain": {"s": self.drain_s, "end": self.drain_end},
         }
 
 
@@ -502,6 +569,10 @@ def format_summary(s: dict) -> str:
         f"{c.get('disarmed', 0)} disarmed, {c.get('invalid', 0)} invalid); rejected: {rej['unsigned']} unsigned, "
         f"{rej['bad_signature']} bad signature, {rej['replayed']} replayed, {rej['foreign_system']} foreign system id"
     )
+    d = s.get("drain") or {}
+    if d.get("end"):
+        lines.append(f"  after the last tick: read the autopilot's last replies for {d['s'] * 1e3:.0f} ms "
+                     f"(ended on: {d['end']})")
     m = r["malformed"]
     lines.append(
         f"  received {r['datagrams']} datagrams/chunks; malformed: {m['total']} (garbage {m['garbage']}, bad CRC "

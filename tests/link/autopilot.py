@@ -34,6 +34,8 @@ def main() -> int:
     ap.add_argument("--key", default=None, help="signing key (32 raw bytes file)")
     ap.add_argument("--sysid", type=int, default=1)
     ap.add_argument("--timeout", type=float, default=60.0)
+    ap.add_argument("--stamp", choices=("sensor", "own"), default="sensor",
+                    help="time_usec of the replies: the HIL_SENSOR's (as PX4 in lockstep), or this process's clock")
     ap.add_argument("--idle", type=float, default=1.5, help="exit when the stream has been quiet this long")
     ap.add_argument("--inject", choices=("none", "signing", "malformed"), default="none",
                     help="every 10th reply, also send forged/unsigned/replayed or malformed packets")
@@ -181,8 +183,9 @@ def main() -> int:
                     if out["sensors"] <= a.silent:
                         continue
                     armed = a.arm_at is not None and m.time_usec * 1e-6 >= a.arm_at
+                    stamp = m.time_usec if a.stamp == "sensor" else time.monotonic_ns() // 1000
                     send(mavlink.MAVLink_hil_actuator_controls_message(
-                        m.time_usec, ctl if armed else [0.0] * 16, 129 if armed else 1, 1))
+                        stamp, ctl if armed else [0.0] * 16, 129 if armed else 1, 1))
                     out["replies"] += 1
                     if a.inject != "none" and out["replies"] % 10 == 5:
                         inject(m.time_usec)

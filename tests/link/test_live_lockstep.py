@@ -42,17 +42,17 @@ def udp_run(tmp_path, ap_args, emu_args=(), name="udp"):
     return rc, err.text(), res, (json.loads(summary.read_text()) if summary.exists() else None)
 
 
-def assert_strict_lockstep(res, s, complete=False):
+def assert_strict_lockstep(res, s):
     ls = s["lockstep"]
     assert ls["engaged"]
     # every HIL_SENSOR after the first reply was released by exactly one reply
     assert ls["lockstep_steps"] == ls["replies"] - ls["credits_left"]
     assert res["sensors"] == ls["free_run_steps"] + ls["lockstep_steps"]
-    if complete:  # the emulator waited for every reply (it stopped on silence)
-        assert ls["replies"] == res["replies"]
-    else:  # a run that ends on its duration leaves the replies to its last steps in flight
-        # (at most the steps in flight: those sent before the first reply came back)
-        assert 0 <= res["replies"] - ls["replies"] <= ls["free_run_steps"] + 1
+    # the emulator read every reply: on silence it waited for them; a run that ends on its duration
+    # drains the replies to its last steps (the test autopilot stamps each with its HIL_SENSOR's time,
+    # as PX4 does, so the emulator knows when the last one is in)
+    assert ls["replies"] == res["replies"]
+    assert s["drain"]["end"] == (None if s["error"] else "last reply")  # a timeout ends without a drain
 
 
 def injections_received(res, s):
@@ -100,7 +100,7 @@ def test_lockstep_timeout_when_autopilot_goes_silent(tmp_path):
     last = text.strip().splitlines()[-1]
     assert last.startswith("rockethil emulate: error: lockstep: the autopilot sent no HIL_ACTUATOR_CONTROLS for 1.5 s")
     assert s["error"] and s["lockstep"]["credits_left"] == 0
-    assert_strict_lockstep(res, s, complete=True)  # nothing was sent to nudge it
+    assert_strict_lockstep(res, s)  # nothing was sent to nudge it
 
 
 def test_udp_lockstep_disarmed_peer_keeps_schedule(tmp_path):
@@ -123,6 +123,17 @@ def test_udp_lockstep_disarmed_peer_keeps_schedule(tmp_path):
     assert got["HEARTBEAT"] == s["sent"]["HEARTBEAT"] + 1 and got["COMMAND_LONG"] == 1
     assert got["HIL_SENSOR"] == s["sent"]["HIL_SENSOR"]
     assert all(b >= a for a, b in zip(stamps, stamps[1:])) and abs(stamps[0] - time.time()) < 600
+
+
+def test_run_end_reads_replies_of_an_autopilot_on_its_own_clock(tmp_path):
+    """An autopilot whose replies do not name the step they answer: the emulator reads them until the
+    link has been quiet for DRAIN_QUIET_S, and still counts every one."""
+    from emulator.link.emulator import DRAIN_MAX_S, DRAIN_QUIET_S
+
+    rc, text, res, s = udp_run(tmp_path, ["--silent", "3", "--stamp", "own"], ["--duration", "0.5"], "own")
+    assert rc == 0, text
+    assert res["replies"] == s["lockstep"]["replies"] == s["commands"]["received"]
+    assert s["drain"]["end"] == "quiet" and DRAIN_QUIET_S <= s["drain"]["s"] < DRAIN_MAX_S
 
 
 def test_signing_accepts_signed_rejects_unsigned_forged_replayed(tmp_path):
