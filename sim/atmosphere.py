@@ -7,7 +7,7 @@ of *geopotential* height (`H0_M` .. `H1_M`, step `DH_M`, so that the layer bound
 (`sim.kernel.atmosphere`, geometric h -> geopotential H = r0 h / (r0 + h), r0 = 6356766 m):
 log-linear for pressure and density (exact in isothermal layers, ~1e-7 in gradient layers), linear for
 temperature (exact: T is linear in H within a layer).
-tests/sim/test_atmosphere.py checks the interpolation against ambiance and textbook values.
+tests/sim/test_geodesy_atmosphere.py checks the interpolation against ambiance and textbook values.
 """
 
 from __future__ import annotations

@@ -26,7 +26,7 @@ def main(args: argparse.Namespace) -> int:
 
     cfg = load_sim_config(load_config(args.config))
     rate = args.rate if args.rate is not None else cfg.simulation.output_rate_hz
-    every = decimation(cfg, rate)  # validate the rate before flying
+    every = decimation(cfg, rate, "--rate" if args.rate is not None else "simulation.output_rate_hz")  # before flying
     traj = simulate(cfg, None)  # every tick: the summary's maxima are exact to the tick
     print(format_summary(traj))
     if args.out:

@@ -23,15 +23,17 @@ Schema (defaults in brackets):
   a wind *from* the west is +east), wind_shear_ned_mps_per_m [0,0,0] (wind = wind_ned_mps + shear *
   (h - wind_shear_ref_alt_m)), wind_shear_ref_alt_m [0], ground_alt_m [launch height, or 0 with
   [initial]].
-- ``[launch]`` lat_deg, lon_deg, alt_m, date (ISO), rail_length_m, elevation_deg [90], azimuth_deg
+- ``[launch]`` lat_deg, lon_deg, alt_m, date (ISO), rail_length_m (> 0), elevation_deg [90], azimuth_deg
   [0], roll_deg [0], wait_s [0] (on the rail before ignition).
 - ``[initial]`` (instead of a rail launch: free flight from t = 0, as in the NESC check-cases)
   lat_deg, lon_deg, alt_m, date, v_ned_mps (relative to Earth), euler_deg = [roll, pitch, yaw]
   (3-2-1 from local NED), omega_body_degps, omega_relative_to = "ned" | "earth" | "inertial" ["ned"].
-- ``[simulation]`` dt_us [1000], t_end_s [600], stop_at_impact [true], output_rate_hz [100] (CSV).
+- ``[simulation]`` dt_us [1000], t_end_s [600; 3600 with a parachute], stop_at_impact [true],
+  output_rate_hz [100] (CSV; must divide the tick rate 1e6 / dt_us).
 - ``[fins]`` time_reference = "ignition" | "start" ["ignition"], [[fins.schedule]] with t_start_s,
   duration_s, roll_rad [0], pitch_rad [0], yaw_rad [0] (deflections add where segments overlap).
-- ``[recovery]`` enabled [false], drag_area_m2 (Cd*A), deploy_delay_s [1] after apogee.
+- ``[recovery]`` enabled [false], drag_area_m2 (Cd*A), deploy_delay_s [1] after apogee,
+  inflation_s [1] (the drag area grows linearly from 0 over this time after deployment)
 """
 
 from __future__ import annotations
@@ -131,6 +133,7 @@ class RecoveryConfig:
     enabled: bool
     drag_area_m2: float
     deploy_delay_s: float
+    inflation_s: float = 1.0
 
 
 @dataclass
@@ -356,7 +359,7 @@ def _read_launch(sec: Section) -> LaunchConfig:
     lon = sec.float("lon_deg", ge=-180.0, le=360.0)
     alt = sec.float("alt_m", 0.0, ge=-1000.0, le=80000.0)
     date = _read_date(sec)
-    rail = sec.float("rail_length_m", 0.0, ge=0.0)
+    rail = sec.float("rail_length_m", gt=0.0)
     el = sec.float("elevation_deg", 90.0, gt=0.0, le=90.0)
     az = sec.float("azimuth_deg", 0.0, ge=-360.0, le=360.0)
     roll = sec.float("roll_deg", 0.0, ge=-360.0, le=360.0)
@@ -381,11 +384,20 @@ def _read_initial(sec: Section) -> LaunchConfig:
                         omega_relative_to=rel)
 
 
-def _read_simulation(sec: Section) -> SimulationConfig:
+def _divides(tick_hz: float, rate_hz: float) -> bool:
+    """True when output at rate_hz takes every n-th tick of tick_hz (n a whole number >= 1)."""
+    every = tick_hz / rate_hz
+    return every >= 1 - 1e-9 and abs(every - round(every)) <= 1e-6
+
+
+def _read_simulation(sec: Section, t_end_default_s: float) -> SimulationConfig:
     dt_us = sec.int("dt_us", 1000, ge=1, le=100000)
-    t_end = sec.float("t_end_s", 600.0, gt=0.0, le=1.0e6)
+    t_end = sec.float("t_end_s", t_end_default_s, gt=0.0, le=1.0e6)
     stop = sec.bool("stop_at_impact", True)
-    rate = sec.float("output_rate_hz", 100.0, gt=0.0)
+    tick_hz = 1e6 / dt_us
+    rate = sec.float("output_rate_hz", 100.0 if _divides(tick_hz, 100.0) else tick_hz, gt=0.0)
+    if not _divides(tick_hz, rate):
+        raise sec.fail("output_rate_hz", rate, f"a rate that divides the tick rate 1e6 / dt_us = {tick_hz:g} Hz")
     sec.finish()
     return SimulationConfig(dt_us, t_end, stop, rate)
 
@@ -413,8 +425,9 @@ def _read_recovery(sec: Section) -> RecoveryConfig:
     if cda is None:
         raise ConfigError("recovery.drag_area_m2: missing, a value is required when recovery.enabled = true")
     delay = sec.float("deploy_delay_s", 1.0, ge=0.0)
+    inflation = sec.float("inflation_s", 1.0, ge=0.0, le=60.0)
     sec.finish()
-    return RecoveryConfig(enabled, cda, delay)
+    return RecoveryConfig(enabled, cda, delay, inflation)
 
 
 def load_sim_config(raw: RawConfig) -> SimConfig:
@@ -433,9 +446,10 @@ def load_sim_config(raw: RawConfig) -> SimConfig:
     if not launch.free_flight and motor.kind == "none":
         raise ConfigError("motor.kind = 'none': expected a motor for a rail launch (or use an [initial] table)")
     env = _read_environment(raw.section("environment"), 0.0 if launch.free_flight else launch.alt_m)
-    sim = _read_simulation(raw.section("simulation"))
-    fins = _read_fins(raw.section("fins"), launch.wait_s)
     rec = _read_recovery(raw.section("recovery"))
+    # under a parachute the descent takes many minutes: the default end time lets it reach the ground
+    sim = _read_simulation(raw.section("simulation"), 3600.0 if rec.enabled else 600.0)
+    fins = _read_fins(raw.section("fins"), launch.wait_s)
     if motor.kind != "none":
         cgp = motor.propellant_cg_from_nose_m
         if veh.length_m > 0 and not 0 <= cgp <= veh.length_m:

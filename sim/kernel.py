@@ -52,7 +52,7 @@ from sim.layout import (
     N_EV, N_OUT, N_X, O_ALPHA, O_ALT, O_BETA, O_CG, O_EULER, O_F, O_FIN, O_G, O_GRAVITATION, O_LAT, O_LON,
     O_MACH, O_MASS, O_NED, O_PHASE, O_PS, O_Q, O_QBAR, O_RE, O_RHO, O_RI, O_SOUND, O_THRUST, O_TS, O_VAIR,
     O_VI, O_VNED, O_W, O_WDOT, P_A, P_AERO_N, P_AERO_OFF, P_ALT0, P_ATM_DH, P_ATM_H0, P_ATM_N, P_ATM_OFF,
-    P_CG_DRY, P_CG_PROP, P_CHUTE_CDA, P_CHUTE_DELAY, P_CHUTE_ON, P_DT, P_ATM_EXP, P_EARTH, P_F, P_FIN_N, P_FIN_OFF, P_G0,
+    P_CG_DRY, P_CG_PROP, P_CHUTE_CDA, P_CHUTE_DELAY, P_CHUTE_INFL, P_CHUTE_ON, P_DT, P_ATM_EXP, P_EARTH, P_F, P_FIN_N, P_FIN_OFF, P_G0,
     P_GM, P_GRAIN_L, P_GRAIN_R, P_GROUND_ALT, P_I_DRY, P_I_TOTAL, P_J2, P_LREF_B, P_LREF_C,
     P_M_DRY, P_M_PROP, P_OMEGA, P_Q_RAIL, P_R0E, P_RAIL_LEN, P_RAIL_U, P_SC0, P_SHEAR, P_SHEAR_H0, P_SREF,
     P_STOP_IMPACT, P_T_BURN, P_T_END, P_T_IGN, P_THR_N, P_THR_OFF, P_VMIN, P_WIND, X_Q, X_R, X_V, X_W,
@@ -328,17 +328,6 @@ def ecef_to_geodetic(P, x, y, z):
     """ECEF (m) -> (lat rad, lon rad, h m) on the model's ellipsoid (see `geodetic_sc`)."""
     h, sl, cl, so, co = geodetic_sc(P, x, y, z)
     return math.atan2(sl, cl), math.atan2(so, co), h
-
-
-@_kernel
-def geodetic_to_ecef(P, lat, lon, h):
-    """(lat rad, lon rad, h m) -> ECEF (m) on the model's ellipsoid (sphere when P[P_F] == 0)."""
-    a = P[P_A]
-    e2 = P[P_F] * (2.0 - P[P_F])
-    sl = math.sin(lat)
-    n = a / math.sqrt(1.0 - e2 * sl * sl)
-    cl = math.cos(lat)
-    return (n + h) * cl * math.cos(lon), (n + h) * cl * math.sin(lon), (n * (1.0 - e2) + h) * sl
 
 
 @_kernel(inline="always")
@@ -733,7 +722,11 @@ def forces(t, ts, X, fin, P, TB, t_chute, aux, lin):
     fy = fay
     fz = faz
     if t >= t_chute and V > 1e-9:
-        k = -0.5 * rho * V * P[P_CHUTE_CDA]
+        cda = P[P_CHUTE_CDA]
+        t_infl = P[P_CHUTE_INFL]
+        if t < t_chute + t_infl:  # inflating: the drag area grows linearly (no step in the load)
+            cda *= (t - t_chute) / t_infl
+        k = -0.5 * rho * V * cda
         fx += k * u
         fy += k * v
         fz += k * w

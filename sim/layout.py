@@ -100,6 +100,7 @@ P_Q_RAIL = next(_i); next(_i); next(_i); next(_i)  # noqa: E702  body-to-Earth-f
 P_CHUTE_ON = next(_i)
 P_CHUTE_CDA = next(_i)  # drag area Cd*A, m^2
 P_CHUTE_DELAY = next(_i)  # deploy delay after apogee, s
+P_CHUTE_INFL = next(_i)  # inflation time, s: the drag area grows linearly from 0 over it
 # fin schedule
 P_FIN_OFF = next(_i)  # TB offset: rows of (t_start_s, t_end_s, roll, pitch, yaw), run time
 P_FIN_N = next(_i)

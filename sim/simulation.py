@@ -73,6 +73,19 @@ def earth_constants(model: str, cfg: SimConfig) -> dict:
     return dict(code=L.EARTH_FLAT, a=WGS84_A_M, f=WGS84_F, gm=GM_M3PS2, j2=0.0, omega=0.0)
 
 
+def geodetic_to_ecef_m(P: np.ndarray, lat_rad: float, lon_rad: float, h_m: float) -> tuple[float, float, float]:
+    """ECEF position (m) of a geodetic point on the model's ellipsoid (P_A, P_F; a sphere for the round
+    Earths), through pymap3d. The set-up's conversions (launch point, initial state) go through here;
+    the kernel's per-tick conversions are compiled (`kernel.geodetic_sc`, `kernel.ecef_to_geodetic`)
+    and tested against pymap3d."""
+    import pymap3d
+
+    a = float(P[L.P_A])
+    ell = pymap3d.Ellipsoid(a, a * (1.0 - float(P[L.P_F])), name="model")
+    x, y, z = pymap3d.geodetic2ecef(lat_rad, lon_rad, h_m, ell=ell, deg=False)
+    return float(x), float(y), float(z)
+
+
 def build_params(cfg: SimConfig) -> tuple[np.ndarray, np.ndarray]:
     """Flat parameter and table arrays (sim.layout P_*, TB) for the kernel."""
     P = np.zeros(L.N_P)
@@ -99,7 +112,7 @@ def build_params(cfg: SimConfig) -> tuple[np.ndarray, np.ndarray]:
     lat0, lon0 = math.radians(la.lat_deg), math.radians(la.lon_deg)
     P[L.P_LAT0], P[L.P_LON0], P[L.P_ALT0] = lat0, lon0, la.alt_m
     P[L.P_SC0:L.P_SC0 + 4] = math.sin(lat0), math.cos(lat0), math.sin(lon0), math.cos(lon0)
-    P[L.P_R0E:L.P_R0E + 3] = kernel.geodetic_to_ecef(P, lat0, lon0, la.alt_m)
+    P[L.P_R0E:L.P_R0E + 3] = geodetic_to_ecef_m(P, lat0, lon0, la.alt_m)
     P[L.P_DT] = cfg.simulation.dt_us * 1e-6
     P[L.P_T_END] = cfg.simulation.t_end_s
     P[L.P_STOP_IMPACT] = 1.0 if cfg.simulation.stop_at_impact else 0.0
@@ -158,6 +171,7 @@ def build_params(cfg: SimConfig) -> tuple[np.ndarray, np.ndarray]:
     P[L.P_CHUTE_ON] = 1.0 if cfg.recovery.enabled else 0.0
     P[L.P_CHUTE_CDA] = cfg.recovery.drag_area_m2
     P[L.P_CHUTE_DELAY] = cfg.recovery.deploy_delay_s
+    P[L.P_CHUTE_INFL] = cfg.recovery.inflation_s
     # fins
     if cfg.fins:
         P[L.P_FIN_OFF] = add([[s.t_start_s, s.t_end_s, s.roll_rad, s.pitch_rad, s.yaw_rad] for s in cfg.fins])
@@ -191,7 +205,7 @@ def initial_state(cfg: SimConfig, P: np.ndarray) -> tuple[np.ndarray, np.ndarray
         X[L.X_Q:L.X_Q + 4] = q_b2n
         X[L.X_W:L.X_W + 3] = w_given
         return X, EV
-    r_e = np.array(kernel.geodetic_to_ecef(P, lat, lon, h))
+    r_e = np.array(geodetic_to_ecef_m(P, lat, lon, h))
     C_ne = dcm_ned_to_ecef(lat, lon)
     w_ie_e = np.array([0.0, 0.0, w_e])
     X[L.X_R:L.X_R + 3] = r_e  # ECI = ECEF at t = 0
@@ -435,7 +449,10 @@ class Simulation:
             self.events.extend(events_from_bits(bits, self._n - 1, self.EV, self.P))
             if bits & L.EV_END or (bits & L.EV_IMPACT and self._stop_at_impact):
                 self.done = True
-        self._truth = t = self._truth_at(j, self._n * self.dt_us, self._out.tolist())
+        v = self._out.tolist()
+        if not math.isfinite(v[L.O_ALT]):  # NaN or inf reaches the altitude within a tick
+            raise diverged(self._n * self.dt_us * 1e-6)
+        self._truth = t = self._truth_at(j, self._n * self.dt_us, v)
         return t
 
     def step_n(self, n: int, fin_cmd_rad: np.ndarray | None = None) -> list[Truth]:
@@ -465,6 +482,9 @@ class Simulation:
                     self.done = True
         dt = self.dt_us
         rows = self._blk[j:j + n].tolist()
+        for i in range(n):
+            if not math.isfinite(rows[i][L.O_ALT]):
+                raise diverged((n0 + i + 1) * dt * 1e-6)
         out = [self._truth_at(j + i, (n0 + i + 1) * dt, rows[i]) for i in range(n)]
         self._truth = out[-1]
         return out
@@ -477,16 +497,28 @@ class Simulation:
 
 
 # ---------------------------------------------------------------------- the offline path
-def decimation(cfg: SimConfig, rate_hz: float | None) -> int:
-    """Ticks per output row for an output rate (None: every tick); the rate must divide the tick rate."""
+class SimulationDiverged(UserError):
+    """The state stopped being finite: forces or moments out of any physical range (a configuration's
+    magnitudes, e.g. an aerodynamic coefficient or a wind off by orders of magnitude)."""
+
+
+def diverged(t_s: float) -> SimulationDiverged:
+    return SimulationDiverged(
+        f"simulation: the state is not finite from t = {t_s:.3f} s (the flight diverged): expected forces and "
+        f"moments in a physical range; check the configuration's aero coefficients, wind, mass and inertia")
+
+
+def decimation(cfg: SimConfig, rate_hz: float | None, what: str = "rate") -> int:
+    """Ticks per output row for an output rate (None: every tick); the rate must divide the tick rate.
+    `what` names the rate's source in the error (e.g. the command-line option)."""
     if rate_hz is None:
         return 1
     tick_hz = 1e6 / cfg.simulation.dt_us
     if not (rate_hz > 0 and math.isfinite(rate_hz)):
-        raise UserError(f"rate = {rate_hz!r}: expected an output rate > 0 Hz")
+        raise UserError(f"{what} = {rate_hz!r}: expected an output rate > 0 Hz")
     every = tick_hz / rate_hz
     if every < 1 - 1e-9 or abs(every - round(every)) > 1e-6:
-        raise UserError(f"rate = {rate_hz:g} Hz: expected a rate that divides the simulation tick rate {tick_hz:g} Hz "
+        raise UserError(f"{what} = {rate_hz:g} Hz: expected a rate that divides the simulation tick rate {tick_hz:g} Hz "
                         f"(e.g. {tick_hz:g}, {tick_hz / 10:g}, {tick_hz / 20:g})")
     return int(round(every))
 
@@ -519,17 +551,21 @@ def simulate(cfg: SimConfig, rate_hz: float | None = None, chunk_ticks: int = 50
             k_buf = 0
         evbits = np.zeros(n_run, dtype=np.int64)
         ran, k = _run(n, n_run, every, S, PT, n_p, True, buf, k_buf, evbits, True)
+        alt = buf[k_buf:k_buf + k, L.O_ALT]
         k_buf += k
         idx = np.flatnonzero(evbits[:ran])
         for i in idx:
             events.extend(events_from_bits(int(evbits[i]), n + int(i), EV, P))
         tick_ids = np.arange(n + 1, n + ran + 1, dtype=np.int64)
-        sel = tick_ids[(tick_ids % every) == 0]
+        sel = tick_ids if every == 1 else tick_ids[(tick_ids % every) == 0]
         last_bits = int(evbits[ran - 1]) if ran else 0
         done = bool(last_bits & L.EV_END) or bool(last_bits & L.EV_IMPACT and cfg.simulation.stop_at_impact)
         if done and (sel.size == 0 or sel[-1] != n + ran):
             sel = np.append(sel, n + ran)
         ticks.append(sel[:k])
+        if not (np.isfinite(alt).all() and np.isfinite(S[:L.N_X]).all()):
+            bad = np.flatnonzero(~np.isfinite(alt))
+            raise diverged((int(sel[bad[0]]) if bad.size else n + ran) * dt_us * 1e-6)
         n += ran
         if done or ran == 0:
             break

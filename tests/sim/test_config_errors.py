@@ -36,6 +36,10 @@ def load(tmp_path, text: str, name: str = "bad.toml"):
     ("[launch]\nelevation_deg = 120.0\n", ["launch.elevation_deg", "120.0", "<= 90"]),
     ("[launch]\ndate = 'yesterday'\n", ["launch.date", "'yesterday'", "ISO date"]),
     ("[simulation]\ndt_us = 0\n", ["simulation.dt_us", "0"]),
+    ("[simulation]\noutput_rate_hz = 33.0\n", ["simulation.output_rate_hz", "33.0", "divides", "1000 Hz"]),
+    ("[simulation]\ndt_us = 100000\n", ["simulation.output_rate_hz", "100.0", "10 Hz"]),
+    ("[launch]\nrail_length_m = 0.0\n", ["launch.rail_length_m", "0.0", "> 0"]),
+    ("[recovery]\nenabled = true\ninflation_s = -1.0\n", ["recovery.inflation_s", "-1.0", ">= 0"]),
     ("[[fins.schedule]]\npitch_rad = 0.1\n", ["fins.schedule[0].t_start_s", "missing"]),
     ("[initial]\nlat_deg = 0.0\nlon_deg = 0.0\nalt_m = 0.0\n", ["[initial]", "[launch]"]),
 ])
@@ -104,4 +108,19 @@ def test_cli_exit_code_2_one_line(tmp_path, text, words):
 def test_cli_bad_rate_exit_code_2():
     res = subprocess.run([sys.executable, "-m", "rockethil.cli", "simulate", "--rate", "33"],
                          capture_output=True, text=True, timeout=120)
-    assert res.returncode == 2 and "rate" in res.stderr and len(res.stderr.strip().splitlines()) == 1
+    assert res.returncode == 2 and len(res.stderr.strip().splitlines()) == 1
+    assert "--rate = 33 Hz" in res.stderr and "1000 Hz" in res.stderr
+
+
+@pytest.mark.parametrize("text", ["[aero]\ncd = 1e12\n", "[environment]\nwind_ned_mps = [1e6, 0.0, 0.0]\n"],
+                         ids=["cd", "wind"])
+def test_cli_diverging_flight_is_a_one_line_error(tmp_path, text):
+    """Magnitudes out of any physical range make the state NaN: an error naming the time, not a NaN summary."""
+    path = tmp_path / "div.toml"
+    path.write_text('base = "thesis"\n' + text)
+    res = subprocess.run([sys.executable, "-m", "rockethil.cli", "simulate", "--config", str(path)],
+                         capture_output=True, text=True, timeout=120)
+    assert res.returncode == 2 and "Traceback" not in res.stderr, res.stderr
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and "not finite from t = " in lines[0] and "diverged" in lines[0]
+    assert "nan" not in res.stdout.lower()

@@ -34,8 +34,6 @@ def test_geodetic_matches_pymap3d():
         assert abs(math.degrees(la) - lat[i]) < 1e-10
         assert abs(((math.degrees(lo) - lon[i]) + 180) % 360 - 180) < 1e-10
         assert abs(hh - h[i]) < 1e-6
-        xe = kernel.geodetic_to_ecef(P, math.radians(lat[i]), math.radians(lon[i]), h[i])
-        assert np.allclose(xe, (x[i], y[i], z[i]), rtol=0, atol=1e-6)
     # the poles and the equator
     for la, hh in ((90.0, 500.0), (-90.0, 10.0), (0.0, 9144.0)):
         x, y, z = pymap3d.geodetic2ecef(la, 0.0, hh)

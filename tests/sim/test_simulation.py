@@ -4,6 +4,7 @@ rocket's flight, rail exit against an independent integration, motor files, para
 from __future__ import annotations
 
 import math
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -35,22 +36,29 @@ def thesis_flight() -> Trajectory:
     return simulate(load_sim_config(load_config(None)))
 
 
-def test_step_equals_simulate_bit_for_bit(tmp_path):
-    cfg = thesis(tmp_path, "[simulation]\nt_end_s = 36.0\n")  # wait, ignition, rail exit, fin manoeuvre
+@pytest.mark.parametrize("text, n_rows, last_event", [
+    ("[simulation]\nt_end_s = 36.0\n", 36001, "end"),  # wait, ignition, rail exit, fin manoeuvre
+    ("", None, "impact"),  # the whole default flight: burnout, apogee, impact (some 133,000 ticks)
+    ("[recovery]\nenabled = true\n[simulation]\nt_end_s = 150.0\n", 150001, "end"),  # parachute
+], ids=["36s", "to-impact", "parachute"])
+def test_step_equals_simulate_bit_for_bit(tmp_path, text, n_rows, last_event):
+    cfg = thesis(tmp_path, text or "[simulation]\n")
     traj = simulate(cfg)
     sim = Simulation(cfg)
     rows = [sim.truth()]
     while not sim.done:
         rows.append(sim.step())
     stepped = Trajectory.from_truths(rows, sim.events, sim.meta)
-    assert len(stepped) == len(traj) == 36001
+    assert len(stepped) == len(traj) == (n_rows or len(traj)) > 36000
+    assert traj.events[-1].name == last_event
     for name in Trajectory.column_names():
         a, b = getattr(traj, name), getattr(stepped, name)
         assert np.array_equal(a, b), name
     assert [(e.name, e.t_s) for e in traj.events] == [(e.name, e.t_s) for e in sim.events]
     # decimated output is the same rows
     dec = simulate(cfg, rate_hz=50.0)
-    assert np.array_equal(dec.t_us, traj.t_us[::20]) and np.array_equal(dec.ned_m, traj.ned_m[::20])
+    idx = sorted(set(range(0, len(traj), 20)) | {len(traj) - 1})  # and the last tick (impact, end)
+    assert np.array_equal(dec.t_us, traj.t_us[idx]) and np.array_equal(dec.ned_m, traj.ned_m[idx])
 
 
 def test_simulate_output_spread_over_buffers_is_the_same(tmp_path, monkeypatch):
@@ -207,6 +215,50 @@ def test_parachute_descent(tmp_path):
     assert abs(tr.v_ned_mps[i, 2] - v_term) < 0.03 * v_term
 
 
+def test_parachute_inflates_over_its_inflation_time(tmp_path):
+    """The drag area grows linearly over inflation_s: no step in the load at deployment, the same
+    descent once inflated. A parachute run lasts to the ground by default (t_end_s 3600 s)."""
+    text = "[recovery]\nenabled = true\ndrag_area_m2 = 2.0\ndeploy_delay_s = 2.0\ninflation_s = {}\n"
+    runs = {}
+    for infl in (0.0, 2.0):
+        cfg = thesis(tmp_path, text.format(infl) + "[simulation]\nt_end_s = 120.0\n", f"c{infl}.toml")
+        runs[infl] = simulate(cfg)
+    a, b = runs[0.0], runs[2.0]
+    t_c = a.event_time("parachute")
+    assert t_c == b.event_time("parachute")
+    t = a.t_s
+    before = t < t_c
+    assert np.array_equal(a.f_body_mps2[before], b.f_body_mps2[before])
+    f_a, f_b = (np.linalg.norm(x.f_body_mps2, axis=1) for x in (a, b))
+    # just after deployment: the full drag area at once, against a twentieth of it
+    i = np.searchsorted(t, t_c + 0.1)
+    assert f_a[i] > 5.0 * f_b[i]
+    # the inflating drag grows about linearly at first (the speed hardly changes in 0.1 s)
+    i1, i2 = np.searchsorted(t, t_c + 0.1), np.searchsorted(t, t_c + 0.2)
+    assert abs(f_b[i2] / f_b[i1] - 2.0) < 0.2
+    assert f_b[t > t_c].max() < f_a[t > t_c].max()  # a softer opening load
+    late = t > 110.0  # both inflated long since: the same descent
+    assert np.allclose(a.v_ned_mps[late, 2], b.v_ned_mps[late, 2], rtol=0.02)
+    full = thesis(tmp_path, text.format(1.0), "full.toml")
+    assert full.simulation.t_end_s == 3600.0 and full.recovery.inflation_s == 1.0
+
+
+def test_mach_tables_are_interpolated(tmp_path):
+    """Coefficients given as lists over `aero.mach` are interpolated linearly at the flight's Mach
+    number: the drag seen in the coast equals the table's value there."""
+    cfg = thesis(tmp_path, "[aero]\nmach = [0.0, 0.5, 0.7, 1.0]\ncd = [0.3, 0.4, 0.9, 0.5]\n"
+                           "[environment]\nearth_model = 'flat'\n[simulation]\nt_end_s = 70.0\n")
+    tr = simulate(cfg)
+    i = np.flatnonzero((tr.t_s > 51.0) & (np.abs(tr.alpha_rad) < 1e-3) & (np.abs(tr.beta_rad) < 1e-3))
+    assert i.size > 1000 and tr.mach[i].min() < 0.5 < 0.7 < tr.mach[i].max()  # coast, Mach 0.9 -> 0.3
+    # coast along the body axis: the specific force is the drag alone, -qbar S Cd / m along body x
+    area = cfg.aero.reference_area_m2
+    cd_seen = -tr.f_body_mps2[i, 0] * tr.mass_kg[i] / (tr.qbar_pa[i] * area)
+    cd_table = np.interp(tr.mach[i], [0.0, 0.5, 0.7, 1.0], [0.3, 0.4, 0.9, 0.5])
+    assert np.abs(cd_seen - cd_table).max() < 1e-3 * cd_table.max()
+    assert np.ptp(cd_table) > 0.3  # the flight crosses several table points
+
+
 def test_cli_writes_csv_and_summary(tmp_path):
     out = tmp_path / "flight.csv"
     res = subprocess.run([sys.executable, "-m", "rockethil.cli", "simulate", "--out", str(out), "--rate", "10"],
@@ -262,3 +314,20 @@ def test_csv_writer_works_on_stepped_truths(tmp_path):
     data = np.loadtxt(out, delimiter=",", skiprows=1)
     assert data.shape == (201, len(CSV_COLUMNS))
     assert np.allclose(data[:, 0], np.arange(201) * 1e-3)
+
+
+def test_stepping_a_diverging_flight_raises_at_the_first_bad_tick(tmp_path):
+    """The emulator's path (`step`, `step_n`) stops on the tick the state stops being finite, as `simulate` does."""
+    from sim.simulation import SimulationDiverged
+
+    cfg = thesis(tmp_path, "[aero]\ncd = 1e12\n[simulation]\nt_end_s = 12.0\n")
+    with pytest.raises(SimulationDiverged) as info:
+        simulate(cfg)
+    t_bad = float(re.search(r"not finite from t = (\d+\.\d+) s", str(info.value)).group(1))
+    assert 10.0 < t_bad < 10.1  # ignition at 10 s: the first airspeed
+    for n in (1, 4):
+        sim = Simulation(cfg)
+        with pytest.raises(SimulationDiverged) as info:
+            while True:
+                sim.step() if n == 1 else sim.step_n(n)
+        assert f"t = {t_bad:.3f} s" in str(info.value)
