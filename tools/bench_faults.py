@@ -178,7 +178,9 @@ class Bench:
         ok = t_flag is not None and T.SPOOF_START_S <= t_flag < t_50
         self.row(f"GPS spoof ramp {T.SPOOF_RATE_MPS:g} m/s from {T.SPOOF_START_S:g} s", self._touched(T._spoof),
                  s["sensors"]["gps_pos"]["rejected"], s["link"]["sensor_lost"], 0, s["position_rms_m"], ok,
-                 f"flag at {_fmt(t_flag)} s, error > 50 m at {t_50:.1f} s, max error {float(err.max()):.1f} m")
+                 f"flag at {_fmt(t_flag)} s, "
+                 + (f"error > 50 m at {t_50:.1f} s" if len(over) else f"error never above 50 m ({t_50:.0f} s stream)")
+                 + f", max error {float(err.max()):.1f} m")
 
     def signing(self):
         import test_signing as T
