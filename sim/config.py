@@ -384,7 +384,7 @@ def _read_initial(sec: Section) -> LaunchConfig:
                         omega_relative_to=rel)
 
 
-def _divides(tick_hz: float, rate_hz: float) -> bool:
+def divides_tick_rate(tick_hz: float, rate_hz: float) -> bool:
     """True when output at rate_hz takes every n-th tick of tick_hz (n a whole number >= 1)."""
     every = tick_hz / rate_hz
     return every >= 1 - 1e-9 and abs(every - round(every)) <= 1e-6
@@ -395,8 +395,8 @@ def _read_simulation(sec: Section, t_end_default_s: float) -> SimulationConfig:
     t_end = sec.float("t_end_s", t_end_default_s, gt=0.0, le=1.0e6)
     stop = sec.bool("stop_at_impact", True)
     tick_hz = 1e6 / dt_us
-    rate = sec.float("output_rate_hz", 100.0 if _divides(tick_hz, 100.0) else tick_hz, gt=0.0)
-    if not _divides(tick_hz, rate):
+    rate = sec.float("output_rate_hz", 100.0 if divides_tick_rate(tick_hz, 100.0) else tick_hz, gt=0.0)
+    if not divides_tick_rate(tick_hz, rate):
         raise sec.fail("output_rate_hz", rate, f"a rate that divides the tick rate 1e6 / dt_us = {tick_hz:g} Hz")
     sec.finish()
     return SimulationConfig(dt_us, t_end, stop, rate)

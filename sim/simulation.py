@@ -17,7 +17,7 @@ from rockethil.errors import UserError
 from sim import kernel
 from sim import layout as L
 from sim.atmosphere import table as atmosphere_table
-from sim.config import SimConfig
+from sim.config import SimConfig, divides_tick_rate
 from sim.truth import Event, Trajectory, Truth
 
 # NESC TM-2015-218675 / WGS-84 constants
@@ -516,11 +516,10 @@ def decimation(cfg: SimConfig, rate_hz: float | None, what: str = "rate") -> int
     tick_hz = 1e6 / cfg.simulation.dt_us
     if not (rate_hz > 0 and math.isfinite(rate_hz)):
         raise UserError(f"{what} = {rate_hz!r}: expected an output rate > 0 Hz")
-    every = tick_hz / rate_hz
-    if every < 1 - 1e-9 or abs(every - round(every)) > 1e-6:
+    if not divides_tick_rate(tick_hz, rate_hz):
         raise UserError(f"{what} = {rate_hz:g} Hz: expected a rate that divides the simulation tick rate {tick_hz:g} Hz "
                         f"(e.g. {tick_hz:g}, {tick_hz / 10:g}, {tick_hz / 20:g})")
-    return int(round(every))
+    return int(round(tick_hz / rate_hz))
 
 
 def simulate(cfg: SimConfig, rate_hz: float | None = None, chunk_ticks: int = 50_000) -> Trajectory:
