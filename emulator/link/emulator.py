@@ -170,8 +170,7 @@ class Emulator:
         self._cpu_end = None
         self._last_progress = 0.0
         self._finished = False
-        self._last_id0_us = None  # time_usec of the last id-0 HIL_SENSOR sent
-        self._recent_id0_us: deque[int] = deque(maxlen=256)  # ... and of those before it
+        self._recent_id0_us: deque[int] = deque(maxlen=256)  # time_usec of the last id-0 HIL_SENSORs sent
         self.last_reply_us = None  # time_usec of the last HIL_ACTUATOR_CONTROLS received
         self.drain_s = 0.0  # wall time spent after the last tick reading the autopilot's last replies
         self.drain_end = None  # why that ended: "last reply", "quiet", "limit", "link closed" (None: no drain)
@@ -329,7 +328,6 @@ class Emulator:
                 out.append(pack_fields(enc.HIL_SENSOR, enc.hil_sensor_fields(imu, mag, baro, reset)))
                 if inst == 0:
                     has_id0 = True
-                    self._last_id0_us = imu.t_us
                     self._recent_id0_us.append(imu.t_us)
             if self.truth_every.due(truth.t_us):
                 out.append(pack_fields(enc.SIM_STATE, enc.sim_state_fields(truth)))
@@ -472,8 +470,9 @@ class Emulator:
         then the drain waits for that reply, up to DRAIN_MAX_S. Otherwise it reads until nothing has
         come for DRAIN_QUIET_S. Nothing is sent. Skipped when no autopilot ever replied; a link the
         autopilot closes meanwhile ends it quietly (the run is over)."""
-        if not self.commands["received"] or self._last_id0_us is None:
+        if not self.commands["received"] or not self._recent_id0_us:
             return
+        last_us = self._recent_id0_us[-1]
         t0 = time.monotonic()
         t_end = t0 + DRAIN_MAX_S
         stamped = self.last_reply_us in self._recent_id0_us
@@ -481,7 +480,7 @@ class Emulator:
         self.drain_end = "limit" if stamped else "quiet"
         try:
             while True:
-                if stamped and self.last_reply_us >= self._last_id0_us:
+                if stamped and self.last_reply_us >= last_us:
                     self._take(0.0)  # what came with the last reply
                     self.drain_end = "last reply"
                     return
