@@ -40,7 +40,6 @@ SECTIONS = {
     "sensors": "emulator.sensors",
     "link": "emulator.link",
     "servo": "emulator.link",
-    "estimator": "estimator",
     "montecarlo": "rockethil.montecarlo",
 }
 
@@ -139,6 +138,24 @@ def load_config(path: str | Path | None = None, overrides: dict[str, Any] | None
             known = ", ".join(sorted(k for k in SECTIONS if k not in ("base",)))
             raise ConfigError(f"unknown top-level key {key!r}: expected one of {known}")
     return RawConfig(data=data, path=path if user else None, directory=directory)
+
+
+#: the loader of each package's tables (module, function), as `SECTIONS` names the owners
+LOADERS = (("sim.config", "load_sim_config"), ("emulator.sensors.config", "load_sensor_config"),
+           ("emulator.link.config", "load_link_config"), ("rockethil.dispersion", "load_montecarlo_config"))
+
+
+def check_config(raw: RawConfig) -> None:
+    """Read every table of `raw` with its owner's loader (those installed), so that a mistake in any
+    table is a one-line ConfigError whichever command reads the file, not only the command that uses it."""
+    import importlib
+
+    for module_name, fn in LOADERS:
+        try:
+            module = importlib.import_module(module_name)
+        except ImportError:
+            continue
+        getattr(module, fn)(raw)
 
 
 def _fmt(value: Any) -> str:

@@ -50,7 +50,7 @@ def prepare(config: str | None, runs: int | None, seed: int | None):
     bad key path or a dispersion that produces an invalid value is a one-line error now, not N failed runs.
     """
     from rockethil import dispersion
-    from rockethil.config import RawConfig, load_config
+    from rockethil.config import RawConfig, check_config, load_config
 
     raw = load_config(config)
     mc = dispersion.load_montecarlo_config(raw)
@@ -64,20 +64,6 @@ def prepare(config: str | None, runs: int | None, seed: int | None):
     trial = RawConfig(data=dispersion.apply_values(raw.data, mc.dispersions, values), path=raw.path, directory=raw.directory)
     check_config(trial)
     return raw, mc, n, base
-
-
-def check_config(raw) -> None:
-    """Read `raw` with the owners' loaders (those installed); raise their ConfigError."""
-    loaders = (("sim.config", "load_sim_config"), ("emulator.sensors.config", "load_sensor_config"),
-               ("emulator.link.config", "load_link_config"))
-    import importlib
-
-    for module_name, fn in loaders:
-        try:
-            module = importlib.import_module(module_name)
-        except ImportError:
-            continue
-        getattr(module, fn)(raw)
 
 
 def _client(workers: int | None, scheduler: str | None):

@@ -130,7 +130,7 @@ def _site_of(config_path: str | None) -> tuple[tuple[float, float, float], tuple
     launcher attitude (elevation, azimuth, roll deg; None for a free-flight start): the surveyed values
     the estimator is given, as a launch crew would give them."""
     from rockethil.config import load_config
-    from rockethil.montecarlo import check_config
+    from rockethil.config import check_config
     from rockethil.offline import launch_site
 
     raw = load_config(config_path)

@@ -18,13 +18,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from rockethil.config import load_config
+    from rockethil.config import check_config, load_config
 
     from sim.config import load_sim_config
     from sim.io import format_summary, write_trajectory_csv
     from sim.simulation import decimation, simulate
 
-    cfg = load_sim_config(load_config(args.config))
+    raw = load_config(args.config)
+    check_config(raw)  # the other packages' tables too: a typo there is an error here as well
+    cfg = load_sim_config(raw)
     rate = args.rate if args.rate is not None else cfg.simulation.output_rate_hz
     every = decimation(cfg, rate, "--rate" if args.rate is not None else "simulation.output_rate_hz")  # before flying
     traj = simulate(cfg, None)  # every tick: the summary's maxima are exact to the tick

@@ -65,7 +65,7 @@ def main(args) -> int:
     import dataclasses
 
     from emulator.link.config import load_link_config
-    from rockethil.config import load_config
+    from rockethil.config import check_config, load_config
 
     _positive("--duration", args.duration)
     _positive("--lockstep-timeout", args.lockstep_timeout)
@@ -78,6 +78,7 @@ def main(args) -> int:
         raise UserError("--px4 and --target: PX4 SITL connects to us over TCP; give one of them")
 
     raw = load_config(args.config)
+    check_config(raw)  # every table, not only this command's
     cfg = load_link_config(raw)
     changes = {}
     if args.command_sysid is not None:

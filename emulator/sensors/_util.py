@@ -10,7 +10,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.signal import lfilter
 
 from rockethil.errors import ConfigError
 
@@ -131,6 +130,8 @@ def ar1(drive: np.ndarray, a: float | np.ndarray, y_prev: np.ndarray) -> tuple[n
     if drive.shape[0] == 1:  # tick mode: the same arithmetic as lfilter's loop, drive + a * y_prev
         y = drive + a * np.asarray(y_prev)
         return y, y[-1].copy() if drive.ndim > 1 else float(y[-1])
+    from scipy.signal import lfilter  # batches only: the live (tick) path starts without scipy.signal
+
     if np.ndim(a) == 0 and drive.ndim == 2:
         af = float(a)
         out, _ = lfilter([1.0], [1.0, -af], drive, axis=0, zi=(af * np.asarray(y_prev, float))[None, :])

@@ -34,7 +34,7 @@ def main(args: argparse.Namespace) -> int:
     from emulator.sensors.config import load_sensor_config
     from emulator.sensors.static import rail_trajectory
     from emulator.sensors.suite import SensorSuite
-    from rockethil.config import load_config
+    from rockethil.config import check_config, load_config
     from rockethil.errors import UserError
 
     if args.duration is not None and not args.duration > 0:
@@ -45,6 +45,7 @@ def main(args: argparse.Namespace) -> int:
     if not out.parent.exists():
         raise UserError(f"--out = {args.out!r}: folder {str(out.parent)!r} does not exist")
     raw = load_config(args.config)
+    check_config(raw)  # every table, not only this command's
     scfg = load_sensor_config(raw)
     from sim.config import load_sim_config
 

@@ -92,6 +92,10 @@ def test_unreadable_eng_file(tmp_path):
     ("[vehicle]\nmass_initial_kg = -3.0\n", ["vehicle.mass_initial_kg = -3.0"]),
     ("[vehicle]\nmass_final_kg = nan\n", ["vehicle.mass_final_kg", "nan"]),
     ("[motor]\nkind = 'eng'\neng_file = 'nope.eng'\n", ["motor.eng_file", "nope.eng"]),
+    # a table the simulator does not use is still checked by its owner's loader
+    ("[sensors]\nbogus = 1\n", ["sensors.bogus", "unknown"]),
+    ("[link]\nheartbeat_rate_hz = -1.0\n", ["link.heartbeat_rate_hz", "-1.0"]),
+    ("[estimator]\nq = 1\n", ["'estimator'", "unknown top-level key"]),
 ])
 def test_cli_exit_code_2_one_line(tmp_path, text, words):
     path = tmp_path / "bad.toml"
