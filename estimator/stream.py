@@ -165,6 +165,8 @@ class StreamTracker:
                 if nom is not None:
                     self.nominal_step_us = nom
                     self.big_step_us = min(self.jump_us, max(32 * nom, 20_000))
+                    # the samples missing between those the grid was learned from count as lost too
+                    self.lost += sum(int(round(st / nom)) - 1 for st in self.grid.steps if st > nom + (nom >> 1))
             elif step > nom + (nom >> 1):
                 self.lost += int(round(step / nom)) - 1
         self.last_t_us = t_us

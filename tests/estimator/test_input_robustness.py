@@ -321,6 +321,18 @@ def test_short_loss_and_reordering_are_unchanged():
     assert st.lost == 10 + 1  # the late one counts as lost too (never used)
 
 
+def test_loss_while_the_grid_is_learned_counts():
+    """Samples missing among the first ones, from which the tracker learns the stream's period, are
+    counted once the period is known, as later losses are."""
+    st = StreamTracker()
+    times = _grid(100)
+    del times[10:13]  # 3 lost, and 2 right at the start: both among the 16 steps the period is learned from
+    del times[2:4]
+    v = _stream(st, times)
+    assert set(v) == {OK}
+    assert st.lost == 5 and st.nominal_step_us == 1000
+
+
 def test_gps_time_gate():
     st = StreamTracker()
     assert not st.gps_time_ok(0)  # no sensor time yet
