@@ -47,6 +47,11 @@ from collections import deque
 OK, DUPLICATE, LATE, RESTART, HELD = "ok", "duplicate", "late", "restart", "held"
 
 
+def _missing(step_us: int, nominal_us: int) -> int:
+    """Samples missing in a step between two successive ones of a grid of period nominal_us."""
+    return int(round(step_us / nominal_us)) - 1 if step_us > nominal_us + (nominal_us >> 1) else 0
+
+
 class TimeGrid:
     """The grid of a periodic stream's times: a period learned from the first `learn` steps, and a
     tolerance (None = no grid check: not learned yet, or the sender is too irregular)."""
@@ -166,9 +171,9 @@ class StreamTracker:
                     self.nominal_step_us = nom
                     self.big_step_us = min(self.jump_us, max(32 * nom, 20_000))
                     # the samples missing between those the grid was learned from count as lost too
-                    self.lost += sum(int(round(st / nom)) - 1 for st in self.grid.steps if st > nom + (nom >> 1))
-            elif step > nom + (nom >> 1):
-                self.lost += int(round(step / nom)) - 1
+                    self.lost += sum(_missing(st, nom) for st in self.grid.steps)
+            else:
+                self.lost += _missing(step, nom)
         self.last_t_us = t_us
         self._remember(t_us)
 

@@ -149,13 +149,12 @@ def check_config(raw: RawConfig) -> None:
     """Read every table of `raw` with its owner's loader (those installed), so that a mistake in any
     table is a one-line ConfigError whichever command reads the file, not only the command that uses it."""
     import importlib
+    import importlib.util
 
     for module_name, fn in LOADERS:
-        try:
-            module = importlib.import_module(module_name)
-        except ImportError:
-            continue
-        getattr(module, fn)(raw)
+        if importlib.util.find_spec(module_name.split(".")[0]) is None:
+            continue  # that package is not installed (a real import error of an installed one is raised)
+        getattr(importlib.import_module(module_name), fn)(raw)
 
 
 def _fmt(value: Any) -> str:

@@ -129,8 +129,7 @@ def _site_of(config_path: str | None) -> tuple[tuple[float, float, float], tuple
     starts: a mistake is a one-line error, exit 2); return its launch pad (lat deg, lon deg, alt m) and
     launcher attitude (elevation, azimuth, roll deg; None for a free-flight start): the surveyed values
     the estimator is given, as a launch crew would give them."""
-    from rockethil.config import load_config
-    from rockethil.config import check_config
+    from rockethil.config import check_config, load_config
     from rockethil.offline import launch_site
 
     raw = load_config(config_path)

@@ -29,7 +29,8 @@ Schema (defaults in brackets):
   lat_deg, lon_deg, alt_m, date, v_ned_mps (relative to Earth), euler_deg = [roll, pitch, yaw]
   (3-2-1 from local NED), omega_body_degps, omega_relative_to = "ned" | "earth" | "inertial" ["ned"].
 - ``[simulation]`` dt_us [1000], t_end_s [600; 3600 with a parachute], stop_at_impact [true],
-  output_rate_hz [100] (CSV; must divide the tick rate 1e6 / dt_us).
+  output_rate_hz [100, or the tick rate when 100 Hz does not divide it] (CSV; must divide the tick
+  rate 1e6 / dt_us).
 - ``[fins]`` time_reference = "ignition" | "start" ["ignition"], [[fins.schedule]] with t_start_s,
   duration_s, roll_rad [0], pitch_rad [0], yaw_rad [0] (deflections add where segments overlap).
 - ``[recovery]`` enabled [false], drag_area_m2 (Cd*A), deploy_delay_s [1] after apogee,

@@ -374,6 +374,7 @@ class Simulation:
         self.meta = make_meta(cfg, self.P)
         self.events: list[Event] = []
         self.done = False
+        self._diverged: SimulationDiverged | None = None  # the error of a flight that diverged (raised again)
         self._n = 0
         self._stop_at_impact = cfg.simulation.stop_at_impact
         self._no_rows = np.empty((0, L.N_OUT))
@@ -432,6 +433,8 @@ class Simulation:
         fin_cmd_rad: (3,) roll, pitch, yaw fin deflection, rad, already through the servo model, held
         over the tick; None applies the configured fin schedule.
         """
+        if self._diverged is not None:
+            raise self._diverged
         j = self._blk_j
         if j >= _BLOCK_ROWS:
             self._new_block()
@@ -451,9 +454,16 @@ class Simulation:
                 self.done = True
         v = self._out.tolist()
         if not math.isfinite(v[L.O_ALT]):  # NaN or inf reaches the altitude within a tick
-            raise diverged(self._n * self.dt_us * 1e-6)
+            self._diverge(self._n * self.dt_us * 1e-6)
         self._truth = t = self._truth_at(j, self._n * self.dt_us, v)
         return t
+
+    def _diverge(self, t_s: float) -> None:
+        """The state stopped being finite at t_s: the run is over; this and any later step raise."""
+        if self._diverged is None:
+            self._diverged = diverged(t_s)
+            self.done = True
+        raise self._diverged
 
     def step_n(self, n: int, fin_cmd_rad: np.ndarray | None = None) -> list[Truth]:
         """Advance n ticks (1 <= n <= 64) with the same fin command in one kernel call; return their
@@ -463,6 +473,8 @@ class Simulation:
         n = int(n)
         if not 1 <= n <= _STEP_N_MAX:
             raise ValueError(f"step_n: n = {n}: expected 1..{_STEP_N_MAX}")
+        if self._diverged is not None:
+            raise self._diverged
         j = self._blk_j
         if j + n > _BLOCK_ROWS:
             self._new_block()
@@ -484,7 +496,7 @@ class Simulation:
         rows = self._blk[j:j + n].tolist()
         for i in range(n):
             if not math.isfinite(rows[i][L.O_ALT]):
-                raise diverged((n0 + i + 1) * dt * 1e-6)
+                self._diverge((n0 + i + 1) * dt * 1e-6)
         out = [self._truth_at(j + i, (n0 + i + 1) * dt, rows[i]) for i in range(n)]
         self._truth = out[-1]
         return out
@@ -549,6 +561,7 @@ def simulate(cfg: SimConfig, rate_hz: float | None = None, chunk_ticks: int = 50
             buf = np.empty((max(buf.shape[0], n_run // every + 2), L.N_OUT))
             k_buf = 0
         evbits = np.zeros(n_run, dtype=np.int64)
+        S_before = S.copy() if every > 1 else None  # to find a divergence's tick between output rows
         ran, k = _run(n, n_run, every, S, PT, n_p, True, buf, k_buf, evbits, True)
         alt = buf[k_buf:k_buf + k, L.O_ALT]
         k_buf += k
@@ -563,6 +576,10 @@ def simulate(cfg: SimConfig, rate_hz: float | None = None, chunk_ticks: int = 50
             sel = np.append(sel, n + ran)
         ticks.append(sel[:k])
         if not (np.isfinite(alt).all() and np.isfinite(S[:L.N_X]).all()):
+            if S_before is not None:  # fly the chunk again with every tick written, to name the first bad one
+                rows = np.empty((ran + 1, L.N_OUT))
+                _run(n, ran, 1, S_before, PT, n_p, True, rows, 0, np.zeros(ran, dtype=np.int64), True)
+                alt, sel = rows[:ran, L.O_ALT], np.arange(n + 1, n + ran + 1)
             bad = np.flatnonzero(~np.isfinite(alt))
             raise diverged((int(sel[bad[0]]) if bad.size else n + ran) * dt_us * 1e-6)
         n += ran

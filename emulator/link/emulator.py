@@ -45,8 +45,9 @@ from emulator.link.transport import LinkClosed, Transport
 from emulator.sensors.samples import BaroSample, GpsSample, ImuSample, MagSample
 
 
-#: after the last tick, the emulator reads the autopilot's replies still in flight until the reply to
-#: the last HIL_SENSOR arrives, nothing has come for DRAIN_QUIET_S, or DRAIN_MAX_S have passed
+#: after the last tick, the emulator reads the autopilot's replies still in flight: until the reply to
+#: the last HIL_SENSOR arrives (a peer stamping its replies with the sensor times), else until no reply
+#: has come for DRAIN_QUIET_S; at most DRAIN_MAX_S either way
 DRAIN_QUIET_S = 0.25
 DRAIN_MAX_S = 2.0
 
@@ -432,7 +433,10 @@ class Emulator:
 
         A run that ends on its own then reads the autopilot's last replies (`_drain`). A lockstep
         timeout ends the run: the summary then carries the message in ``error``; Ctrl-C (SIGINT) ends
-        it with ``interrupted`` set."""
+        it with ``interrupted`` set. A diverging flight (`sim.simulation.SimulationDiverged`) ends it
+        with ``error`` set, like a lockstep timeout: the summary is kept."""
+        from sim.simulation import SimulationDiverged
+
         try:
             while not self.stop_requested and self.step() is not None:
                 pass
@@ -445,7 +449,7 @@ class Emulator:
             if self.progress is not None:
                 self.progress(f"emulate: link closed: {exc}")
             self.link_closed = str(exc)
-        except LockstepTimeout as exc:
+        except (LockstepTimeout, SimulationDiverged) as exc:
             self.error = str(exc)
         except KeyboardInterrupt:  # Ctrl-C / forwarded SIGINT: stop cleanly, keep the summary
             self.interrupted = True
@@ -484,10 +488,16 @@ class Emulator:
                     self._take(0.0)  # what came with the last reply
                     self.drain_end = "last reply"
                     return
+                if self.stop_requested:  # Ctrl-C meanwhile
+                    self.interrupted = True
+                    self.drain_end = "interrupted"
+                    return
                 now = time.monotonic()
                 if now >= quiet_until:
                     return
-                if self._take(min(0.02, quiet_until - now)) and not stamped:
+                replies = self.commands["received"]
+                self._take(min(0.02, quiet_until - now))
+                if self.commands["received"] > replies and not stamped:  # a reply (not a heartbeat)
                     quiet_until = min(time.monotonic() + DRAIN_QUIET_S, t_end)
                     if quiet_until == t_end:
                         self.drain_end = "limit"

@@ -235,4 +235,7 @@ class CallbackTransport(Transport):
         self._send(data)
 
     def recv(self, timeout: float = 0.0) -> list[bytes]:
-        return list(self._recv()) if self._recv is not None else []
+        out = list(self._recv()) if self._recv is not None else []
+        if not out and timeout > 0:  # nothing yet: yield the core briefly instead of spinning the caller
+            time.sleep(min(timeout, 0.001))
+        return out

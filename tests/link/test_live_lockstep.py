@@ -218,3 +218,27 @@ def test_sigint_stops_cleanly_with_summary_and_tlog(tmp_path):
     s = json.loads(summary.read_text())
     assert s["interrupted"] and s["sim_time_s"] > 0.0
     assert tlog.stat().st_size > 1000
+
+
+def test_diverging_flight_ends_with_one_line_error_and_keeps_summary(tmp_path):
+    """A configuration whose flight diverges (the thesis rocket with cd = 1e12, at ignition): the
+    emulator stops at that tick, exit 2 with one line naming the time, and still writes its summary and
+    a readable .tlog."""
+    cfg = tmp_path / "div.toml"
+    cfg.write_text('base = "thesis"\n[aero]\ncd = 1e12\n')
+    sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sink.bind(("127.0.0.1", 0))
+    summary, tlog = tmp_path / "s.json", tmp_path / "d.tlog"
+    try:
+        cmd = emulate_cmd("--target", f"udp:127.0.0.1:{sink.getsockname()[1]}", "--speed", "max",
+                          "--summary-json", summary, "--tlog", tlog)
+        cmd[cmd.index("--config") + 1] = str(cfg)
+        proc, err = spawn(cmd)
+        assert proc.wait(timeout=120) == 2
+    finally:
+        sink.close()
+    last = err.text().strip().splitlines()[-1]
+    assert last.startswith("rockethil emulate: error: simulation: the state is not finite from t = "), last
+    s = json.loads(summary.read_text())
+    assert "not finite" in s["error"] and s["sim_time_s"] > 0.0 and s["drain"]["end"] is None
+    assert tlog.stat().st_size > 1000

@@ -325,9 +325,15 @@ def test_stepping_a_diverging_flight_raises_at_the_first_bad_tick(tmp_path):
         simulate(cfg)
     t_bad = float(re.search(r"not finite from t = (\d+\.\d+) s", str(info.value)).group(1))
     assert 10.0 < t_bad < 10.1  # ignition at 10 s: the first airspeed
+    for rate in (10.0, 1.0):  # the tick, not the output row after it
+        with pytest.raises(SimulationDiverged, match=f"t = {t_bad:.3f} s"):
+            simulate(cfg, rate_hz=rate)
     for n in (1, 4):
         sim = Simulation(cfg)
         with pytest.raises(SimulationDiverged) as info:
             while True:
                 sim.step() if n == 1 else sim.step_n(n)
         assert f"t = {t_bad:.3f} s" in str(info.value)
+        assert sim.done
+        with pytest.raises(SimulationDiverged, match=f"t = {t_bad:.3f} s"):  # the same error again
+            sim.step()
