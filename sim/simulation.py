@@ -461,7 +461,7 @@ class Simulation:
     def _diverge(self, t_s: float) -> None:
         """The state stopped being finite at t_s: the run is over; this and any later step raise."""
         if self._diverged is None:
-            self._diverged = diverged(t_s)
+            self._diverged = SimulationDiverged(t_s)
             self.done = True
         raise self._diverged
 
@@ -510,14 +510,13 @@ class Simulation:
 
 # ---------------------------------------------------------------------- the offline path
 class SimulationDiverged(UserError):
-    """The state stopped being finite: forces or moments out of any physical range (a configuration's
-    magnitudes, e.g. an aerodynamic coefficient or a wind off by orders of magnitude)."""
+    """The state stopped being finite at t_s: forces or moments out of any physical range (a
+    configuration's magnitudes, e.g. an aerodynamic coefficient or a wind off by orders of magnitude)."""
 
-
-def diverged(t_s: float) -> SimulationDiverged:
-    return SimulationDiverged(
-        f"simulation: the state is not finite from t = {t_s:.3f} s (the flight diverged): expected forces and "
-        f"moments in a physical range; check the configuration's aero coefficients, wind, mass and inertia")
+    def __init__(self, t_s: float):
+        super().__init__(
+            f"simulation: the state is not finite from t = {t_s:.3f} s (the flight diverged): expected forces "
+            f"and moments in a physical range; check the configuration's aero coefficients, wind, mass and inertia")
 
 
 def decimation(cfg: SimConfig, rate_hz: float | None, what: str = "rate") -> int:
@@ -581,7 +580,7 @@ def simulate(cfg: SimConfig, rate_hz: float | None = None, chunk_ticks: int = 50
                 _run(n, ran, 1, S_before, PT, n_p, True, rows, 0, np.zeros(ran, dtype=np.int64), True)
                 alt, sel = rows[:ran, L.O_ALT], np.arange(n + 1, n + ran + 1)
             bad = np.flatnonzero(~np.isfinite(alt))
-            raise diverged((int(sel[bad[0]]) if bad.size else n + ran) * dt_us * 1e-6)
+            raise SimulationDiverged((int(sel[bad[0]]) if bad.size else n + ran) * dt_us * 1e-6)
         n += ran
         if done or ran == 0:
             break
