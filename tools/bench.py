@@ -1,5 +1,7 @@
 #!/usr/bin/env python3
-"""Benchmarks: `python tools/bench.py TARGET` with TARGET one of sim, sensors, link, ekf, montecarlo, faults.
+"""Benchmarks: `python tools/bench.py TARGET` with TARGET one of sim, sensors, link, ekf, montecarlo, faults, all.
+
+`all` runs every benchmark and writes `docs/benchmarks.md` (see `tools/bench_all.py`).
 
 Each target lives in `tools/bench_TARGET.py` with a `main(argv) -> int` and prints its figures.
 """
@@ -10,7 +12,7 @@ import importlib
 import sys
 from pathlib import Path
 
-TARGETS = ("sim", "sensors", "link", "ekf", "montecarlo", "faults")
+TARGETS = ("sim", "sensors", "link", "ekf", "montecarlo", "faults", "all")
 
 
 def main(argv: list[str]) -> int:
