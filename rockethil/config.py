@@ -9,7 +9,10 @@ one-line message of the form::
 
 The built-in default (the thesis rocket) is `rockethil/configs/thesis.toml`; `load_config(None)`
 returns it. A user file may name `base = "thesis"` (or a path) to start from another file and
-override only some keys (tables are merged key by key).
+override only some keys (tables are merged key by key). One exception: a file with a `[geometry]`
+table inherits neither the `[geometry]` nor the `[aero]` table of its base (`_without_inherited_aero`):
+its aerodynamics are derived from its own geometry, and only coefficients written in `[aero]` of that
+file (or of files based on it) override the derived ones.
 """
 
 from __future__ import annotations
@@ -31,6 +34,7 @@ SECTIONS = {
     "vehicle": "sim",
     "motor": "sim",
     "aero": "sim",
+    "geometry": "sim",
     "environment": "sim",
     "launch": "sim",
     "simulation": "sim",
@@ -75,6 +79,18 @@ def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
         else:
             out[key] = value
     return out
+
+
+def _without_inherited_aero(base: dict[str, Any]) -> dict[str, Any]:
+    """The base a file with a `[geometry]` table inherits: without the base's `[geometry]` and `[aero]`.
+
+    A `[geometry]` table means "derive the aerodynamics from this shape": the geometry replaces the
+    base's whole (no nose or tail of the base survives a key-by-key merge), and of `[aero]` only what
+    the geometry file itself (or a file based on it) writes applies, each such coefficient overriding
+    the derived one. Without this, `base = "thesis"` would carry the thesis's hand-derived
+    coefficients over every derived value.
+    """
+    return {k: v for k, v in base.items() if k not in ("geometry", "aero")}
 
 
 @dataclass
@@ -130,6 +146,8 @@ def load_config(path: str | Path | None = None, overrides: dict[str, Any] | None
             raise ConfigError(f"base = {base!r}: configuration includes itself")
         seen.add(candidate.resolve())
         base_data = _read_toml(candidate)
+        if "geometry" in data:
+            base_data = _without_inherited_aero(base_data)
         data = _merge(base_data, data)
     if overrides:
         data = _merge(data, overrides)

@@ -8,7 +8,7 @@ not touched. SI units throughout; angles in the file are in degrees where the ke
 
 Schema (defaults in brackets):
 
-- ``[vehicle]`` length_m, diameter_m, mass_initial_kg, mass_final_kg (<= initial), cg_final_from_nose_m
+- ``[vehicle]`` length_m, diameter_m (optional, > 0 when given; required with [geometry]), mass_initial_kg, mass_final_kg (<= initial), cg_final_from_nose_m
   (dry CG), inertia_final_kgm2 = [Ixx, Iyy, Izz] (dry, about the dry CG, body axes).
 - ``[motor]`` kind = "none" | "constant" | "eng" ["none"]; thrust_n, burn_time_s (constant); eng_file
   (RASP .eng, relative to the config file; thrust_n / burn_time_s are then ignored, so a file based on
@@ -17,7 +17,16 @@ Schema (defaults in brackets):
 - ``[aero]`` reference_area_m2 [pi d^2/4], reference_length_m [d], span_m / chord_m [reference
   length] (roll/yaw and pitch moment lengths), min_airspeed_mps [0.1524 = 0.5 ft/s], mach = [grid]
   (optional), and the coefficients cd, cl_alpha, cy_beta [-cl_alpha], cl_delta, cl_p, cm_alpha,
-  cm_delta, cm_q, cn_beta, cn_delta, cn_r, cp_from_nose_m: each a number or a list over `mach`.
+  cm_delta, cm_q, cn_beta, cn_delta, cn_r, cp_from_nose_m, cl_0 [0] (roll moment of fin cant),
+  and for the all-angle model cn_alpha_reverse [cl_alpha], cp_reverse_from_nose_m [cp_from_nose_m]
+  (tail-first flight), cn_crossflow [0], cp_crossflow_from_nose_m [cp_from_nose_m] (normal force at
+  90 deg): each a number or a list over `mach`. model = "linear" | "all_angles" ["linear"; "all_angles"
+  with [geometry]] selects the force model of `sim.kernel.forces` (linear: wind-axis lift linear in
+  alpha, the NESC form; all_angles: sin-based normal force with cross-flow, valid to 180 deg).
+- ``[geometry]`` (optional; `sim.aero.geometry`): the rocket's shape. With it every coefficient not
+  written in `[aero]` is derived (`sim.aero`) on `aero.mach` [sim.aero.DEFAULT_MACH], and the
+  reference area and length must be the body's (the defaults). A file with `[geometry]` inherits no
+  `[aero]` or `[geometry]` from its `base` (rockethil.config).
 - ``[environment]`` earth_model = "wgs84" | "round_rotating" | "round" | "flat" ["wgs84"], gravity_mps2
   [9.80665] (flat only), sphere_radius_m [6371007.1809], wind_ned_mps [0,0,0] (air velocity, NED:
   a wind *from* the west is +east), wind_shear_ned_mps_per_m [0,0,0] (wind = wind_ned_mps + shear *
@@ -47,8 +56,11 @@ from pathlib import Path
 from rockethil.config import RawConfig, Section
 from rockethil.errors import ConfigError
 
-from sim.layout import COEF_NAMES
+from sim.layout import AERO_MODELS, COEF_NAMES
 
+#: the Mach grid of a table derived from [geometry] (sim.aero.DEFAULT_MACH, repeated to keep this import light)
+DEFAULT_MACH = (0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.85, 0.9, 0.95, 1.0, 1.05, 1.1, 1.2, 1.3, 1.5,
+                1.75, 2.0, 2.5, 3.0, 4.0, 5.0)
 EARTH_MODELS = ("wgs84", "round_rotating", "round", "flat")
 NESC_SPHERE_RADIUS_M = 6371007.1809  # NESC TM-2015-218675 round Earth
 
@@ -87,6 +99,8 @@ class AeroConfig:
     min_airspeed_mps: float
     mach: list[float]
     coefficients: dict[str, list[float]]  # name (COEF_NAMES) -> values over `mach`
+    model: str = "linear"  # "linear" | "all_angles" (sim.layout.AERO_MODELS)
+    derived: set[str] = field(default_factory=set)  # coefficients derived from [geometry] (not given in [aero])
 
 
 @dataclass
@@ -155,6 +169,7 @@ class SimConfig:
     simulation: SimulationConfig
     fins: list[FinSegment]
     recovery: RecoveryConfig
+    geometry: object = None  # sim.aero.Geometry when the file has a [geometry] table
     name: str = ""
     source: str = ""
     extra: dict = field(default_factory=dict)
@@ -239,14 +254,18 @@ def _check_nan_free(raw: RawConfig) -> None:
             for i, v in enumerate(value):
                 walk(v, f"{key}[{i}]" if isinstance(v, dict) else key)
 
-    for name in ("vehicle", "motor", "aero", "environment", "launch", "initial", "simulation", "fins", "recovery"):
+    for name in ("vehicle", "motor", "aero", "geometry", "environment", "launch", "initial", "simulation", "fins",
+                 "recovery"):
         if name in raw.data:
             walk(raw.data[name], name)
 
 
 def _read_vehicle(sec: Section) -> VehicleConfig:
-    length = sec.float("length_m", 0.0, ge=0.0)
-    diameter = sec.float("diameter_m", 0.0, ge=0.0)
+    # optional (the NESC cases give only reference areas), but when given a real size: 0 is refused
+    length = sec.float("length_m", None, gt=0.0) or 0.0
+    diameter = sec.float("diameter_m", None, gt=0.0) or 0.0
+    if length and diameter and diameter >= length:
+        raise sec.fail("diameter_m", diameter, f"a diameter below vehicle.length_m ({length:g} m)")
     m0 = sec.float("mass_initial_kg", gt=0.0)
     mf = sec.float("mass_final_kg", m0, gt=0.0)
     if mf > m0:
@@ -291,7 +310,9 @@ def _read_motor(sec: Section, veh: VehicleConfig) -> MotorConfig:
     return MotorConfig(kind, ts, fs, cgp, gl, gr, eng_path, name)
 
 
-def _read_aero(sec: Section, veh: VehicleConfig) -> AeroConfig:
+def _read_aero(sec: Section, veh: VehicleConfig, derive=None) -> AeroConfig:
+    """Read `[aero]`. `derive(mach) -> {name: values}` (a [geometry] table) supplies every coefficient
+    the table does not give; each coefficient written in `[aero]` overrides the derived one."""
     d = veh.diameter_m
     s_default = math.pi * d * d / 4.0 if d > 0 else None
     sref = sec.float("reference_area_m2", s_default, gt=0.0)
@@ -300,10 +321,17 @@ def _read_aero(sec: Section, veh: VehicleConfig) -> AeroConfig:
     lref = sec.float("reference_length_m", d if d > 0 else None, gt=0.0)
     if lref is None:
         raise ConfigError("aero.reference_length_m: missing, a value is required (or give vehicle.diameter_m)")
+    if derive is not None:
+        # the derived coefficients are on pi d^2/4 and d: another reference would silently rescale them
+        for key, value, want in (("reference_area_m2", sref, s_default), ("reference_length_m", lref, d)):
+            if abs(value - want) > 1e-9 * want:
+                raise sec.fail(key, value, f"{want:.6g} (the body's, as the [geometry]-derived coefficients use), "
+                               "or no [geometry] table")
     span = sec.float("span_m", lref, gt=0.0)
     chord = sec.float("chord_m", lref, gt=0.0)
     vmin = sec.float("min_airspeed_mps", 0.1524, gt=0.0)
-    mach = sec.floats("mach", [0.0], ge=0.0)
+    model = sec.str("model", "all_angles" if derive is not None else "linear", choices=tuple(AERO_MODELS))
+    mach = sec.floats("mach", list(DEFAULT_MACH) if derive is not None else [0.0], ge=0.0)
     if any(b <= a for a, b in zip(mach, mach[1:])):
         raise sec.fail("mach", mach, "Mach numbers increasing")
     n = len(mach)
@@ -317,18 +345,35 @@ def _read_aero(sec: Section, veh: VehicleConfig) -> AeroConfig:
         else:
             vals = [sec.float(cname)] * n
         coefs[cname] = vals
+    derived: set[str] = set()
+    if derive is not None:
+        table = derive(mach)
+        for cname in COEF_NAMES:
+            if cname not in coefs:
+                coefs[cname] = table[cname]
+                derived.add(cname)
+        if "cl_alpha" in coefs and "cy_beta" in derived:  # axisymmetric: the side-force slope follows a given cl_alpha
+            coefs["cy_beta"] = [-v for v in coefs["cl_alpha"]]
     if "cy_beta" not in coefs:
         coefs["cy_beta"] = [-v for v in coefs.get("cl_alpha", [0.0] * n)]
     for cname in COEF_NAMES:
+        if cname in ("cn_alpha_reverse", "cp_reverse_from_nose_m", "cp_crossflow_from_nose_m"):
+            continue
         coefs.setdefault(cname, [0.0] * n)
-    if not sec.has("cp_from_nose_m"):
+    if "cp_from_nose_m" not in coefs:
         if any(v != 0 for v in coefs["cl_alpha"] + coefs["cy_beta"]):
             raise ConfigError("aero.cp_from_nose_m: missing, a value is required when cl_alpha or cy_beta is not 0")
         coefs["cp_from_nose_m"] = [veh.cg_final_from_nose_m] * n
+    # all-angle terms without a geometry: tail-first as nose-first, cross-flow force at the CP
+    coefs.setdefault("cn_alpha_reverse", list(coefs["cl_alpha"]))
+    coefs.setdefault("cp_reverse_from_nose_m", list(coefs["cp_from_nose_m"]))
+    coefs.setdefault("cp_crossflow_from_nose_m", list(coefs["cp_from_nose_m"]))
     if any(v < 0 for v in coefs["cd"]):
         raise sec.fail("cd", coefs["cd"], "drag coefficients >= 0")
+    if any(v < 0 for v in coefs["cn_crossflow"]):
+        raise sec.fail("cn_crossflow", coefs["cn_crossflow"], "cross-flow normal-force coefficients >= 0")
     sec.finish()
-    return AeroConfig(sref, span, chord, vmin, mach, coefs)
+    return AeroConfig(sref, span, chord, vmin, mach, coefs, model, derived)
 
 
 def _read_environment(sec: Section, ground_default: float) -> EnvironmentConfig:
@@ -436,7 +481,18 @@ def load_sim_config(raw: RawConfig) -> SimConfig:
     _check_nan_free(raw)
     veh = _read_vehicle(raw.section("vehicle"))
     motor = _read_motor(raw.section("motor"), veh)
-    aero = _read_aero(raw.section("aero"), veh)
+    geometry = None
+    derive = None
+    if "geometry" in raw.data:
+        from sim.aero import DEFAULT_MACH as _dm, derive_coefficients, read_geometry, reference_cg  # noqa: F401
+
+        geometry = read_geometry(raw.section("geometry"), veh.length_m, veh.diameter_m)
+        x_ref = reference_cg(geometry, veh.mass_initial_kg, veh.mass_final_kg, veh.cg_final_from_nose_m,
+                             motor.propellant_cg_from_nose_m)
+
+        def derive(mach):
+            return derive_coefficients(geometry, mach, x_ref)
+    aero = _read_aero(raw.section("aero"), veh, derive)
     has_launch = "launch" in raw.data
     has_initial = "initial" in raw.data
     if has_launch and has_initial:
@@ -456,5 +512,5 @@ def load_sim_config(raw: RawConfig) -> SimConfig:
         if veh.length_m > 0 and not 0 <= cgp <= veh.length_m:
             raise ConfigError(f"motor.propellant_cg_from_nose_m = {cgp!r}: expected a position within the vehicle (0..{veh.length_m:g} m)")
     name = raw.data.get("name", raw.path.stem if raw.path else "thesis")
-    return SimConfig(veh, motor, aero, env, launch, sim, fins, rec, name=str(name),
+    return SimConfig(veh, motor, aero, env, launch, sim, fins, rec, geometry=geometry, name=str(name),
                      source=str(raw.path) if raw.path else "built-in thesis")

@@ -45,13 +45,13 @@ import numpy as np
 from numba import njit
 
 from sim.layout import (
-    C_CD, C_CL_ALPHA, C_CL_DELTA, C_CL_P, C_CM_ALPHA, C_CM_DELTA, C_CM_Q, C_CN_BETA, C_CN_DELTA, C_CN_R, C_CP,
+    AERO_ALL_ANGLES, C_CD, C_CL0, C_CN_CROSS, C_CN_REV, C_CP_CROSS, C_CP_REV, C_CL_ALPHA, C_CL_DELTA, C_CL_P, C_CM_ALPHA, C_CM_DELTA, C_CM_Q, C_CN_BETA, C_CN_DELTA, C_CN_R, C_CP,
     C_CY_BETA, E_ALT_APOGEE, E_FIN, E_FLAGS, E_LAND_Q, E_LAND_RE, E_MODE, E_PREV_ALT, E_PREV_VD, E_S, E_SDOT,
     E_T_APOGEE, E_T_CHUTE, E_T_IMPACT, E_T_RAIL_EXIT, E_V_RAIL_EXIT, EARTH_FLAT, EV_APOGEE,
     EV_BURNOUT, EV_END, EV_IGNITION, EV_IMPACT, EV_PARACHUTE, EV_RAIL_EXIT, MODE_FREE, MODE_LANDED, MODE_RAIL,
     N_EV, N_OUT, N_X, O_ALPHA, O_ALT, O_BETA, O_CG, O_EULER, O_F, O_FIN, O_G, O_GRAVITATION, O_LAT, O_LON,
     O_MACH, O_MASS, O_NED, O_PHASE, O_PS, O_Q, O_QBAR, O_RE, O_RHO, O_RI, O_SOUND, O_THRUST, O_TS, O_VAIR,
-    O_VI, O_VNED, O_W, O_WDOT, P_A, P_AERO_N, P_AERO_OFF, P_ALT0, P_ATM_DH, P_ATM_H0, P_ATM_N, P_ATM_OFF,
+    O_VI, O_VNED, O_W, O_WDOT, P_A, P_AERO_MODEL, P_AERO_N, P_AERO_OFF, P_ALT0, P_ATM_DH, P_ATM_H0, P_ATM_N, P_ATM_OFF,
     P_CG_DRY, P_CG_PROP, P_CHUTE_CDA, P_CHUTE_DELAY, P_CHUTE_INFL, P_CHUTE_ON, P_DT, P_ATM_EXP, P_EARTH, P_F, P_FIN_N, P_FIN_OFF, P_G0,
     P_GM, P_GRAIN_L, P_GRAIN_R, P_GROUND_ALT, P_I_DRY, P_I_TOTAL, P_J2, P_LREF_B, P_LREF_C,
     P_M_DRY, P_M_PROP, P_OMEGA, P_Q_RAIL, P_R0E, P_RAIL_LEN, P_RAIL_U, P_SC0, P_SHEAR, P_SHEAR_H0, P_SREF,
@@ -672,6 +672,7 @@ def forces(t, ts, X, fin, P, TB, t_chute, aux, lin):
             ca = 1.0
             sa = 0.0
     else:
+        iV = 0.0
         alpha = 0.0
         beta = 0.0
         ca = 1.0
@@ -681,22 +682,10 @@ def forces(t, ts, X, fin, P, TB, t_chute, aux, lin):
     # ---------------- mass properties and thrust
     thrust, frac = motor(P, TB, t, ts)
     m, cg, ixx, iyy, izz = mass_properties(P, frac)
-    # ---------------- aerodynamic force: wind axes (eq. 2.27) -> body (eqs. 2.28/2.29 = 2.65)
+    # ---------------- aerodynamic force and moments
     mi, mw = mach_index(P, TB, mach)
     S = P[P_SREF]
     qS = qbar * S
-    fw_x = -qS * coef_at(P, TB, mi, mw, C_CD)  # drag, opposite the air-relative velocity
-    fw_y = qS * coef_at(P, TB, mi, mw, C_CY_BETA) * beta  # side force (CY_beta < 0 opposes sideslip)
-    fw_z = -qS * coef_at(P, TB, mi, mw, C_CL_ALPHA) * alpha  # lift, towards -z_wind for alpha > 0
-    # T_w->b (eq. 2.65): rows (ca cb, -ca sb, -sa), (sb, cb, 0), (sa cb, -sa sb, ca)
-    fax = ca * cb * fw_x - ca * sb * fw_y - sa * fw_z
-    fay = sb * fw_x + cb * fw_y
-    faz = sa * cb * fw_x - sa * sb * fw_y + ca * fw_z
-    # ---------------- moments about the CG (eqs. 2.49-2.61)
-    # Force at the CP: r_cp/cg = (x_cg - x_cp, 0, 0) in body axes (x forward, positions aft of nose),
-    # M = r x F = (0, -r_x F_z, r_x F_y). With the CP aft of the CG this restores alpha and beta
-    # (statically stable); the thesis's 2.50/2.51 carry these terms with their own sign convention.
-    rcp = cg - coef_at(P, TB, mi, mw, C_CP)
     b = P[P_LREF_B]
     cref = P[P_LREF_C]
     Vd = max(V, P[P_VMIN])
@@ -705,18 +694,81 @@ def forces(t, ts, X, fin, P, TB, t_chute, aux, lin):
     pe = X[X_W] - b20 * w_e
     qe = X[X_W + 1] - b21 * w_e
     re = X[X_W + 2] - b22 * w_e
-    # eq. 2.59: L = Q S d [Cl_delta delta_r + (d / 2V) Cl_p p]
-    L_m = qS * b * (coef_at(P, TB, mi, mw, C_CL_DELTA) * fin[0] + coef_at(P, TB, mi, mw, C_CL_P) * pe * b * h2V)
-    # eq. 2.60: M = Q S d [Cm_alpha alpha + Cm_delta delta_p + (d / 2V) Cm_q q]
-    M_m = -rcp * faz + qS * cref * (
-        coef_at(P, TB, mi, mw, C_CM_ALPHA) * alpha + coef_at(P, TB, mi, mw, C_CM_DELTA) * fin[1]
-        + coef_at(P, TB, mi, mw, C_CM_Q) * qe * cref * h2V
-    )
-    # eq. 2.61: N = Q S d [Cn_beta beta + Cn_delta delta_y + (d / 2V) Cn_r r]
-    N_m = rcp * fay + qS * b * (
-        coef_at(P, TB, mi, mw, C_CN_BETA) * beta + coef_at(P, TB, mi, mw, C_CN_DELTA) * fin[2]
-        + coef_at(P, TB, mi, mw, C_CN_R) * re * b * h2V
-    )
+    if P[P_AERO_MODEL] == AERO_ALL_ANGLES:
+        # Valid at every angle of attack (sim.aero; Niskanen 2013 sec. 3.2 and 3.4.7, Jorgensen 1973):
+        # total angle of attack A between body x and the air-relative velocity, sin A = Vc/V,
+        # cos A = u/V, Vc = |(v, w)| the cross-flow speed. Normal force, opposing the cross-flow:
+        #   CN = CN_alpha,pot sin A |cos A| + CN_cross sin^2 A,
+        # the potential (Barrowman) part with the forward slope and CP for u >= 0 and the tail-first
+        # ones for u < 0 (zero at 90 deg, CN_alpha A at small A), plus the body and fin cross-flow
+        # drag (the body lift of small angles, the whole normal force broadside). It acts at the
+        # CN-weighted mean of the two centres of pressure. Axial force CA = CD cos A: the zero-lift
+        # drag at 0 deg, none broadside, pushing aft-to-fore when the flow comes from the tail.
+        vc = math.sqrt(v * v + w * w)
+        if V > 1e-9:
+            sA = vc * iV
+            cA = u * iV
+        else:
+            sA = 0.0
+            cA = 1.0
+        if cA >= 0.0:
+            cn_pot = coef_at(P, TB, mi, mw, C_CL_ALPHA) * sA * cA
+            x_pot = coef_at(P, TB, mi, mw, C_CP)
+        else:
+            cn_pot = -coef_at(P, TB, mi, mw, C_CN_REV) * sA * cA
+            x_pot = coef_at(P, TB, mi, mw, C_CP_REV)
+        cn_x = coef_at(P, TB, mi, mw, C_CN_CROSS) * sA * sA
+        cn = cn_pot + cn_x
+        if cn != 0.0:
+            x_cp = (cn_pot * x_pot + cn_x * coef_at(P, TB, mi, mw, C_CP_CROSS)) / cn
+        else:
+            x_cp = x_pot
+        fax = -qS * coef_at(P, TB, mi, mw, C_CD) * cA
+        if vc > 1e-12:
+            kn = -qS * cn / vc
+            fay = kn * v
+            faz = kn * w
+        else:
+            fay = 0.0
+            faz = 0.0
+        rcp = cg - x_cp
+        sa_p = w * iV if V > 1e-9 else 0.0  # sin-like static terms (bounded when tumbling)
+        sb_y = v * iV if V > 1e-9 else 0.0
+        M_m = -rcp * faz + qS * cref * (
+            coef_at(P, TB, mi, mw, C_CM_ALPHA) * sa_p + coef_at(P, TB, mi, mw, C_CM_DELTA) * fin[1]
+            + coef_at(P, TB, mi, mw, C_CM_Q) * qe * cref * h2V
+        )
+        N_m = rcp * fay + qS * b * (
+            coef_at(P, TB, mi, mw, C_CN_BETA) * sb_y + coef_at(P, TB, mi, mw, C_CN_DELTA) * fin[2]
+            + coef_at(P, TB, mi, mw, C_CN_R) * re * b * h2V
+        )
+    else:
+        # ---------------- linear model: wind axes (eq. 2.27) -> body (eqs. 2.28/2.29 = 2.65)
+        fw_x = -qS * coef_at(P, TB, mi, mw, C_CD)  # drag, opposite the air-relative velocity
+        fw_y = qS * coef_at(P, TB, mi, mw, C_CY_BETA) * beta  # side force (CY_beta < 0 opposes sideslip)
+        fw_z = -qS * coef_at(P, TB, mi, mw, C_CL_ALPHA) * alpha  # lift, towards -z_wind for alpha > 0
+        # T_w->b (eq. 2.65): rows (ca cb, -ca sb, -sa), (sb, cb, 0), (sa cb, -sa sb, ca)
+        fax = ca * cb * fw_x - ca * sb * fw_y - sa * fw_z
+        fay = sb * fw_x + cb * fw_y
+        faz = sa * cb * fw_x - sa * sb * fw_y + ca * fw_z
+        # ---------------- moments about the CG (eqs. 2.49-2.61)
+        # Force at the CP: r_cp/cg = (x_cg - x_cp, 0, 0) in body axes (x forward, positions aft of nose),
+        # M = r x F = (0, -r_x F_z, r_x F_y). With the CP aft of the CG this restores alpha and beta
+        # (statically stable); the thesis's 2.50/2.51 carry these terms with their own sign convention.
+        rcp = cg - coef_at(P, TB, mi, mw, C_CP)
+        # eq. 2.60: M = Q S d [Cm_alpha alpha + Cm_delta delta_p + (d / 2V) Cm_q q]
+        M_m = -rcp * faz + qS * cref * (
+            coef_at(P, TB, mi, mw, C_CM_ALPHA) * alpha + coef_at(P, TB, mi, mw, C_CM_DELTA) * fin[1]
+            + coef_at(P, TB, mi, mw, C_CM_Q) * qe * cref * h2V
+        )
+        # eq. 2.61: N = Q S d [Cn_beta beta + Cn_delta delta_y + (d / 2V) Cn_r r]
+        N_m = rcp * fay + qS * b * (
+            coef_at(P, TB, mi, mw, C_CN_BETA) * beta + coef_at(P, TB, mi, mw, C_CN_DELTA) * fin[2]
+            + coef_at(P, TB, mi, mw, C_CN_R) * re * b * h2V
+        )
+    # eq. 2.59: L = Q S d [Cl_delta delta_r + (d / 2V) Cl_p p] (+ Cl_0, the fins' cant)
+    L_m = qS * b * (coef_at(P, TB, mi, mw, C_CL_DELTA) * fin[0] + coef_at(P, TB, mi, mw, C_CL_P) * pe * b * h2V
+                    + coef_at(P, TB, mi, mw, C_CL0))
     # ---------------- thrust along body x through the CG (thesis 2.1); parachute drag through the CG
     fx = fax + thrust
     fy = fay

@@ -83,6 +83,7 @@ P_LREF_C = next(_i)  # reference length for pitch moments (chord / diameter), m
 P_VMIN = next(_i)  # lower bound of airspeed in damping terms, m/s
 P_AERO_OFF = next(_i)  # TB offset of the Mach grid (followed by N_COEF coefficient rows)
 P_AERO_N = next(_i)  # number of Mach points
+P_AERO_MODEL = next(_i)  # AERO_LINEAR or AERO_ALL_ANGLES (sim.kernel.forces)
 P_WIND = next(_i); next(_i); next(_i)  # noqa: E702  steady wind (air velocity), NED, m/s
 P_SHEAR = next(_i); next(_i); next(_i)  # noqa: E702  wind change per metre of height, NED, 1/s
 P_SHEAR_H0 = next(_i)  # height where wind = P_WIND, m
@@ -121,11 +122,22 @@ C_CN_BETA = 8
 C_CN_DELTA = 9
 C_CN_R = 10
 C_CP = 11  # centre of pressure, m aft of the nose
-N_COEF = 12
+C_CL0 = 12  # roll moment at zero deflection and roll rate (fin cant)
+C_CN_REV = 13  # all-angle model: normal-force slope with the flow from the tail (alpha near 180 deg), 1/rad
+C_CP_REV = 14  # all-angle model: its centre of pressure, m aft of the nose
+C_CN_CROSS = 15  # all-angle model: cross-flow normal-force coefficient at alpha = 90 deg
+C_CP_CROSS = 16  # all-angle model: where the cross-flow force acts, m aft of the nose
+N_COEF = 17
 COEF_NAMES = (
     "cd", "cl_alpha", "cy_beta", "cl_delta", "cl_p", "cm_alpha", "cm_delta", "cm_q", "cn_beta", "cn_delta",
-    "cn_r", "cp_from_nose_m",
+    "cn_r", "cp_from_nose_m", "cl_0", "cn_alpha_reverse", "cp_reverse_from_nose_m", "cn_crossflow",
+    "cp_crossflow_from_nose_m",
 )
+
+# aerodynamic models (P[P_AERO_MODEL])
+AERO_LINEAR = 0  # wind-axis drag, lift linear in alpha and side force linear in beta (small angles; the NESC form)
+AERO_ALL_ANGLES = 1  # body-axis normal force sin-based with cross-flow, axial force turning with the flow
+AERO_MODELS = {"linear": AERO_LINEAR, "all_angles": AERO_ALL_ANGLES}
 
 # ---------------------------------------------------------------- X: free-flight state (inertial)
 X_R = 0  # position (3), inertial frame, m

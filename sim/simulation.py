@@ -143,6 +143,7 @@ def build_params(cfg: SimConfig) -> tuple[np.ndarray, np.ndarray]:
     rows = [aero.mach] + [aero.coefficients[name] for name in L.COEF_NAMES]
     P[L.P_AERO_OFF] = add(np.concatenate(rows))
     P[L.P_AERO_N] = len(aero.mach)
+    P[L.P_AERO_MODEL] = L.AERO_MODELS[aero.model]
     P[L.P_WIND:L.P_WIND + 3] = env.wind_ned_mps
     P[L.P_SHEAR:L.P_SHEAR + 3] = env.wind_shear_ned_mps_per_m
     P[L.P_SHEAR_H0] = env.wind_shear_ref_alt_m
