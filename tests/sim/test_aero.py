@@ -224,3 +224,20 @@ def test_apogee_flip_gives_no_load_spike(tmp_path):
     assert 0.5 < flip_s < 6.0  # RocketPy flips the comparable rocket in about 3 s
     assert out["lin"][0] > 5 * 9.80665  # the linear model exceeds what the flow can produce
     assert out["lin"][1] > 10.0  # and falls tail-first for many seconds
+
+
+def test_thesis_by_geometry_flies_as_the_thesis_with_its_hand_drag_and_control(tmp_path):
+    """Where the flights differ, it is the drag table and the control derivative: with those two given
+    in [aero] (the thesis's values), the geometry-derived rocket (all-angle model, derived CN_alpha, CP,
+    damping) reaches the thesis's apogee and downrange within 0.3 %."""
+    p = _write(tmp_path, f'base = "{CONFIGS / "thesis_geometry.toml"}"\n[aero]\n'
+               "mach = [0.0, 0.6, 0.9, 1.1, 1.3, 2.0, 3.0]\ncd = [0.40, 0.40, 0.45, 0.60, 0.58, 0.45, 0.38]\n"
+               "cm_delta = -3.0\ncn_delta = -3.0\n")
+    res = []
+    for cfg in (load_sim_config(load_config(p)), load_sim_config(load_config(None))):
+        tr = simulate(cfg, 100.0)
+        ia = int(np.argmax(-tr.ned_m[:, 2]))
+        res.append((-tr.ned_m[ia, 2], np.hypot(*tr.ned_m[-1, :2])))
+    (h_geo, x_geo), (h_th, x_th) = res
+    assert h_geo == pytest.approx(h_th, rel=0.003)
+    assert x_geo == pytest.approx(x_th, rel=0.003)
