@@ -54,7 +54,7 @@ def aero_table(cfg) -> str:
     head = [f"{cfg.name}: aerodynamic model {a.model!r}, S = {a.reference_area_m2:.6g} m^2, "
             f"d = {a.span_m:.6g} m (moments Q S d C; damping rates scaled by d/(2V))"]
     out = "\n".join(head) + "\n" + format_table(a.mach, a.coefficients, v.diameter_m, wet, v.cg_final_from_nose_m,
-                                                  a.derived if cfg.geometry is not None else None)
+                                                  a.derived if cfg.geometry is not None else None, a.model)
     g = cfg.geometry
     if g is not None:
         lines = ["components at Mach 0.3 (Barrowman): " + ", ".join(

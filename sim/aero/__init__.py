@@ -54,14 +54,15 @@ def derive_coefficients(g: Geometry, mach: list[float], x_cg: float) -> dict[str
 
 
 def format_table(mach: list[float], coefs: dict[str, list[float]], diameter_m: float, cg_wet: float,
-                 cg_dry: float, derived: set[str] | None = None) -> str:
+                 cg_dry: float, derived: set[str] | None = None, model: str = "all_angles") -> str:
     """The table `rockethil simulate --aero` prints: one row per Mach number."""
     lines = []
     if derived is not None:
         given = sorted(set(coefs) - derived)
         lines.append("derived from [geometry]" + (f"; given in [aero]: {', '.join(given)}" if given else ""))
-    lines.append(f"static margin in calibres of d = {diameter_m:g} m about the CG at ignition ({cg_wet:.3f} m) "
-                 f"and burnout ({cg_dry:.3f} m)")
+    if diameter_m > 0:
+        lines.append(f"static margin in calibres of d = {diameter_m:g} m about the CG at ignition ({cg_wet:.3f} m) "
+                     f"and burnout ({cg_dry:.3f} m)")
     lines.append("  Mach  CN_alpha    CP_m      CD    Cm_q    Cl_p  Cm_delta  Cl_delta   Cl_0  margin_ign  margin_burn")
     for i, m in enumerate(mach):
         cp = coefs["cp_from_nose_m"][i]
@@ -71,7 +72,7 @@ def format_table(mach: list[float], coefs: dict[str, list[float]], diameter_m: f
         if diameter_m > 0:
             row += f" {(cp - cg_wet) / diameter_m:11.2f} {(cp - cg_dry) / diameter_m:12.2f}"
         lines.append(row)
-    if "cn_crossflow" in coefs:
+    if model == "all_angles":
         lines.append(f"all angles: CN at 90 deg {coefs['cn_crossflow'][0]:.2f} at {coefs['cp_crossflow_from_nose_m'][0]:.3f} m; "
                      f"tail-first CN_alpha {coefs['cn_alpha_reverse'][0]:.2f} at {coefs['cp_reverse_from_nose_m'][0]:.3f} m (Mach {mach[0]:g})")
     return "\n".join(lines)

@@ -241,3 +241,19 @@ def test_thesis_by_geometry_flies_as_the_thesis_with_its_hand_drag_and_control(t
     (h_geo, x_geo), (h_th, x_th) = res
     assert h_geo == pytest.approx(h_th, rel=0.003)
     assert x_geo == pytest.approx(x_th, rel=0.003)
+
+
+def test_simulate_aero_prints_the_derived_table(capsys):
+    import argparse
+
+    from sim import cli
+
+    parser = argparse.ArgumentParser()
+    cli.add_arguments(parser)
+    assert cli.main(parser.parse_args(["--config", str(CONFIGS / "thesis_geometry.toml"), "--aero"])) == 0
+    out = capsys.readouterr().out
+    assert "aerodynamic model 'all_angles'" in out and "derived from [geometry]" in out
+    row = next(line for line in out.splitlines() if line.strip().startswith("0.00 "))
+    mach, cn, cp, cd = (float(x) for x in row.split()[:4])
+    assert (mach, cn, cp) == (0.0, 9.902, 2.3805) and 0.3 < cd < 0.6
+    assert "margin_ign" in out and "fins[0] CN_alpha" in out and "drag at Mach 0.9" in out
