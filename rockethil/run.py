@@ -72,6 +72,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="stop the flight after S seconds of simulation time (default: the whole flight)")
     parser.add_argument("--port", metavar="PORT", type=int, default=None, help="UDP port on 127.0.0.1 (default: a free one)")
     parser.add_argument("--quiet", action="store_true", help="no progress line")
+    parser.add_argument("--px4", metavar="PX4_BUILD_DIR", default=None,
+                        help="fly with PX4 SITL firmware in the loop (a built PX4-Autopilot build/px4_sitl_default; "
+                             "see rockethil/px4run.py)")
+    parser.add_argument("--px4-param", metavar="NAME=VALUE", action="append", default=None,
+                        help="with --px4: set a PX4 parameter after the rocket setup's (repeatable)")
 
 
 # ---------------------------------------------------------------------------- children's options
@@ -410,6 +415,10 @@ def build_commands(args, out: Path, port: int, emu_opts: set[str], est_opts: set
 
 
 def main(args) -> int:
+    if getattr(args, "px4", None):
+        from rockethil.px4run import main as px4_main
+
+        return px4_main(args)
     if args.speed is not None and not args.speed > 0:
         raise UserError(f"--speed {args.speed:g}: expected a number > 0")
     if args.duration is not None and not args.duration > 0:
