@@ -664,3 +664,29 @@ def format_px4(s: dict) -> str:
         lines.append(f"  lockstep: {ls['sim_time_s']:.1f} s of flight in {ls['wall_time_s']:.1f} s "
                      f"({ls['real_time_factor']:.1f}x real time)")
     return "\n".join(lines)
+
+
+def px4_track(ulg_path, truth_csv) -> dict:
+    """PX4's EKF2 position in the truth's launch frame, for the report's figures: t_s, ned_m (N,3) and
+    err_ned_m (N,3) = PX4 minus truth (each geodetic point taken to the pad's NED frame, the error added
+    to the truth's own NED track so that both curves share the frame of `truth.csv`)."""
+    import pymap3d
+
+    from rockethil.report import read_truth_csv
+
+    px = read_px4_estimate(ulg_path)
+    tr = _truth_geodetic(truth_csv)
+    tn = read_truth_csv(Path(truth_csv))
+    gp = px.get("gpos")
+    if gp is None:
+        raise UserError(f"{ulg_path}: no vehicle_global_position in this ULog")
+    t = gp["t_s"]
+    keep = (t >= tr["t_s"][0]) & (t <= tr["t_s"][-1])
+    t = t[keep]
+    lat0, lon0, h0 = tr["lat_deg"][0], tr["lon_deg"][0], tr["alt_m"][0]
+    e = np.stack(pymap3d.geodetic2ned(gp["lat_deg"][keep], gp["lon_deg"][keep], gp["alt_m"][keep], lat0, lon0, h0), axis=1)
+    r = np.stack(pymap3d.geodetic2ned(_interp(tr["t_s"], tr["lat_deg"], t), _interp(tr["t_s"], tr["lon_deg"], t),
+                                      _interp(tr["t_s"], tr["alt_m"], t), lat0, lon0, h0), axis=1)
+    err = e - r
+    ned_true = _interp(tn["t_s"], tn["ned_m"], t)
+    return {"source": str(ulg_path), "t_s": t, "ned_m": ned_true + err, "err_ned_m": err}

@@ -285,8 +285,9 @@ def _save(fig, path: Path) -> None:
     tmp.replace(path)
 
 
-def make_figures(truth: dict, est: dict, out: Path) -> list[Path]:
-    """Write the eight figures into `out`; returns their paths."""
+def make_figures(truth: dict, est: dict, out: Path, px4: dict | None = None) -> list[Path]:
+    """Write the eight figures into `out`; returns their paths. With `px4` (`rockethil.px4run.px4_track`
+    of a run with PX4 in the loop), figures 3.5-3.8 show PX4's EKF2 beside our estimate."""
     import numpy as np
 
     out.mkdir(parents=True, exist_ok=True)
@@ -339,6 +340,8 @@ def make_figures(truth: dict, est: dict, out: Path) -> list[Path]:
         fig, ax = _axes(1, FIGURES[stem][1], fig_no)
         ax[0].plot(t, sign * truth["ned_m"][:, i], color="tab:blue", label="simulation (truth)")
         ax[0].plot(te, sign * p_est[:, i], color="tab:orange", linestyle="--", label="sensor fusion (EKF)")
+        if px4 is not None:
+            ax[0].plot(px4["t_s"], sign * px4["ned_m"][:, i], color="tab:green", linestyle=":", label="PX4 EKF2")
         ax[0].set_ylabel(label)
         ax[0].legend(loc="best")
         done(fig, stem)
@@ -360,8 +363,13 @@ def make_figures(truth: dict, est: dict, out: Path) -> list[Path]:
         rms = float(np.sqrt(np.mean(e[ok] ** 2))) if ok.any() else math.nan
         emax = float(np.max(np.abs(e[ok]))) if ok.any() else math.nan
         inside = float(np.mean(np.abs(e[ok]) <= sig3[ok, i])) if ok.any() and np.isfinite(sig3[ok, i]).all() else math.nan
+        title = f"RMS {rms:.2f} m, max |e| {emax:.2f} m, inside ±3σ {100 * inside:.1f} %"
+        if px4 is not None:
+            ep = px4["err_ned_m"][:, i]
+            ax[i].plot(px4["t_s"], ep, color="tab:green", linewidth=1, label="PX4 EKF2 - truth")
+            title += f"; PX4 EKF2: RMS {float(np.sqrt(np.mean(ep ** 2))):.2f} m, max |e| {float(np.max(np.abs(ep))):.2f} m"
         ax[i].set_ylabel(lab)
-        ax[i].set_title(f"RMS {rms:.2f} m, max |e| {emax:.2f} m, inside ±3σ {100 * inside:.1f} %", fontsize=9)
+        ax[i].set_title(title, fontsize=9)
         ax[i].legend(loc="upper right", fontsize=8)
     done(fig, "fig3_8_ned_errors")
     return written
@@ -371,8 +379,13 @@ def main(args) -> int:
     folder = Path(args.dir)
     out = Path(args.out) if args.out else folder / "figures"
     truth, est = load_run(folder)
-    paths = make_figures(truth, est, out)
-    print(f"truth: {truth['source']}  estimates: {est['source']}")
+    px4 = None
+    if (folder / "px4.ulg").is_file() and (folder / TRUTH_CSV).is_file():  # a `rockethil run --px4` folder
+        from rockethil.px4run import px4_track
+
+        px4 = px4_track(folder / "px4.ulg", folder / TRUTH_CSV)
+    paths = make_figures(truth, est, out, px4)
+    print(f"truth: {truth['source']}  estimates: {est['source']}" + (f"  PX4: {px4['source']}" if px4 else ""))
     for p in paths:
         print(f"  {p}")
     return 0
