@@ -16,7 +16,8 @@ One command, three programs:
    estimator runs on the recorded stream (``rockethil estimate --replay flight.tlog``: the same summary the
    live estimator gives, without a third process competing with the lockstep for the CPU), writing
    ``flight.rrd``, ``summary.json`` and ``estimates.csv``;
-5. ``summary.json`` gets a ``px4`` section computed from the ULog against the truth (`px4_summary`).
+5. ``summary.json`` gets a ``px4`` section computed from the ULog against the truth (`px4_summary`), and
+   ``flight.rrd`` PX4's estimate under ``/px4`` (`add_px4_to_rerun`).
 
 Pacing as without PX4: real time by default, ``--speed N``, or ``--lockstep`` (= as fast as PX4 and the
 emulator go). Ctrl-C stops the emulator, then PX4; the files written so far stay.
@@ -121,6 +122,14 @@ class Px4:
             if len(words) == 2 and words[0].strip() == "arming_state":
                 return words[1].strip() == "2"
         return False
+
+    def cpu_s(self) -> float | None:
+        """CPU time PX4 has used so far (user + system, all threads; Linux /proc), None elsewhere."""
+        try:
+            fields = Path(f"/proc/{self.proc.pid}/stat").read_text().rsplit(")", 1)[1].split()
+            return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+        except (OSError, ValueError, IndexError):
+            return None
 
     def stop(self, grace_s: float = PX4_STOP_S) -> int:
         """``px4-shutdown`` (PX4 closes its ULog), then SIGTERM, then SIGKILL."""
@@ -547,7 +556,7 @@ def main(args) -> int:
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     emulator = px4 = armer = None
-    emu_rc = px4_rc = None
+    emu_rc = px4_rc = px4_cpu_s = None
     t0 = time.monotonic()
     try:
         pace = "lockstep, as fast as possible" if args.lockstep else f"speed x{args.speed:g}" if args.speed else "real time"
@@ -571,6 +580,7 @@ def main(args) -> int:
             print(f"rockethil run: {signal.Signals(interrupted[0]).name}: stopping the emulator and PX4", file=sys.stderr)
         emu_rc = emulator.stop(signal.SIGINT) if emulator.poll() is None else emulator.proc.wait()
         emulator.close()
+        px4_cpu_s = px4.cpu_s()  # the flight's (PX4 idles once the sensor steps stop)
         px4_rc = px4.stop()
         progress.end()
     finally:
@@ -624,10 +634,17 @@ def main(args) -> int:
                                    "real_time_factor": (emu_sum["sim_time_s"] / emu_sum["wall_time_s"])
                                    if emu_sum.get("wall_time_s") else None,
                                    "emulator_cpu_s": emu_sum.get("cpu_time_s"),
+                                   "px4_cpu_s": px4_cpu_s,
+                                   "load_average": list(os.getloadavg()) if hasattr(os, "getloadavg") else None,
                                    "replies": (emu_sum.get("lockstep") or {}).get("replies"),
                                    "commands": emu_sum.get("commands")}
         summary["px4"] = px4_sec
         (out / "summary.json").write_text(json.dumps(summary, indent=2, default=float))
+        if (out / "flight.rrd").is_file():
+            try:
+                add_px4_to_rerun(out / "flight.rrd", out / "px4.ulg", out / "truth.csv")
+            except (OSError, IndexError, subprocess.SubprocessError) as exc:
+                print(f"rockethil run: PX4's estimate not added to flight.rrd ({exc})", file=sys.stderr)
 
     files = [p for p in ("px4.ulg", "flight.rrd", "flight.tlog", "summary.json", "estimates.csv", "truth.csv", "px4.log")
              if (out / p).exists()]
@@ -662,7 +679,8 @@ def format_px4(s: dict) -> str:
     ls = s.get("lockstep") or {}
     if ls.get("real_time_factor"):
         lines.append(f"  lockstep: {ls['sim_time_s']:.1f} s of flight in {ls['wall_time_s']:.1f} s "
-                     f"({ls['real_time_factor']:.1f}x real time)")
+                     f"({ls['real_time_factor']:.1f}x real time); CPU: emulator {ls.get('emulator_cpu_s') or 0:.1f} s, "
+                     f"PX4 {ls.get('px4_cpu_s') or 0:.1f} s (start-up included)")
     return "\n".join(lines)
 
 
@@ -690,3 +708,69 @@ def px4_track(ulg_path, truth_csv) -> dict:
     err = e - r
     ned_true = _interp(tn["t_s"], tn["ned_m"], t)
     return {"source": str(ulg_path), "t_s": t, "ned_m": ned_true + err, "err_ned_m": err}
+
+
+# ---------------------------------------------------------------------------- Rerun
+def _euler_deg(q: np.ndarray) -> np.ndarray:
+    """ZYX Euler angles (roll, pitch, yaw deg) of body-to-NED quaternions [w x y z] (N,4)."""
+    w, x, y, z = q.T
+    roll = np.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    pitch = np.arcsin(np.clip(2 * (w * y - z * x), -1.0, 1.0))
+    yaw = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    return np.degrees(np.stack([roll, pitch, yaw], axis=1))
+
+
+def add_px4_to_rerun(rrd_path, ulg_path, truth_csv) -> list[str]:
+    """Add PX4's EKF2 estimate to the run's Rerun recording (same application and recording id, so it
+    is one recording): entities under /px4 mirroring the estimator's own paths:
+
+      px4/position, px4/velocity (N, E, D; launch frame as position/truth), px4/attitude (roll, pitch, yaw deg),
+      px4/error/position (PX4 minus truth, N, E, D), px4/fins (PX4's roll, pitch, yaw servo commands, -1..1),
+      world/px4/path (LineStrips3D of PX4's track in the 3-D view).
+
+    Written into a side file and merged into `rrd_path` with ``rerun rrd merge``. Returns the entity paths."""
+    import rerun as rr
+    from rerun.chunk import RrdReader
+
+    rrd_path = Path(rrd_path)
+    entry = RrdReader(str(rrd_path)).recordings()[0]
+    track = px4_track(ulg_path, truth_csv)
+    px = read_px4_estimate(ulg_path)
+    side = rrd_path.with_name(rrd_path.stem + ".px4.part.rrd")
+    rec = rr.RecordingStream(entry.application_id, recording_id=entry.recording_id)
+    rec.save(str(side))
+    tl = "sim_time"
+    written = []
+
+    def scalars(entity, t, v, names):
+        rec.log(entity, rr.SeriesLines(names=names), static=True)
+        cols = rr.Scalars.columns(scalars=np.asarray(v, dtype=float).ravel()).partition(np.full(len(t), v.shape[1]))
+        rec.send_columns(entity, indexes=[rr.TimeColumn(tl, duration=np.asarray(t, dtype=float))], columns=cols)
+        written.append(entity)
+
+    ned = ["N", "E", "D"]
+    scalars("px4/position", track["t_s"], track["ned_m"], ned)
+    scalars("px4/error/position", track["t_s"], track["err_ned_m"], ned)
+    lp, att, sv = px.get("lpos"), px.get("att"), px.get("outputs")
+    if lp is not None:
+        scalars("px4/velocity", lp["t_s"], lp["v_ned_mps"], ned)
+    if att is not None:
+        scalars("px4/attitude", att["t_s"], _euler_deg(att["q"]), ["roll", "pitch", "yaw"])
+    if sv is not None:
+        ok = np.all(np.isfinite(sv["u"]), axis=1)
+        scalars("px4/fins", sv["t_s"][ok], sv["u"][ok], ["roll", "pitch", "yaw"])
+    path = track["ned_m"][:: max(1, len(track["t_s"]) // 2000)]
+    rec.send_columns("world/px4/path", indexes=[rr.TimeColumn(tl, duration=[float(track["t_s"][-1])])],
+                     columns=rr.LineStrips3D.columns(strips=[path.astype(np.float32)], colors=[[60, 160, 230]]))
+    written.append("world/px4/path")
+    rec.flush()
+    rec.disconnect()
+    merged = rrd_path.with_name(rrd_path.stem + ".merged.part.rrd")
+    r = subprocess.run([sys.executable, "-m", "rerun", "rrd", "merge", str(rrd_path), str(side), "-o", str(merged)],
+                       capture_output=True, text=True, timeout=600)
+    side.unlink(missing_ok=True)
+    if r.returncode != 0 or not merged.is_file():
+        merged.unlink(missing_ok=True)
+        raise OSError(f"rerun rrd merge failed: {(r.stderr or r.stdout).strip()[-300:]}")
+    merged.replace(rrd_path)
+    return written

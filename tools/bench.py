@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Benchmarks: `python tools/bench.py TARGET` with TARGET one of sim, sensors, link, ekf, montecarlo, faults.
+"""Benchmarks: `python tools/bench.py TARGET` with TARGET one of sim, sensors, link, ekf, montecarlo, faults, px4.
 
 Each target lives in `tools/bench_TARGET.py` with a `main(argv) -> int` and prints its figures.
 """
@@ -10,7 +10,7 @@ import importlib
 import sys
 from pathlib import Path
 
-TARGETS = ("sim", "sensors", "link", "ekf", "montecarlo", "faults")
+TARGETS = ("sim", "sensors", "link", "ekf", "montecarlo", "faults", "px4")
 
 
 def main(argv: list[str]) -> int:
