@@ -131,6 +131,21 @@ class Px4:
         except (OSError, ValueError, IndexError):
             return None
 
+    def thread_cpu_s(self) -> dict[str, float]:
+        """CPU time (s) per PX4 thread name (its work queues and modules: wq:rate_ctrl, wq:INS0, logger,
+        mavlink_if0, ...; threads of one name summed), Linux /proc; {} elsewhere."""
+        out: dict[str, float] = {}
+        tick = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
+        for task in Path(f"/proc/{self.proc.pid}/task").glob("*"):
+            try:
+                text = (task / "stat").read_text()
+            except OSError:
+                continue
+            name = text[text.index("(") + 1:text.rindex(")")]
+            f = text.rsplit(")", 1)[1].split()
+            out[name] = out.get(name, 0.0) + (int(f[11]) + int(f[12])) / tick
+        return dict(sorted(out.items(), key=lambda kv: -kv[1]))
+
     def stop(self, grace_s: float = PX4_STOP_S) -> int:
         """``px4-shutdown`` (PX4 closes its ULog), then SIGTERM, then SIGKILL."""
         if self.proc.poll() is None:
@@ -557,6 +572,7 @@ def main(args) -> int:
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     emulator = px4 = armer = None
     emu_rc = px4_rc = px4_cpu_s = None
+    px4_threads: dict[str, float] = {}
     t0 = time.monotonic()
     try:
         pace = "lockstep, as fast as possible" if args.lockstep else f"speed x{args.speed:g}" if args.speed else "real time"
@@ -581,6 +597,7 @@ def main(args) -> int:
         emu_rc = emulator.stop(signal.SIGINT) if emulator.poll() is None else emulator.proc.wait()
         emulator.close()
         px4_cpu_s = px4.cpu_s()  # the flight's (PX4 idles once the sensor steps stop)
+        px4_threads = px4.thread_cpu_s()
         px4_rc = px4.stop()
         progress.end()
     finally:
@@ -635,6 +652,7 @@ def main(args) -> int:
                                    if emu_sum.get("wall_time_s") else None,
                                    "emulator_cpu_s": emu_sum.get("cpu_time_s"),
                                    "px4_cpu_s": px4_cpu_s,
+                                   "px4_thread_cpu_s": {k: round(v, 2) for k, v in list(px4_threads.items())[:12]},
                                    "load_average": list(os.getloadavg()) if hasattr(os, "getloadavg") else None,
                                    "replies": (emu_sum.get("lockstep") or {}).get("replies"),
                                    "commands": emu_sum.get("commands")}

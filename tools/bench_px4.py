@@ -53,6 +53,7 @@ def run_once(build: Path, duration: float | None, out: Path) -> dict:
         "emulator_cpu_s": ls.get("emulator_cpu_s"), "px4_cpu_s": ls.get("px4_cpu_s"),
         "load": ls.get("load_average"), "command_wall_s": time.monotonic() - t0,
         "alt_max_m": px.get("liftoff_to_apogee", {}).get("altitude_max_m"),
+        "px4_threads": ls.get("px4_thread_cpu_s") or {},
     }
     if steps:
         res["emulator_us_per_step"] = 1e6 * (res["emulator_cpu_s"] or 0.0) / steps
@@ -83,6 +84,8 @@ def main(argv: list[str]) -> int:
               f"{r['steps_per_s']:.0f} lockstep steps/s; per step: wall {r.get('wall_us_per_step', 0):.0f} us, "
               f"emulator CPU {r.get('emulator_us_per_step', 0):.0f} us, PX4 CPU {r.get('px4_us_per_step', 0):.0f} us "
               f"(PX4 start-up included); load average after {', '.join(f'{x:.1f}' for x in r['load'] or [])}")
+        if r["px4_threads"]:
+            print("    PX4 CPU by thread (s): " + ", ".join(f"{k} {v:.1f}" for k, v in r["px4_threads"].items()))
     if a.json:
         Path(a.json).write_text(json.dumps(rows, indent=2))
     return 0

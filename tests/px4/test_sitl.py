@@ -88,3 +88,41 @@ def test_positive_px4_torque_turns_the_rocket_positively(px4_build, tmp_path):
         "--px4-param", "TRIM_PITCH=-0.5", "--px4-param", "TRIM_YAW=-0.5") else None
     assert np.all(pos > 1e-3), pos
     assert np.all(neg < -1e-3), neg
+
+
+def test_px4_estimate_in_the_rerun_recording(boost):
+    """One recording (the estimator's id) holding PX4's position under /px4, close to the truth's."""
+    from rerun.chunk import RrdReader
+
+    out, _ = boost
+    reader = RrdReader(str(out / "flight.rrd"))
+    assert len(reader.recordings()) == 1
+    ts, vs = [], []
+    truth_t, truth_v = [], []
+    for ch in reader.stream():
+        if ch.entity_path not in ("/px4/position", "/position/truth"):
+            continue
+        rb = ch.to_record_batch()
+        col = [n for n in rb.schema.names if n.endswith("scalars")]
+        if "sim_time" not in rb.schema.names or not col:
+            continue
+        t = rb.column("sim_time").cast("int64").to_numpy() * 1e-9
+        v = np.array(rb.column(col[0]).to_pylist(), dtype=float)
+        (ts if ch.entity_path == "/px4/position" else truth_t).append(t)
+        (vs if ch.entity_path == "/px4/position" else truth_v).append(v)
+    t, v = np.concatenate(ts), np.concatenate(vs)
+    tt, tv = np.concatenate(truth_t), np.concatenate(truth_v)
+    order = np.argsort(tt)
+    m = (t > 11.0) & (t < 29.0)
+    assert m.sum() > 100
+    d_true = np.interp(t[m], tt[order], tv[order, 2])
+    assert np.max(np.abs(v[m, 2] - d_true)) < 10.0  # PX4's down vs the truth's, in the same frame
+
+
+def test_report_draws_px4_beside_ours(boost, tmp_path):
+    out, _ = boost
+    r = subprocess.run([sys.executable, "-m", "rockethil.cli", "report", str(out), "--out", str(tmp_path)],
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    assert "PX4: " in r.stdout
+    assert (tmp_path / "fig3_8_ned_errors.png").stat().st_size > 10_000
