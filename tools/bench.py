@@ -1,5 +1,8 @@
 #!/usr/bin/env python3
-"""Benchmarks: `python tools/bench.py TARGET` with TARGET one of sim, sensors, link, ekf, montecarlo, faults, px4.
+"""Benchmarks: `python tools/bench.py TARGET` with TARGET one of sim, sensors, link, ekf, montecarlo, faults, px4, all.
+
+`all` runs every benchmark and writes `docs/benchmarks.md` (see `tools/bench_all.py`). `px4` needs a PX4
+SITL build (`--build` or PX4_BUILD_DIR; see `tools/bench_px4.py`) and is not part of `all`.
 
 Each target lives in `tools/bench_TARGET.py` with a `main(argv) -> int` and prints its figures.
 """
@@ -10,7 +13,7 @@ import importlib
 import sys
 from pathlib import Path
 
-TARGETS = ("sim", "sensors", "link", "ekf", "montecarlo", "faults", "px4")
+TARGETS = ("sim", "sensors", "link", "ekf", "montecarlo", "faults", "px4", "all")
 
 
 def main(argv: list[str]) -> int:
