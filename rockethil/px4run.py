@@ -61,10 +61,28 @@ def _port_free(port: int) -> bool:
     return True
 
 
+def _instance_running(i: int) -> bool:
+    """A PX4 server holds instance i: it keeps a POSIX record lock (fcntl F_SETLK) on /tmp/px4_lock-i while
+    it runs (platforms/posix/src/px4/common/main.cpp, get_server_running); a file left by a PX4 that has
+    exited is not locked."""
+    import fcntl
+
+    path = Path(f"/tmp/px4_lock-{i}")
+    if not path.exists():
+        return False
+    try:
+        with open(path, "a") as fh:
+            fcntl.lockf(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            fcntl.lockf(fh, fcntl.LOCK_UN)
+    except OSError:
+        return True
+    return False
+
+
 def free_instance(first: int = 1, last: int = 60) -> int:
-    """A PX4 instance number whose client socket, simulator TCP port and MAVLink UDP ports nobody uses."""
+    """A PX4 instance number no PX4 runs as and whose simulator TCP port and MAVLink UDP ports are free."""
     for i in range(first, last + 1):
-        if Path(f"/tmp/px4-sock-{i}").exists() or Path(f"/tmp/px4_lock-{i}").exists():
+        if _instance_running(i):
             continue
         if not _port_free(4560 + i):
             continue
@@ -163,6 +181,9 @@ class Px4:
         rc = self.proc.wait()
         if not self.log.closed:
             self.log.close()
+        for stale in (f"/tmp/px4-sock-{self.instance}", f"/tmp/px4_lock-{self.instance}"):
+            if not _instance_running(self.instance):  # what our PX4 left behind
+                Path(stale).unlink(missing_ok=True)
         return rc
 
     def ulog(self) -> Path | None:
