@@ -612,6 +612,12 @@ def main(args) -> int:
             time.sleep(0.05)
             progress.draw()
         armer.stop_event.set()
+        armer.join(timeout=3 * CLIENT_TIMEOUT_S)  # an attempt under way resumes the emulator when it ends
+        if emulator.poll() is None:
+            try:
+                os.kill(emulator.proc.pid, signal.SIGCONT)  # never leave it paused
+            except ProcessLookupError:
+                pass
         if interrupted:
             progress.end()
             print(f"rockethil run: {signal.Signals(interrupted[0]).name}: stopping the emulator and PX4", file=sys.stderr)

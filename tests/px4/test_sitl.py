@@ -18,7 +18,8 @@ pytestmark = pytest.mark.px4
 
 
 def _run(build: Path, out: Path, *extra: str, timeout: float = 1500.0) -> dict:
-    argv = [sys.executable, "-m", "rockethil.cli", "run", "--px4", str(build), "--lockstep", "--quiet",
+    pace = [] if "--speed" in extra else ["--lockstep"]
+    argv = [sys.executable, "-m", "rockethil.cli", "run", "--px4", str(build), *pace, "--quiet",
             "--out", str(out), *extra]
     r = subprocess.run(argv, capture_output=True, text=True, timeout=timeout)
     assert r.returncode == 0, f"exit {r.returncode}\n{r.stdout[-3000:]}\n{r.stderr[-3000:]}"
@@ -126,3 +127,30 @@ def test_report_draws_px4_beside_ours(boost, tmp_path):
     assert r.returncode == 0, r.stderr
     assert "PX4: " in r.stdout
     assert (tmp_path / "fig3_8_ned_errors.png").stat().st_size > 10_000
+
+
+def test_speed_paces_the_lockstep(px4_build, tmp_path):
+    """`--speed N` with PX4: the emulator's pacing holds the flight to N times real time at most."""
+    _run(px4_build, tmp_path / "x2", "--speed", "2", "--duration", "12")
+    emu = json.loads((tmp_path / "x2" / "emulate.json").read_text())
+    assert emu["speed"] == 2.0
+    assert emu["wall_time_s"] >= 0.95 * emu["sim_time_s"] / 2.0
+    assert json.loads((tmp_path / "x2" / "summary.json").read_text())["px4"]["armed"]
+
+
+@pytest.mark.slow
+def test_thesis_flight_acceptance(px4_build, tmp_path):
+    """The whole thesis flight, armed, fins driven by PX4: EKF2 within 10 m (altitude and horizontal) from
+    lift-off to apogee, no EKF2 fault flag after lift-off, fins within limits, a stable flight."""
+    s = _run(px4_build, tmp_path / "full")
+    px = s["px4"]
+    assert all(px["acceptance"].values()), px["acceptance"]
+    w = px["liftoff_to_apogee"]
+    assert w["altitude_max_m"] < 10.0 and w["horizontal_max_m"] < 10.0
+    assert px["nav_states"] == [10]
+    # stable: PX4's attitude error small and the fins far from their stops
+    assert w["attitude_max_deg"] < 5.0
+    assert max(px["fins"]["max_abs_deg"]) < 10.0
+    emu = json.loads((tmp_path / "full" / "emulate.json").read_text())
+    assert emu["events"][-2:] == ["apogee", "impact"]  # flown to the ground
+    assert emu["commands"]["applied"] > 0.9 * emu["commands"]["received"]
