@@ -4,7 +4,8 @@
   fixed-wing control allocation; outputs 1-3 = HIL_ACTUATOR_CONTROLS.controls[0..2] = roll, pitch and
   yaw fins, the default ``[servo]`` mapping);
 - ``px4-rc.params``: the ``param set`` lines rcS sources after the airframe (arming without RC or a
-  ground station, the land detector, EKF2 matched to the emulated sensors), one reason per line.
+  ground station, the land detector, EKF2 matched to the emulated sensors), one reason per line;
+- ``px4-rc.mavlink``: PX4's MAVLink start-up with the ground-station link only.
 
 `make_data_dir` builds a PX4 data directory of our own from a copy of a PX4 build's ``etc/`` with the
 two files added; ``bin/px4 -d DATA/etc -w DATA/rootfs`` then starts PX4 with it (see `rockethil.px4run`).
@@ -22,6 +23,8 @@ from rockethil.errors import UserError
 AUTOSTART = 22100
 AIRFRAME = f"{AUTOSTART}_rockethil_rocket"
 PARAMS = "px4-rc.params"
+#: our start-up of PX4's MAVLink links (the ground-station link only), in place of the build's
+MAVLINK = "px4-rc.mavlink"
 
 
 def setup_file(name: str) -> str:
@@ -82,6 +85,7 @@ def make_data_dir(build_dir, dest, extra: dict[str, str] | None = None) -> Path:
         text += "\n# --- given on the command line (--px4-param)\n"
         text += "".join(f"param set {k} {v}\n" for k, v in extra.items())
     (d / "etc" / "init.d-posix" / PARAMS).write_text(text)
+    (d / "etc" / "init.d-posix" / MAVLINK).write_text(setup_file(MAVLINK))
     for stale in (d / "rootfs").glob("parameters*.bson"):
         stale.unlink()
     return d
