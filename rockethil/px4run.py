@@ -343,7 +343,7 @@ def read_px4_estimate(ulg_path) -> dict:
     if ef is not None:
         fs = {k: ef[k] for k in ef if k.startswith("fs_")}
         out["flags"] = {"t_s": ef["timestamp"] * 1e-6, "fs": fs,
-                        "cs_gnss_pos": ef.get("cs_gnss_pos"), "cs_inertial_dead_reckoning": ef.get("cs_inertial_dead_reckoning")}
+                        "cs_gps": ef.get("cs_gps"), "cs_inertial_dead_reckoning": ef.get("cs_inertial_dead_reckoning")}
     es = _topic(ulog, "estimator_status")
     if es is not None:
         out["est_status"] = {"t_s": es["timestamp"] * 1e-6, "filter_fault_flags": es["filter_fault_flags"],
@@ -470,8 +470,8 @@ def px4_summary(ulg_path, truth_csv, servo_max_deg: float = 25.0) -> dict:
         raised = {k: float(fl["t_s"][sel][np.argmax(v[sel] != 0)]) for k, v in fl["fs"].items()
                   if sel.any() and np.any(v[sel] != 0)}
         out["ekf2_fault_flags_after_liftoff"] = raised  # flag name -> first time raised (s)
-        if fl.get("cs_gnss_pos") is not None and sel.any():
-            out["gnss_fused_share_after_liftoff"] = float(np.mean(fl["cs_gnss_pos"][sel] != 0))
+        if fl.get("cs_gps") is not None and sel.any():
+            out["gnss_fused_share_after_liftoff"] = float(np.mean(fl["cs_gps"][sel] != 0))
     es = px.get("est_status")
     if es is not None and t_lift is not None:
         sel = es["t_s"] >= t_lift
