@@ -25,6 +25,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "run": ("rockethil.run", "emulator + estimator as two processes over UDP (the main job)"),
     "montecarlo": ("rockethil.montecarlo", "dispersed offline runs on dask; tables, summary and plots"),
     "report": ("rockethil.report", "thesis-style PNG figures of one run's output folder"),
+    "import": ("rockethil.openrocket", "read an OpenRocket design (.ork) into a rockethil TOML configuration"),
 }
 
 
