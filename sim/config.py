@@ -14,10 +14,14 @@ Schema (defaults in brackets):
   (RASP .eng, relative to the config file; thrust_n / burn_time_s are then ignored, so a file based on
   the thesis can switch kind); propellant_cg_from_nose_m, grain_length_m, grain_radius_m
   (the propellant grain, a solid cylinder). Propellant mass = mass_initial_kg - mass_final_kg.
+  nozzle_from_nose_m [vehicle.length_m] and nozzle_exit_radius_m [0]: the nozzle exit, for the jet
+  damping of the burning motor; jet_damping [true] switches that variable-mass moment (sim.kernel.jet_damping).
 - ``[aero]`` reference_area_m2 [pi d^2/4], reference_length_m [d], span_m / chord_m [reference
   length] (roll/yaw and pitch moment lengths), min_airspeed_mps [0.1524 = 0.5 ft/s], mach = [grid]
   (optional), and the coefficients cd, cl_alpha, cy_beta [-cl_alpha], cl_delta, cl_p, cm_alpha,
   cm_delta, cm_q, cn_beta, cn_delta, cn_r, cp_from_nose_m: each a number or a list over `mach`.
+  damping_cg_from_nose_m (optional): the CG that cm_q and cn_r are given about; the kernel then moves
+  them to the current CG as the propellant burns (sim.kernel.forces). Without it they apply at every CG.
 - ``[environment]`` earth_model = "wgs84" | "round_rotating" | "round" | "flat" ["wgs84"], gravity_mps2
   [9.80665] (flat only), sphere_radius_m [6371007.1809], wind_ned_mps [0,0,0] (air velocity, NED:
   a wind *from* the west is +east), wind_shear_ned_mps_per_m [0,0,0] (wind = wind_ned_mps + shear *
@@ -73,6 +77,9 @@ class MotorConfig:
     grain_radius_m: float
     eng_file: Path | None = None
     eng_name: str = ""
+    nozzle_from_nose_m: float = 0.0  # nozzle exit (jet damping lever arm)
+    nozzle_exit_radius_m: float = 0.0
+    jet_damping: bool = True  # the variable-mass moments of the burning motor (sim.kernel.jet_damping)
 
     @property
     def burn_time_s(self) -> float:
@@ -87,6 +94,7 @@ class AeroConfig:
     min_airspeed_mps: float
     mach: list[float]
     coefficients: dict[str, list[float]]  # name (COEF_NAMES) -> values over `mach`
+    damping_cg_from_nose_m: float | None = None  # CG that cm_q / cn_r are given about (None: any CG)
 
 
 @dataclass
@@ -287,8 +295,14 @@ def _read_motor(sec: Section, veh: VehicleConfig) -> MotorConfig:
             raise ConfigError(
                 f"motor.kind = 'none': expected 'constant' or 'eng' when vehicle.mass_initial_kg ({veh.mass_initial_kg:g}) "
                 f"exceeds vehicle.mass_final_kg ({veh.mass_final_kg:g})")
+    grain_aft = cgp + 0.5 * gl
+    nozzle = sec.float("nozzle_from_nose_m", veh.length_m if veh.length_m > 0 else grain_aft, ge=0.0)
+    if kind != "none" and nozzle < grain_aft - 1e-9:
+        raise sec.fail("nozzle_from_nose_m", nozzle, f"a position at or aft of the grain's aft end ({grain_aft:g} m)")
+    r_exit = sec.float("nozzle_exit_radius_m", 0.0, ge=0.0)
+    jet = sec.bool("jet_damping", True)
     sec.finish()
-    return MotorConfig(kind, ts, fs, cgp, gl, gr, eng_path, name)
+    return MotorConfig(kind, ts, fs, cgp, gl, gr, eng_path, name, nozzle, r_exit, jet)
 
 
 def _read_aero(sec: Section, veh: VehicleConfig) -> AeroConfig:
@@ -303,6 +317,7 @@ def _read_aero(sec: Section, veh: VehicleConfig) -> AeroConfig:
     span = sec.float("span_m", lref, gt=0.0)
     chord = sec.float("chord_m", lref, gt=0.0)
     vmin = sec.float("min_airspeed_mps", 0.1524, gt=0.0)
+    damping_cg = sec.float("damping_cg_from_nose_m", None, ge=0.0) if sec.has("damping_cg_from_nose_m") else None
     mach = sec.floats("mach", [0.0], ge=0.0)
     if any(b <= a for a, b in zip(mach, mach[1:])):
         raise sec.fail("mach", mach, "Mach numbers increasing")
@@ -328,7 +343,7 @@ def _read_aero(sec: Section, veh: VehicleConfig) -> AeroConfig:
     if any(v < 0 for v in coefs["cd"]):
         raise sec.fail("cd", coefs["cd"], "drag coefficients >= 0")
     sec.finish()
-    return AeroConfig(sref, span, chord, vmin, mach, coefs)
+    return AeroConfig(sref, span, chord, vmin, mach, coefs, damping_cg)
 
 
 def _read_environment(sec: Section, ground_default: float) -> EnvironmentConfig:

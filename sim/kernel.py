@@ -53,7 +53,7 @@ from sim.layout import (
     O_MACH, O_MASS, O_NED, O_PHASE, O_PS, O_Q, O_QBAR, O_RE, O_RHO, O_RI, O_SOUND, O_THRUST, O_TS, O_VAIR,
     O_VI, O_VNED, O_W, O_WDOT, P_A, P_AERO_N, P_AERO_OFF, P_ALT0, P_ATM_DH, P_ATM_H0, P_ATM_N, P_ATM_OFF,
     P_CG_DRY, P_CG_PROP, P_CHUTE_CDA, P_CHUTE_DELAY, P_CHUTE_INFL, P_CHUTE_ON, P_DT, P_ATM_EXP, P_EARTH, P_F, P_FIN_N, P_FIN_OFF, P_G0,
-    P_GM, P_GRAIN_L, P_GRAIN_R, P_GROUND_ALT, P_I_DRY, P_I_TOTAL, P_J2, P_LREF_B, P_LREF_C,
+    P_DAMP_CG, P_GM, P_GRAIN_L, P_GRAIN_R, P_GROUND_ALT, P_JET, P_NOZZLE_R, P_NOZZLE_X, P_I_DRY, P_I_TOTAL, P_J2, P_LREF_B, P_LREF_C,
     P_M_DRY, P_M_PROP, P_OMEGA, P_Q_RAIL, P_R0E, P_RAIL_LEN, P_RAIL_U, P_SC0, P_SHEAR, P_SHEAR_H0, P_SREF,
     P_STOP_IMPACT, P_T_BURN, P_T_END, P_T_IGN, P_THR_N, P_THR_OFF, P_VMIN, P_WIND, X_Q, X_R, X_V, X_W,
 )
@@ -442,6 +442,37 @@ def mass_properties(P, frac):
 
 
 @_kernel(inline="always")
+def jet_damping(P, thrust, cg):
+    """Roll and pitch/yaw coefficients (N m s) of the burning motor's variable-mass moment, -k w.
+
+    Angular momentum of the rocket's contents about the CG, H = I w (internal gas flow neglected), with
+    the mass flow mdot leaving through the nozzle exit at l_e = x_e - x_cg behind the CG (Reynolds
+    transport; Thomson, "Introduction to Space Dynamics", 1961, sec. 7.9; Cornelisse, Schoyer and
+    Wakker, "Rocket Propulsion and Spaceflight Dynamics", 1979, ch. 14):
+      d(I w)/dt = M - mdot (l_e^2 + r_e^2/4) w_perp  ->  I dw/dt = M - (dI/dt + mdot (l_e^2 + r_e^2/4)) w_perp.
+    The exhaust carries away the angular momentum of the exit plane (jet damping, the C2R =
+    mdot (L_ne - L_cg)^2 of Box, Bishop and Hunt 2009 plus the exit disk's r_e^2/4); dI/dt about the
+    moving CG is that of the mass vanishing from the grain, whose density falls uniformly
+    (sim.kernel.mass_properties): dI/dt = -mdot (k_g^2 + (x_p - x_cg)^2), k_g^2 = (3 r^2 + l^2)/12, the
+    parallel-axis terms of the CG's own motion cancel (m_d d_d + m_p d_p = 0). So
+      k_t = mdot ((x_e - x_cg)^2 + r_e^2/4 - k_g^2 - (x_p - x_cg)^2),   k_r = mdot (r_e^2 - r_g^2)/2.
+    mdot = m_prop F / I_total (mass flow proportional to thrust, as in `motor`). RocketPy writes the same
+    two terms about the dry CG (Flight.u_dot_generalized: T05 = mdot S_noz - dI/dt).
+    """
+    if P[P_JET] <= 0.0 or P[P_I_TOTAL] <= 0.0 or thrust <= 0.0:
+        return 0.0, 0.0
+    mdot = P[P_M_PROP] * thrust / P[P_I_TOTAL]
+    le = P[P_NOZZLE_X] - cg
+    re = P[P_NOZZLE_R]
+    rg = P[P_GRAIN_R]
+    lg = P[P_GRAIN_L]
+    dp = P[P_CG_PROP] - cg
+    kt = mdot * (le * le + 0.25 * re * re - (3.0 * rg * rg + lg * lg) / 12.0 - dp * dp)
+    kr = mdot * 0.5 * (re * re - rg * rg)
+    return kr, kt
+
+
+@_kernel(inline="always")
 def mach_index(P, TB, mach):
     """(i, w): interval and weight of `mach` on the coefficient Mach grid (clamped at the ends)."""
     off = int(P[P_AERO_OFF])
@@ -717,6 +748,21 @@ def forces(t, ts, X, fin, P, TB, t_chute, aux, lin):
         coef_at(P, TB, mi, mw, C_CN_BETA) * beta + coef_at(P, TB, mi, mw, C_CN_DELTA) * fin[2]
         + coef_at(P, TB, mi, mw, C_CN_R) * re * b * h2V
     )
+    # ---------------- damping given about another CG: moved to the current one as the propellant burns.
+    # Cm_q = -2 sum_i CN_alpha,i ((x_i - x_cg)/c)^2 (Barrowman damping, local angle of attack from the
+    # pitch rate); with D = x_cg - x_ref and sum_i CN_alpha,i (x_i - x_ref) = CN_alpha (x_cp - x_ref):
+    #   Cm_q(x_cg) = Cm_q(x_ref) + 2 CN_alpha (2 D (x_cp - x_ref) - D^2) / c^2   (likewise Cn_r with -CY_beta, b)
+    xr = P[P_DAMP_CG]
+    if xr >= 0.0:
+        dcg = cg - xr
+        arm = 2.0 * dcg * (coef_at(P, TB, mi, mw, C_CP) - xr) - dcg * dcg
+        M_m += qS * cref * (2.0 * coef_at(P, TB, mi, mw, C_CL_ALPHA) * arm / (cref * cref)) * qe * cref * h2V
+        N_m += qS * b * (-2.0 * coef_at(P, TB, mi, mw, C_CY_BETA) * arm / (b * b)) * re * b * h2V
+    # ---------------- variable mass: jet damping and the inertia change of the burning motor (inertial rates)
+    kr, kt = jet_damping(P, thrust, cg)
+    L_m -= kr * X[X_W]
+    M_m -= kt * X[X_W + 1]
+    N_m -= kt * X[X_W + 2]
     # ---------------- thrust along body x through the CG (thesis 2.1); parachute drag through the CG
     fx = fax + thrust
     fy = fay

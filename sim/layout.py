@@ -70,6 +70,10 @@ P_I_DRY = next(_i); next(_i); next(_i)  # noqa: E702  dry inertia about the dry 
 P_CG_PROP = next(_i)  # propellant grain centre, m aft of the nose
 P_GRAIN_L = next(_i)  # grain length, m
 P_GRAIN_R = next(_i)  # grain radius, m
+P_NOZZLE_X = next(_i)  # nozzle exit, m aft of the nose
+P_NOZZLE_R = next(_i)  # nozzle exit radius, m
+P_JET = next(_i)  # 1: the burning motor's jet damping and inertia-change moment (sim.kernel.jet_damping)
+P_DAMP_CG = next(_i)  # CG that cm_q / cn_r are given about, m aft of the nose; < 0: taken as given at every CG
 # motor
 P_T_IGN = next(_i)  # ignition time since run start, s
 P_T_BURN = next(_i)  # burn duration, s

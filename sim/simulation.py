@@ -125,6 +125,10 @@ def build_params(cfg: SimConfig) -> tuple[np.ndarray, np.ndarray]:
     P[L.P_CG_PROP] = mot.propellant_cg_from_nose_m
     P[L.P_GRAIN_L] = mot.grain_length_m
     P[L.P_GRAIN_R] = mot.grain_radius_m
+    P[L.P_NOZZLE_X] = mot.nozzle_from_nose_m
+    P[L.P_NOZZLE_R] = mot.nozzle_exit_radius_m
+    P[L.P_JET] = 1.0 if mot.jet_damping else 0.0
+    P[L.P_DAMP_CG] = -1.0 if aero.damping_cg_from_nose_m is None else aero.damping_cg_from_nose_m
     # motor: thrust curve (t, F, cumulative impulse at the nodes, trapezoids)
     P[L.P_T_IGN] = 0.0 if la.free_flight else la.wait_s
     if mot.kind != "none":
