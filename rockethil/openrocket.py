@@ -787,7 +787,7 @@ def to_toml(design: Design, source: str, eng: tuple[str, float, float, float, fl
         dry = combine([d.dry, casing_part])
         m0 = dry.mass + prop
         motor_tbl = {"kind": "eng", "eng_file": eng_ref, "propellant_cg_from_nose_m": x0 + mlen / 2,
-                     "grain_length_m": mlen, "grain_radius_m": dia / 2}
+                     "grain_length_m": mlen, "grain_radius_m": dia / 2, "nozzle_from_nose_m": x0 + mlen}
         comments = {"mass_initial_kg": f"structure {d.dry.mass:.4g} + motor {total:.4g} ({name}, {prop:.4g} propellant)",
                     "mass_final_kg": f"structure + motor casing {casing:.4g}"}
     else:
@@ -798,6 +798,7 @@ def to_toml(design: Design, source: str, eng: tuple[str, float, float, float, fl
     out += _table("vehicle", veh, comments)
     mc = {"eng_file": f"{d.motor['manufacturer']} {d.motor['designation']} in {d.motor['mount']}"} if d.motor else {}
     mc["propellant_cg_from_nose_m"] = "the grain fills the motor"
+    mc["nozzle_from_nose_m"] = "the motor's aft end"
     out += _table("motor", motor_tbl, mc)
     if d.cd_override is not None:
         out += _table("aero", {"cd": d.cd_override}, {"cd": "the design's drag override"})

@@ -301,3 +301,36 @@ def test_bad_files_give_one_line_errors(tmp_path, cli):
     assert r.returncode == 2 and "<openrocket>" in r.stderr
     r = cli("import", str(tmp_path / "missing.ork"), "--out", str(tmp_path / "o.toml"))
     assert r.returncode == 2 and "no such file" in r.stderr
+
+
+TEST_ENG = """; a test motor: 900 N for 3 s
+T900 145 700 0 1.2 2.0 rockethil
+0.05 900.0
+2.95 900.0
+3.0 0.0
+"""
+
+
+def test_imported_design_loads_and_flies(tmp_path):
+    """The written configuration loads through the simulator's own reader ([geometry]-derived aerodynamics)
+    and flies: rail exit, a stable boost (small angle of attack after the rail) and an apogee."""
+    import numpy as np
+
+    from rockethil.config import load_config
+    from sim.config import load_sim_config
+    from sim.simulation import simulate
+
+    ork = write_ork(tmp_path / "r.ork", tail=True)
+    eng = tmp_path / "t900.eng"
+    eng.write_text(TEST_ENG)
+    from rockethil.cli import main
+
+    out = tmp_path / "rocket.toml"
+    assert main(["import", str(ork), "--out", str(out), "--motor", str(eng)]) == 0
+    cfg = load_sim_config(load_config(out))
+    assert cfg.geometry is not None and "cm_q" in cfg.aero.derived
+    tr = simulate(cfg, 10.0)
+    assert tr.event_time("rail_exit") is not None and tr.event_time("apogee") is not None
+    boost = (tr.t_s > tr.event_time("rail_exit") + 0.5) & (tr.t_s < 3.0)
+    assert np.degrees(np.abs(tr.alpha_rad[boost])).max() < 10.0
+    assert tr.alt_m.max() - cfg.launch.alt_m > 50.0
