@@ -12,6 +12,12 @@ motion are RocketPy's default ("standard", Flight.u_dot_generalized: the CG movi
 inertia change and the nozzle's jet damping). rockethil is flown in three ways: the damping coefficients
 taken as given at every CG (the kernel before the variable-mass terms), with the jet damping, and with
 the jet damping and the damping coefficients moved to the current CG (aero.damping_cg_from_nose_m).
+
+RocketPy is also flown "mended" (cases *_rocketpy_mended), with two of its variable-mass terms set to
+what its own equations need: Rocket.com_to_cdm_function (the vector from the CM to the dry CG) is used by
+u_dot_generalized as r_CM (the CM's position from the dry CG), so its sign is flipped; and the nozzle
+gyration S_11 = r_n^2/4 + l^2/4 (Rocket.evaluate_nozzle_gyration_tensor) becomes r_n^2/4 + l^2, the
+angular momentum mdot l^2 w the exhaust carries away at l from the reference point.
 """
 
 from __future__ import annotations
