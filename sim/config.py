@@ -14,6 +14,8 @@ Schema (defaults in brackets):
   (RASP .eng, relative to the config file; thrust_n / burn_time_s are then ignored, so a file based on
   the thesis can switch kind); propellant_cg_from_nose_m, grain_length_m, grain_radius_m
   (the propellant grain, a solid cylinder). Propellant mass = mass_initial_kg - mass_final_kg.
+  nozzle_from_nose_m [vehicle.length_m, or the grain's aft end when further aft] and nozzle_exit_radius_m [0]: the nozzle exit, for the jet
+  damping of the burning motor; jet_damping [true] switches that variable-mass moment (sim.kernel.jet_damping).
 - ``[aero]`` reference_area_m2 [pi d^2/4], reference_length_m [d], span_m / chord_m [reference
   length] (roll/yaw and pitch moment lengths), min_airspeed_mps [0.1524 = 0.5 ft/s], mach = [grid]
   (optional), and the coefficients cd, cl_alpha, cy_beta [-cl_alpha], cl_delta, cl_p, cm_alpha,
@@ -23,6 +25,8 @@ Schema (defaults in brackets):
   90 deg): each a number or a list over `mach`. model = "linear" | "all_angles" ["linear"; "all_angles"
   with [geometry]] selects the force model of `sim.kernel.forces` (linear: wind-axis lift linear in
   alpha, the NESC form; all_angles: sin-based normal force with cross-flow, valid to 180 deg).
+  damping_cg_from_nose_m (optional): the CG that cm_q and cn_r are given about; the kernel then moves
+  them to the current CG as the propellant burns (sim.kernel.forces). Without it they apply at every CG.
 - ``[geometry]`` (optional; `sim.aero.geometry`): the rocket's shape. With it every coefficient not
   written in `[aero]` is derived (`sim.aero`) on `aero.mach` [sim.aero.DEFAULT_MACH], and the
   reference area and length must be the body's (the defaults). A file with `[geometry]` inherits no
@@ -85,6 +89,9 @@ class MotorConfig:
     grain_radius_m: float
     eng_file: Path | None = None
     eng_name: str = ""
+    nozzle_from_nose_m: float = 0.0  # nozzle exit (jet damping lever arm)
+    nozzle_exit_radius_m: float = 0.0
+    jet_damping: bool = True  # the variable-mass moments of the burning motor (sim.kernel.jet_damping)
 
     @property
     def burn_time_s(self) -> float:
@@ -101,6 +108,7 @@ class AeroConfig:
     coefficients: dict[str, list[float]]  # name (COEF_NAMES) -> values over `mach`
     model: str = "linear"  # "linear" | "all_angles" (sim.layout.AERO_MODELS)
     derived: set[str] = field(default_factory=set)  # coefficients derived from [geometry] (not given in [aero])
+    damping_cg_from_nose_m: float | None = None  # CG that cm_q / cn_r are given about (None: any CG)
 
 
 @dataclass
@@ -306,8 +314,14 @@ def _read_motor(sec: Section, veh: VehicleConfig) -> MotorConfig:
             raise ConfigError(
                 f"motor.kind = 'none': expected 'constant' or 'eng' when vehicle.mass_initial_kg ({veh.mass_initial_kg:g}) "
                 f"exceeds vehicle.mass_final_kg ({veh.mass_final_kg:g})")
+    grain_aft = cgp + 0.5 * gl
+    nozzle = sec.float("nozzle_from_nose_m", max(veh.length_m, grain_aft), ge=0.0)
+    if kind != "none" and nozzle < grain_aft - 1e-9:
+        raise sec.fail("nozzle_from_nose_m", nozzle, f"a position at or aft of the grain's aft end ({grain_aft:g} m)")
+    r_exit = sec.float("nozzle_exit_radius_m", 0.0, ge=0.0)
+    jet = sec.bool("jet_damping", True)
     sec.finish()
-    return MotorConfig(kind, ts, fs, cgp, gl, gr, eng_path, name)
+    return MotorConfig(kind, ts, fs, cgp, gl, gr, eng_path, name, nozzle, r_exit, jet)
 
 
 def _read_aero(sec: Section, veh: VehicleConfig, derive=None) -> AeroConfig:
@@ -330,6 +344,7 @@ def _read_aero(sec: Section, veh: VehicleConfig, derive=None) -> AeroConfig:
     span = sec.float("span_m", lref, gt=0.0)
     chord = sec.float("chord_m", lref, gt=0.0)
     vmin = sec.float("min_airspeed_mps", 0.1524, gt=0.0)
+    damping_cg = sec.float("damping_cg_from_nose_m", None, ge=0.0) if sec.has("damping_cg_from_nose_m") else None
     model = sec.str("model", "all_angles" if derive is not None else "linear", choices=tuple(AERO_MODELS))
     mach = sec.floats("mach", list(DEFAULT_MACH) if derive is not None else [0.0], ge=0.0)
     if any(b <= a for a, b in zip(mach, mach[1:])):
@@ -373,7 +388,7 @@ def _read_aero(sec: Section, veh: VehicleConfig, derive=None) -> AeroConfig:
     if any(v < 0 for v in coefs["cn_crossflow"]):
         raise sec.fail("cn_crossflow", coefs["cn_crossflow"], "cross-flow normal-force coefficients >= 0")
     sec.finish()
-    return AeroConfig(sref, span, chord, vmin, mach, coefs, model, derived)
+    return AeroConfig(sref, span, chord, vmin, mach, coefs, model, derived, damping_cg)
 
 
 def _read_environment(sec: Section, ground_default: float) -> EnvironmentConfig:
