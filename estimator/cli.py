@@ -127,6 +127,49 @@ def _check_writable(option: str, path: str) -> None:
         raise UserError(f"{option} {path!r}: cannot write (permission denied)")
 
 
+def _check_number(option: str, value: float | None, lo: float | None = None, hi: float | None = None,
+                  lo_open: bool = False) -> None:
+    """A numeric option: finite and in [lo, hi] ((lo, hi] with lo_open), or a one-line UserError."""
+    from rockethil.errors import UserError
+
+    if value is None:
+        return
+    ok = math.isfinite(value) and (lo is None or (value > lo if lo_open else value >= lo)) and (hi is None or value <= hi)
+    if not ok:
+        rng = (f"{'>' if lo_open else '>='} {lo:g}" if hi is None else
+               f"in {'(' if lo_open else '['}{lo:g}, {hi:g}]") if lo is not None else f"<= {hi:g}"
+        raise UserError(f"{option} {value!r}: expected a finite number {rng}")
+
+
+def validate(args) -> None:
+    """Every option of `rockethil estimate` checked before anything starts (one-line UserError)."""
+    from rockethil.errors import UserError
+
+    _check_number("--declination", args.declination, -180.0, 180.0)
+    _check_number("--duration", args.duration, 0.0, lo_open=True)
+    _check_number("--idle-timeout", args.idle_timeout, 0.0, lo_open=True)
+    if args.replay is not None:
+        from pathlib import Path
+
+        p = Path(args.replay)
+        if args.listen is not None:
+            raise UserError("--replay and --listen: give one of them")
+        if not p.is_file():
+            raise UserError(f"--replay {args.replay!r}: no such file")
+        if args.lockstep_reply:
+            raise UserError("--lockstep-reply: there is nobody to reply to in a --replay")
+        from estimator import tlog
+
+        if next(tlog.packets(p), None) is None:
+            raise UserError(f"--replay {args.replay!r}: no MAVLink packet in it (expected a .tlog: 8-byte time, "
+                            "then a MAVLink packet, repeated)")
+    _parse_pad(args.pad)
+    _parse_launcher(args.launcher)
+    if args.listen is not None:
+        _parse_udp(args.listen)
+    _parse_sender(args)
+
+
 #: set by SIGTERM / SIGINT: the listen and replay loops stop at the next datagram (or socket timeout)
 _STOP = [False]
 
@@ -136,6 +179,7 @@ def main(args) -> int:
     from estimator.decode import load_signing_key
     from estimator.pipeline import Estimator, EstimatorOptions
 
+    validate(args)
     key = load_signing_key(args.signing_key) if args.signing_key else None
     outage = None
     if args.gps_outage:
@@ -143,8 +187,8 @@ def main(args) -> int:
             a, b = (float(v) for v in args.gps_outage.split(","))
         except ValueError:
             raise UserError(f"--gps-outage {args.gps_outage!r}: expected START,END in seconds") from None
-        if not b > a:
-            raise UserError(f"--gps-outage {args.gps_outage!r}: END must be after START")
+        if not (math.isfinite(a) and math.isfinite(b) and b > a):
+            raise UserError(f"--gps-outage {args.gps_outage!r}: expected finite START,END with END after START")
         outage = (a, b)
     opts = EstimatorOptions(pad=_parse_pad(args.pad), launcher_deg=_parse_launcher(args.launcher),
                             declination_deg=args.declination, signing_key=key,
@@ -188,19 +232,67 @@ def main(args) -> int:
             _listen(est, args)
     except KeyboardInterrupt:  # a Ctrl-C before the handler was in place
         pass
+    except OSError as exc:  # an output that cannot be written any more (a full disk): one line, exit 2
+        try:
+            est.finish()
+        except OSError:
+            pass
+        raise UserError(f"estimate: cannot write the outputs ({_os_reason(exc)})") from None
     finally:
         for sig, h in old.items():
             signal.signal(sig, h)
-    summary = est.finish()
+    try:
+        summary = est.finish()
+    except OSError as exc:  # the last flush of the recording or the CSV: a full disk, a lost mount
+        raise UserError(f"estimate: cannot write the outputs ({_os_reason(exc)})") from None
     summary["wall_s"] = time.monotonic() - t0
+    if args.replay:
+        link = summary.get("link") or {}
+        frames = sum(int(link.get(k) or 0) for k in ("messages", "foreign_sender", "unproven_sender",
+                                                     "unsigned_rejected", "bad_signature", "replayed", "implausible"))
+        if frames == 0:
+            raise UserError(f"--replay {args.replay!r}: no MAVLink packet in it (expected a .tlog: 8-byte time, then "
+                            "a MAVLink packet, repeated)")
     _print_summary(summary)
     if args.summary:
-        try:
-            with open(args.summary, "w") as fh:
-                json.dump(summary, fh, indent=2, default=_json_default)
-        except OSError as exc:
-            raise UserError(f"--summary {args.summary!r}: cannot write ({exc.strerror})") from None
+        _write_summary(args.summary, summary)
+    if (summary.get("link") or {}).get("sensor_received", 0) == 0:
+        print("estimate: no IMU sample (HIL_SENSOR) was taken from the stream", file=sys.stderr)
+        return 1
     return 0
+
+
+def _os_reason(exc: OSError) -> str:
+    """An OSError as a few words: the disk is full, permission denied, ..."""
+    import errno
+
+    if exc.errno == errno.ENOSPC:
+        return "no space left on the device"
+    if exc.errno == errno.EDQUOT:
+        return "disk quota exceeded"
+    return exc.strerror or str(exc)
+
+
+def _write_summary(path: str, summary: dict) -> None:
+    """The summary JSON, written whole or not at all (a temporary file renamed over the target)."""
+    import os
+
+    from rockethil.errors import UserError
+
+    special = os.path.exists(path) and not os.path.isfile(path)  # a device: written directly, never renamed over
+    tmp = path if special else f"{path}.tmp{os.getpid()}"
+    try:
+        with open(tmp, "w") as fh:
+            json.dump(summary, fh, indent=2, default=_json_default)
+        if not special:
+            os.replace(tmp, path)
+    except OSError as exc:
+        try:
+            if not special:
+                os.unlink(tmp)
+        except OSError:
+            pass
+        raise UserError(f"--summary {path!r}: cannot write ({_os_reason(exc)})") from None
 
 
 def _json_default(o):
@@ -226,6 +318,15 @@ def _replay(est, args) -> None:
     from estimator import tlog
 
     batch: list[bytes] = []
+    if est.opt.signing_key is not None:  # signed: datagram by datagram, the local clock the recording's
+        for t_us, d in tlog.timed_datagrams(args.replay, est.opt.imu_instance):
+            if _STOP[0]:
+                break
+            est.decoder.clock_unix_s = t_us * 1e-6
+            est.feed(d)
+            if _over(est, args):
+                break
+        return
     for d in tlog.datagrams(args.replay, est.opt.imu_instance):
         if _STOP[0]:
             break

@@ -22,15 +22,18 @@ all set, GPS_INPUT fields with their ignore flag, HIL_GPS eph/epv at UINT16_MAX 
 from __future__ import annotations
 
 import hashlib
-from collections import namedtuple
 import math
 import os
+import struct
+import time
+from collections import deque, namedtuple
 from dataclasses import dataclass, field
 from pathlib import Path
 
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
+from rockethil.signing_rules import STALE_STREAM, check_timestamp, now_timestamp  # noqa: E402
 from rockethil.errors import UserError  # noqa: E402
 
 try:  # the CRC pymavlink itself uses when fastcrc is installed
@@ -175,10 +178,13 @@ class LinkCounters:
     bad_signature: int = 0
     replayed: int = 0
     foreign_sender: int = 0  # not from the expected (system, component)
+    unproven_sender: int = 0  # held from a sender whose stream never proved itself (see `Decoder`)
     implausible: int = 0  # well-formed, values outside LIMITS (per reason in implausible_by_reason)
     by_type: dict = field(default_factory=dict)
     implausible_by_reason: dict = field(default_factory=dict)
     sender: tuple[int, int] | None = None  # the (system, component) data is taken from (0 = any)
+    stale_stream: int = 0  # of `replayed`: a new signed stream more than a minute behind the local clock
+    sender_switches: int = 0  # the trusted sender fell silent and another one proved itself
 
     def reject(self, reason: str) -> None:
         self.implausible += 1
@@ -194,6 +200,9 @@ class LinkCounters:
             "bad_signature": self.bad_signature,
             "replayed": self.replayed,
             "foreign_sender": self.foreign_sender,
+            "unproven_sender": self.unproven_sender,
+            "stale_stream": self.stale_stream,
+            "sender_switches": self.sender_switches,
             "implausible": self.implausible,
             "implausible_by_reason": dict(sorted(self.implausible_by_reason.items())),
             "by_type": dict(sorted(self.by_type.items())),
@@ -223,20 +232,77 @@ def load_signing_key(path: str | Path) -> bytes:
     return hashlib.sha256(text.encode("utf-8")).digest()
 
 
+#: take data from any sender (`Decoder(sender=ANY_SENDER)`)
+ANY_SENDER = (0, 0)
+#: the sender lock (`Decoder` without a pinned sender): a sender is trusted once this many HIL_SENSOR samples
+#: of one IMU instance, each from its own datagram, followed each other on a time grid (each step after the
+#: first 1..VET_MAX_MULTIPLE times the first, within VET_GRID_TOL of it, VET_MIN_STEP_US .. VET_MAX_STEP_US)
+VET_SAMPLES = 16
+VET_MIN_STEP_US = 50
+VET_MAX_STEP_US = 200_000
+VET_MAX_MULTIPLE = 8
+VET_GRID_TOL = 0.2
+#: datagrams held per sender while it proves itself (older ones dropped, counted as unproven_sender), and
+#: senders vetted at once (frames of more are dropped at once, counted likewise)
+VET_HOLD = 64
+VET_SENDERS = 32
+#: a trusted sender silent for this many datagrams (all from others) is replaced by one that proves itself
+RELOCK_SILENCE = 500
+_U64 = struct.Struct("<Q")
+_HIL_SENSOR_ID_OFFSET = 64  # byte offset of the `id` extension field in the HIL_SENSOR payload
+
+
+class _Vetting:
+    """One sender's proof so far: per IMU instance [last time, first step, run length, datagram number];
+    the datagrams held meanwhile (each: its decoded items and {message type: frames})."""
+
+    __slots__ = ("chains", "held")
+
+    def __init__(self):
+        self.chains: dict[int, list[int]] = {}
+        self.held: deque = deque()
+
+    def sample(self, instance: int, t_us: int, dg: int) -> int:
+        """Add one sample time (of datagram number dg); return the run of consistent samples it ends."""
+        c = self.chains.get(instance)
+        if c is None:
+            self.chains[instance] = [t_us, 0, 1, dg]
+            return 1
+        last, base, run, last_dg = c
+        step = t_us - last
+        if step <= 0 or dg == last_dg:  # a copy, a late one or a second in one datagram: no proof either way
+            return run
+        ok = VET_MIN_STEP_US <= step <= VET_MAX_STEP_US
+        if ok and base:
+            k = round(step / base)
+            ok = 1 <= k <= VET_MAX_MULTIPLE and abs(step - k * base) <= VET_GRID_TOL * base
+        if ok:
+            c[:] = [t_us, base or step, run + 1, dg]
+        else:
+            c[:] = [t_us, 0, 1, dg]
+        return c[2]
+
+
 class Decoder:
     """Datagram -> list of decoded SI objects (SensorTick, GpsFix, TruthSample, UtcTime), counting problems.
 
-    With ``signing_key`` (32 bytes) every frame must be signed with it and carry a timestamp newer than
-    the last accepted one of its (link id, system, component) stream; others are rejected and counted.
+    With ``signing_key`` (32 bytes) every frame must be signed with it, by the timestamp rules of the
+    signing specification (`rockethil.signing_rules`): newer than the last accepted one of its (link id,
+    system, component) stream, and a new stream at most a minute behind the local timestamp (`clock_unix_s`:
+    None = the system clock; a replay sets the recording's time); others are rejected and counted.
 
     Sender filtering (``sender``): frames not from the expected (system id, component id) are counted as
     `foreign_sender` and dropped, after the signature check (a correctly signed frame of another system is
-    still not ours). ``sender=None`` (the default) locks onto the sender of the first plausible HIL_SENSOR
-    that passed the signature check -- what a HIL tool user expects: it works with whatever simulator is
-    pointed at it (the rockethil emulator is system 1 component 51), and a second talker that appears later
-    is ignored. Before the lock, other messages are taken from anyone (a fix or truth sample without a
-    sensor time is of no use to the filter anyway). ``sender=(sys, comp)`` pins it; 0 in either place
-    means any (``(0, 0)``: no filtering).
+    still not ours). ``sender=(sys, comp)`` pins it; 0 in either place means any (``ANY_SENDER = (0, 0)``:
+    no filtering). ``sender=None`` (the default) trusts a sender only once its stream proves itself:
+    VET_SAMPLES HIL_SENSOR samples of one instance, from as many datagrams, on a consistent time grid. Until
+    then every sender's datagrams are held (`decode` returns nothing for them); when one proves itself, it
+    is locked onto and its held datagrams are released in order (`take_released`: nothing of the real
+    stream is lost), the others' counted as `foreign_sender`. A single well-formed datagram from another
+    system before the stream therefore cannot take the estimator. Once locked, a sender silent for
+    RELOCK_SILENCE datagrams while another one proves itself is replaced (`sender_switches`): a short
+    burst of forged samples before the stream cannot hold the estimator either. Against a hostile sender
+    that streams as well as the real one, pin the sender (`rockethil run` does) and sign the link.
     """
 
     def __init__(self, signing_key: bytes | None = None, sender: tuple[int, int] | None = None):
@@ -244,20 +310,27 @@ class Decoder:
         self.mav.robust_parsing = True
         self.key = signing_key
         self.stream_ts: dict[tuple[int, int, int], int] = {}
+        self.clock_unix_s: float | None = None
+        self._sign_high = 0  # the newest signing timestamp accepted
         self.c = LinkCounters()
+        self.released: list[list] = []
+        self.held_ticks: list[tuple[int, int]] = []  # (instance, time_usec) of the HIL_SENSORs just held
         self.expect_sender(sender)
 
     def expect_sender(self, sender: tuple[int, int] | None) -> None:
-        """Set the expected (system, component) (0 = any), or None to lock onto the first HIL_SENSOR's."""
+        """Set the expected (system, component) (0 = any), or None to trust the first sender whose stream
+        proves itself."""
+        self._vets: dict[tuple[int, int], _Vetting] = {}
+        self._trusted_dg = 0  # datagram count at the trusted sender's last HIL_SENSOR
         if sender is None:
-            self._lock = True
+            self.vetting = self._auto = True
             self._want_sys = self._want_comp = 0
             self.c.sender = None
         else:
             s, k = int(sender[0]), int(sender[1])
             if not (0 <= s <= 255 and 0 <= k <= 255):
                 raise ValueError(f"sender {sender!r}: expected system and component ids in 0..255")
-            self._lock = False
+            self.vetting = self._auto = False
             self._want_sys, self._want_comp = s, k
             self.c.sender = (s, k)
 
@@ -269,9 +342,96 @@ class Decoder:
         return False
 
     def _locked_onto(self, sysid: int, compid: int) -> None:
-        self._lock = False
+        self.vetting = False
         self._want_sys, self._want_comp = sysid, compid
         self.c.sender = (sysid, compid)
+        self._trusted_dg = self.c.datagrams
+
+    # ---------------------------------------------------------------- the sender lock
+    def take_released(self) -> list[list]:
+        """The held datagrams (item lists, in arrival order) of the sender just trusted; then empty."""
+        out, self.released = self.released, []
+        return out
+
+    def _uncount(self, counts: dict, into: str) -> None:
+        """Move a held datagram's frames from the handled counters to `into` (foreign or unproven)."""
+        c = self.c
+        n = 0
+        for name, k in counts.items():
+            c.by_type[name] -= k
+            if not c.by_type[name]:
+                del c.by_type[name]
+            n += k
+        c.messages -= n
+        setattr(c, into, getattr(c, into) + n)
+
+    def _vet(self, grouped: dict) -> None:
+        """The datagram's items by sender, {(sys, comp): (items, counts)}, while no sender is trusted: hold
+        them, and lock onto a sender whose stream has proven itself."""
+        dg = self.c.datagrams
+        winner = None
+        held = self.held_ticks = []  # the samples that move a sender's timeline forward
+        for snd, (items, counts) in grouped.items():
+            v = self._vets.get(snd)
+            if v is None:
+                if len(self._vets) >= VET_SENDERS:
+                    self._uncount(counts, "unproven_sender")
+                    continue
+                v = self._vets[snd] = _Vetting()
+            v.held.append((items, counts))
+            if len(v.held) > VET_HOLD:
+                self._uncount(v.held.popleft()[1], "unproven_sender")
+            for it in items:
+                if type(it) is SensorTick:
+                    ch = v.chains.get(it.instance)
+                    if ch is None or (it.t_us > ch[0] and ch[3] != dg):
+                        held.append((it.instance, it.t_us))
+                    if v.sample(it.instance, it.t_us, dg) >= VET_SAMPLES and winner is None:
+                        winner = snd
+        if winner is not None:
+            for snd, v in self._vets.items():
+                if snd == winner:
+                    self.released.extend(items for items, _ in v.held)
+                else:
+                    for _items, counts in v.held:
+                        self._uncount(counts, "foreign_sender")
+            self._vets = {}
+            self._locked_onto(*winner)
+
+    def _vet_foreign(self, sysid: int, compid: int, payload: bytes) -> None:
+        """A HIL_SENSOR frame of another sender while one is trusted (auto lock only): replace the trusted
+        sender if it has been silent for RELOCK_SILENCE datagrams and this one proves itself."""
+        dg = self.c.datagrams
+        if dg - self._trusted_dg < RELOCK_SILENCE:
+            if self._vets:
+                self._vets = {}
+            return
+        snd = (sysid, compid)
+        v = self._vets.get(snd)
+        if v is None:
+            if len(self._vets) >= VET_SENDERS:
+                return
+            v = self._vets[snd] = _Vetting()
+        if len(payload) < 8:
+            return
+        t_us = _U64.unpack_from(payload)[0]
+        inst = payload[_HIL_SENSOR_ID_OFFSET] if len(payload) > _HIL_SENSOR_ID_OFFSET else 0
+        if v.sample(inst, t_us, dg) >= VET_SAMPLES:
+            self._vets = {}
+            self.c.sender_switches += 1
+            self._locked_onto(sysid, compid)
+
+    def counters(self) -> dict:
+        """`LinkCounters.as_dict`, with the frames still held from unproven senders counted as such."""
+        d = self.c.as_dict()
+        held = [counts for v in self._vets.values() for _i, counts in v.held] if self.vetting else []
+        for counts in held:
+            for name, k in counts.items():
+                d["by_type"][name] -= k
+                d["messages"] -= k
+                d["unproven_sender"] += k
+        d["by_type"] = {k: v for k, v in d["by_type"].items() if v}
+        return d
 
     def _reset_parser(self) -> None:
         m = self.mav
@@ -290,12 +450,21 @@ class Decoder:
             self.c.bad_signature += 1
             return False
         ts = int.from_bytes(bytes(buf[-12:-6]), "little")
-        key = (buf[-13], msg.get_srcSystem(), msg.get_srcComponent())
-        last = self.stream_ts.get(key)
-        if last is not None and ts <= last:
+        return self._timestamp_ok((buf[-13], msg.get_srcSystem(), msg.get_srcComponent()), ts)
+
+    def _timestamp_ok(self, stream: tuple[int, int, int], ts: int) -> bool:
+        """The signing specification's timestamp rules (`rockethil.signing_rules`) for a correctly signed
+        frame: newer than its stream's last, and a new stream at most a minute behind the local timestamp
+        (the local clock -- the recording's, in a replay -- or the newest timestamp accepted, if later)."""
+        local = max(now_timestamp(self.clock_unix_s), self._sign_high)
+        why = check_timestamp(self.stream_ts, stream, ts, local)
+        if why is not None:
             self.c.replayed += 1
+            if why == STALE_STREAM:
+                self.c.stale_stream += 1
             return False
-        self.stream_ts[key] = ts
+        if ts > self._sign_high:
+            self._sign_high = ts
         return True
 
     def messages(self, datagram: bytes) -> list:
@@ -321,6 +490,8 @@ class Decoder:
             if self.key is not None and not self._signature_ok(m):
                 continue
             if self._foreign(m.get_srcSystem(), m.get_srcComponent()):
+                if mid == MSG_HIL_SENSOR and self._auto:
+                    self._vet_foreign(m.get_srcSystem(), m.get_srcComponent(), bytes(m.get_payload() or b""))
                 continue
             out.append(m)
         if self.mav.buf_len() > 0:  # a truncated trailing frame
@@ -334,14 +505,7 @@ class Decoder:
         if hashlib.sha256(self.key + frame[:-6]).digest()[:6] != frame[-6:]:
             self.c.bad_signature += 1
             return False
-        ts = int.from_bytes(frame[-12:-6], "little")
-        k = (frame[-13], frame[5], frame[6])
-        last = self.stream_ts.get(k)
-        if last is not None and ts <= last:
-            self.c.replayed += 1
-            return False
-        self.stream_ts[k] = ts
-        return True
+        return self._timestamp_ok((frame[-13], frame[5], frame[6]), int.from_bytes(frame[-12:-6], "little"))
 
     def _handled(self, name: str) -> None:
         c = self.c
@@ -356,10 +520,13 @@ class Decoder:
         messages to pymavlink's decoder. Anything else (MAVLink 1, garbage) goes through the reset pymavlink
         parser. A payload longer than the message's known fields is a newer dialect's extensions: the extra
         bytes are ignored (MAVLink 2 rule, as pymavlink does); a shorter one was zero-trimmed: padded.
+        While no sender is trusted yet (see the class docstring) the items are held, not returned.
         """
         if _crc16 is None:
             return self._decode_slow(datagram)
         self.c.datagrams += 1
+        vet = self.vetting
+        grouped: dict | None = {} if vet else None
         out = []
         i, n = 0, len(datagram)
         c = self.c
@@ -367,7 +534,7 @@ class Decoder:
         want_sys, want_comp = self._want_sys, self._want_comp
         while i < n:
             if datagram[i] != 0xFD:
-                out.extend(self._decode_slow(datagram[i:], count_datagram=False))
+                out.extend(self._decode_slow(datagram[i:], count_datagram=False, grouped=grouped))
                 break
             if i + 12 > n:
                 c.malformed += 1
@@ -396,6 +563,9 @@ class Decoder:
                 continue
             if (want_sys and frame[5] != want_sys) or (want_comp and frame[6] != want_comp):
                 c.foreign_sender += 1
+                if msgid == MSG_HIL_SENSOR and self._auto:
+                    self._vet_foreign(frame[5], frame[6], frame[10:10 + plen])
+                    want_sys, want_comp = self._want_sys, self._want_comp
                 continue
             if msgid == MSG_HIL_SENSOR:
                 if plen >= _HIL_SENSOR_LEN:
@@ -406,16 +576,19 @@ class Decoder:
                 if type(tk) is str:
                     c.reject(tk)
                     continue
-                if self._lock:
-                    self._locked_onto(frame[5], frame[6])
-                    want_sys, want_comp = self._want_sys, self._want_comp
                 c.messages += 1
                 by_type["HIL_SENSOR"] = by_type.get("HIL_SENSOR", 0) + 1
-                out.append(tk)
+                if vet:
+                    _group(grouped, frame[5], frame[6], "HIL_SENSOR", tk)
+                else:
+                    self._trusted_dg = c.datagrams
+                    out.append(tk)
                 continue
             conv = _CONVERT.get(msgid)
             if conv is None:  # a message the estimator does not use (HEARTBEAT, commands, ...)
                 self._handled(cls.msgname)
+                if vet:
+                    _group(grouped, frame[5], frame[6], cls.msgname, None)
                 continue
             try:
                 flat = _FLAT.get(msgid)
@@ -432,20 +605,33 @@ class Decoder:
                 c.reject(obj)
                 continue
             self._handled(cls.msgname)
-            out.append(obj)
+            if vet:
+                _group(grouped, frame[5], frame[6], cls.msgname, obj)
+            else:
+                out.append(obj)
+        if vet:
+            self._vet(grouped)
+            return []
         return out
 
-    def _decode_slow(self, datagram: bytes, count_datagram: bool = True) -> list:
-        """The pymavlink path (MAVLink 1, garbage, or no fastcrc)."""
+    def _decode_slow(self, datagram: bytes, count_datagram: bool = True, grouped: dict | None = None) -> list:
+        """The pymavlink path (MAVLink 1, garbage, or no fastcrc). grouped: `decode`'s items by sender
+        while vetting (None: the items are returned)."""
         if not count_datagram:
             self.c.datagrams -= 1
+        top = grouped is None and self.vetting
+        if top:
+            grouped = {}
         out = []
         c = self.c
         for m in self.messages(datagram):
             mid = m.get_msgId()
             conv = _CONVERT_SLOW.get(mid)
+            snd = (m.get_srcSystem(), m.get_srcComponent())
             if conv is None:
                 self._handled(m.get_type())
+                if grouped is not None:
+                    _group(grouped, snd[0], snd[1], m.get_type(), None)
                 continue
             try:
                 obj = conv(m)
@@ -455,11 +641,27 @@ class Decoder:
             if type(obj) is str:
                 c.reject(obj)
                 continue
-            if self._lock and mid == MSG_HIL_SENSOR:
-                self._locked_onto(m.get_srcSystem(), m.get_srcComponent())
             self._handled(m.get_type())
-            out.append(obj)
+            if grouped is not None:
+                _group(grouped, snd[0], snd[1], m.get_type(), obj)
+            else:
+                if mid == MSG_HIL_SENSOR:
+                    self._trusted_dg = c.datagrams
+                out.append(obj)
+        if top:
+            self._vet(grouped)
         return out
+
+
+def _group(grouped: dict, sysid: int, compid: int, name: str, item) -> None:
+    """Add one handled frame (its item, or None for a message the estimator does not use) to its sender's
+    group of the datagram being vetted."""
+    g = grouped.get((sysid, compid))
+    if g is None:
+        g = grouped[(sysid, compid)] = ([], {})
+    if item is not None:
+        g[0].append(item)
+    g[1][name] = g[1].get(name, 0) + 1
 
 
 # ------------------------------------------------------------------------------ conversion and checks

@@ -246,8 +246,22 @@ class Estimator:
 
     # ------------------------------------------------------------------ entry points
     def feed(self, datagram: bytes, t_recv_s: float | None = None) -> int:
-        """Process one datagram. Returns the number of HIL_SENSOR ticks used (for lockstep replies)."""
-        return self._process(self.decoder.decode(datagram), None, [])
+        """Process one datagram. Returns the number of HIL_SENSOR ticks used (for lockstep replies).
+
+        While the decoder vets the senders (`estimator.decode.Decoder`) their datagrams are held; those of
+        the sender it comes to trust are processed, in order, when it does. A held datagram's HIL_SENSOR
+        ticks count as used for the replies when it arrives (a lockstep sender waits for them), not again
+        when it is released."""
+        d = self.decoder
+        if not d.vetting:
+            return self._process(d.decode(datagram), None, [])
+        d.decode(datagram)
+        primary = self.opt.imu_instance
+        held = [t for inst, t in d.held_ticks if inst == primary]
+        for group in d.take_released():
+            self._process(group, None, [])
+        self.sensor_ticks_in_last_datagram = held
+        return len(held)
 
     def _process(self, items: list, tick_t: int | None, used: list[int]) -> int:
         """The decoded items of one datagram, in wire order (`feed`); tick_t and used: the HIL_SENSOR time
@@ -319,7 +333,8 @@ class Estimator:
                 continue
             chunk = datagrams[i:i + FEED_MANY_CHUNK]
             d = self.decoder
-            b = FP.scan(chunk, self.opt.imu_instance, d._want_sys, d._want_comp)
+            sender = (d._want_sys, d._want_comp)
+            b = FP.scan(chunk, self.opt.imu_instance, *sender)
             j = 0
             while j < len(chunk):
                 if b.plain[j] and self._batch_ready():
@@ -333,7 +348,7 @@ class Estimator:
                         continue
                 self.feed(chunk[j])
                 j += 1
-                if not self._batch_ready():
+                if not self._batch_ready() or (d._want_sys, d._want_comp) != sender:  # (a new sender: scan again)
                     break
             i += j
 
@@ -342,7 +357,7 @@ class Estimator:
         learned time grid with no candidate timeline pending; and a running filter (`fastpath.advance`)
         or, before it starts, a vehicle on the pad that is not yet seen moving (`fastpath.advance_static`)."""
         st = self.stream
-        if not (self.decoder.key is None and not self.decoder._lock and st.grid.tol_us is not None
+        if not (self.decoder.key is None and not self.decoder.vetting and st.grid.tol_us is not None
                 and st.nominal_step_us is not None and not st.cand and self.t_us is not None
                 and self.t_us == st.last_t_us and self.prev_imu is not None):
             return False
@@ -449,6 +464,7 @@ class Estimator:
         left = int(ip[FP.I_TAIL_LEFT])  # the last datagram's tail is decoded (and counted) by the caller
         own = r[:m - left]
         c.datagrams += m - left
+        self.decoder._trusted_dg = c.datagrams
         c.foreign_sender += int(own[:, FP.B_FOREIGN].sum())
         c.messages += frames
         c.by_type["HIL_SENSOR"] = c.by_type.get("HIL_SENSOR", 0) + frames
@@ -539,7 +555,7 @@ class Estimator:
         return self.summary_dict()
 
     def summary_dict(self) -> dict:
-        link = self.decoder.c.as_dict()
+        link = self.decoder.counters()
         link.update(self.stream.as_dict())
         link["gps_duplicates"] = self.gps_dup
         link["truth_without_sensor"] = self.truth_without_sensor

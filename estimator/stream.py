@@ -31,6 +31,13 @@ usual; a real restart is a new timeline, confirmed within `confirm` samples like
 sample of a stream starts the timeline at once; if it was itself an outlier, the real stream is a
 confirmed new timeline two samples later (one counted restart).
 
+Loss is counted per timeline, between samples that *arrived* (used or not). The tracker remembers the
+last few timelines it left (`REMEMBERED`, their newest arrival and step): a sample that is not used but
+continues one of them (its next sample, within the long-jump limit) counts that timeline's missing
+samples, and when such a timeline is confirmed again (two senders with the same ids interleaving, each
+taking the estimator in turn: `timeline_switches`) the time between the two timelines is not loss. Only
+a forward jump within one timeline (a real gap) counts its gap.
+
 GNSS fixes (`gps_time_ok`): a fix's time of validity must lie at most `gps_ahead_s` after the newest
 sensor time (it travels with the HIL_SENSOR of its time + latency), at most `gps_max_age_s` before it,
 and -- once the receiver's own epoch grid is learned (median of the first 8 steps between fixes, same
@@ -45,6 +52,8 @@ from __future__ import annotations
 from collections import deque
 
 OK, DUPLICATE, LATE, RESTART, HELD = "ok", "duplicate", "late", "restart", "held"
+#: timelines left behind that the tracker keeps following for the loss count (see the module docstring)
+REMEMBERED = 4
 
 
 def _missing(step_us: int, nominal_us: int) -> int:
@@ -112,6 +121,10 @@ class StreamTracker:
         self.big_step_us = self.jump_us  # a forward step longer than this needs confirmation
         self.cand: list[int] = []  # the candidate timeline's times
         self.cand_reset = False  # ... and whether it began with the RESET flag
+        self.cand_other: list[int] | None = None  # ... and the remembered timeline its first sample continued
+        #: remembered timelines: [newest arrival t_us, step us (0: not learned), jump limit us, grid period, tolerance]
+        self.others: list[list] = []
+        self.timeline_switches = 0
         self.gps_last_t_us: int | None = None  # newest fix time that fitted (the GNSS grid's anchor)
         self.gps_fit_sensor_t_us: int | None = None  # sensor time when a fix last fitted
         self.received = 0
@@ -158,8 +171,9 @@ class StreamTracker:
         self.nominal_step_us = None
         self.big_step_us = self.jump_us
 
-    def _advance(self, t_us: int) -> None:
-        """Make t_us (> last) the newest sample of the current timeline, counting the samples skipped."""
+    def _advance(self, t_us: int, count_loss: bool = True) -> None:
+        """Make t_us (> last) the newest sample of the current timeline, counting the samples skipped
+        (unless count_loss is False: the step was counted when the sample arrived, see `_follow_other`)."""
         last = self.last_t_us
         if last is not None:
             step = t_us - last
@@ -171,36 +185,85 @@ class StreamTracker:
                     self.nominal_step_us = nom
                     self.big_step_us = min(self.jump_us, max(32 * nom, 20_000))
                     # the samples missing between those the grid was learned from count as lost too
-                    self.lost += sum(_missing(st, nom) for st in self.grid.steps)
-            else:
+                    if count_loss:
+                        self.lost += sum(_missing(st, nom) for st in self.grid.steps)
+            elif count_loss:
                 self.lost += _missing(step, nom)
         self.last_t_us = t_us
         self._remember(t_us)
+
+    def _follow_other(self, t_us: int) -> list[int] | None:
+        """The remembered timeline an unused sample continues (its next sample), with that timeline's
+        missing samples counted; None if it continues none."""
+        best = None
+        for o in self.others:
+            d = t_us - o[0]
+            if 0 < d <= o[2] and (best is None or o[0] > best[0]):
+                best = o
+        if best is not None:
+            if best[1]:
+                self.lost += _missing(t_us - best[0], best[1])
+            best[0] = t_us
+        return best
+
+    def _restore_grid(self, other: list) -> None:
+        """Take up a remembered timeline's learned grid again (no samples lost to learning it anew)."""
+        if not other[1]:
+            return
+        self.grid.steps = []
+        self.grid.period_us, self.grid.tol_us = other[3], other[4]
+        self.nominal_step_us, self.big_step_us = other[1], other[2]
+
+    def _leave_timeline(self) -> None:
+        """Remember the current timeline (newest sample, step, jump limit) before the tracker leaves it."""
+        if self.last_t_us is None:
+            return
+        g = self.grid
+        self.others.append([self.last_t_us, self.nominal_step_us or 0, self.big_step_us, g.period_us, g.tol_us])
+        if len(self.others) > REMEMBERED:
+            self.others.pop(0)
 
     def _discard_candidates(self) -> None:
         self.implausible_time += len(self.cand)
         self.cand = []
         self.cand_reset = False
+        self.cand_other = None
 
     def _candidate(self, t_us: int, reset_flag: bool) -> str:
         """Start a new candidate timeline at t_us (an older, unconfirmed one was outliers)."""
         self._discard_candidates()
         self.cand = [t_us]
         self.cand_reset = reset_flag
+        self.cand_other = self._follow_other(t_us)
         return HELD
 
     def _confirmed(self) -> str:
-        chain, reset_flag = self.cand, self.cand_reset
-        self.cand, self.cand_reset = [], False
+        chain, reset_flag, other = self.cand, self.cand_reset, self.cand_other
+        self.cand, self.cand_reset, self.cand_other = [], False, None
         self.held += len(chain) - 1
-        if reset_flag or chain[0] < self.last_t_us:  # a restart: the estimator re-initialises
+        back = chain[0] < self.last_t_us
+        self._leave_timeline()
+        counted = other is not None  # a remembered timeline again: its loss was counted as its samples arrived
+        if counted:
+            self.timeline_switches += 1
+            if other in self.others:
+                self.others.remove(other)
+        if reset_flag or back:  # a restart: the estimator re-initialises
             self.restarts += 1
             self.reset()
+            if counted:
+                self._restore_grid(other)
             for t in chain:
-                self._advance(t)
+                self._advance(t, not counted)
             return RESTART
         # forward: a long gap or a new grid; the timeline goes on from the new samples
         self.jumps += 1
+        if counted:  # not a gap in one timeline: the time between the two is no loss
+            self.last_t_us = None
+            self._restore_grid(other)
+            for t in chain:
+                self._advance(t, False)
+            return OK
         on_grid = self.grid.fits(chain[0] - self.last_t_us)
         self._advance(chain[0])
         if not on_grid:
@@ -242,6 +305,8 @@ class StreamTracker:
                 return DUPLICATE
             if not reset_flag and self.min_step_us <= t_us - cand[-1] <= self.jump_us:
                 cand.append(t_us)
+                if self.cand_other is not None:
+                    self._follow_other(t_us)
                 return self._confirmed() if len(cand) >= self.confirm else HELD
         if t_us in self.recent_set:  # a copy of a used sample, RESET or not (a RESET datagram duplicated)
             self.duplicates += 1
@@ -289,6 +354,7 @@ class StreamTracker:
             "sensor_implausible_time": self.implausible_time + len(self.cand),
             "restarts": self.restarts,
             "time_jumps": self.jumps,
+            "timeline_switches": self.timeline_switches,
             "reset_ignored": self.reset_ignored,
             "gps_implausible_time": self.gps_implausible_time,
             "gps_regrids": self.gps_regrids,

@@ -66,11 +66,21 @@ def _sensor_instance(pkt: bytes) -> int | None:
 
 def datagrams(path: str | Path, primary_instance: int = 0) -> Iterator[bytes]:
     """Datagram-like groups of packets (see the module docstring)."""
+    for _, d in timed_datagrams(path, primary_instance):
+        yield d
+
+
+def timed_datagrams(path: str | Path, primary_instance: int = 0) -> Iterator[tuple[int, bytes]]:
+    """(UNIX time in us of the group's first record, datagram-like group): the recording's clock, which a
+    signed replay checks the signing timestamps against."""
     group: list[bytes] = []
-    for _, pkt in packets(path):
+    t0 = 0
+    for ts, pkt in packets(path):
         if _sensor_instance(pkt) == primary_instance and group:
-            yield b"".join(group)
+            yield t0, b"".join(group)
             group = []
+        if not group:
+            t0 = ts
         group.append(pkt)
     if group:
-        yield b"".join(group)
+        yield t0, b"".join(group)

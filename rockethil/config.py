@@ -157,12 +157,31 @@ def check_config(raw: RawConfig) -> None:
         getattr(importlib.import_module(module_name), fn)(raw)
 
 
-def _fmt(value: Any) -> str:
-    if isinstance(value, float):
-        return repr(value)
+#: a value in an error message is cut to about this many characters (a 200,000-value list stays one line)
+FMT_MAX_CHARS = 80
+
+
+def _fmt(value: Any, limit: int = FMT_MAX_CHARS) -> str:
+    """repr(value) for an error message, cut to about `limit` characters: a long list shows its first
+    items and its length, a long string its start and its length."""
+    text = repr(value)
+    if len(text) <= limit:
+        return text
+    if isinstance(value, (list, tuple)):
+        head, shown = "", 0
+        for item in value:
+            part = _fmt(item, limit // 4)
+            if len(head) + len(part) + 2 > limit - 20 and shown:
+                break
+            head += (", " if shown else "") + part
+            shown += 1
+        return f"[{head}, ...] ({len(value)} values)"
     if isinstance(value, str):
-        return repr(value)
-    return repr(value)
+        return repr(value[: limit - 20]) + f"... ({len(value)} characters)"
+    if isinstance(value, dict):
+        keys = ", ".join(repr(k) for k in list(value)[:3])
+        return f"{{{keys}, ...}} ({len(value)} keys)"
+    return text[: limit - 3] + "..."
 
 
 @dataclass

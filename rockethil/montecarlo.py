@@ -39,7 +39,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     where.add_argument("--scheduler", metavar="ADDR", default=None, help="existing dask scheduler, e.g. tcp://HOST:8786")
     parser.add_argument("--out", metavar="DIR", required=True, help="output folder")
     parser.add_argument("--seed", metavar="S", type=int, default=None, help="base seed (default: montecarlo.seed, else 0)")
-    parser.add_argument("--first", metavar="I", type=int, default=0, help="index of the first run (to extend a study)")
+    parser.add_argument("--first", metavar="I", type=int, default=0, help="index of the first run: to extend the "
+                        "study in --out (the new runs are added to its runs.parquet; runs already in it are refused)")
+    parser.add_argument("--force", action="store_true", help="replace the study already in --out")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -184,6 +186,40 @@ def _print_summary(summary: dict, out: Path) -> None:
     print(f"output: {out}/ (runs.parquet, summary.json, impact.png, apogee.png, errors.png)")
 
 
+def earlier_runs(out: Path, first: int, runs: int, base: int, force: bool) -> list[dict]:
+    """The rows of the study already in `out` that this one extends ([] if none, or with --force).
+
+    A study table is never replaced silently: without --force, runs.parquet in `out` is extended when
+    the new runs first..first+runs-1 are all new to it and the base seed is the same; otherwise refused."""
+    path = out / "runs.parquet"
+    if force or not path.exists():
+        return []
+    try:
+        import pyarrow.parquet as pq
+
+        table = pq.read_table(path)
+    except Exception as exc:  # unreadable, not Parquet
+        raise UserError(f"--out {out}: runs.parquet there cannot be read ({exc}); --force replaces it") from None
+    meta = {}
+    try:
+        meta = json.loads((table.schema.metadata or {}).get(b"rockethil.study", b"{}"))
+    except ValueError:
+        pass
+    rows = table.to_pylist()
+    have = sorted(int(r["run"]) for r in rows if r.get("run") is not None)
+    if first == 0 and have:
+        raise UserError(f"--out {out}: holds a study of {len(have)} runs already (runs.parquet); --first "
+                        f"{have[-1] + 1} extends it, --force replaces it")
+    clash = sorted(set(have) & set(range(first, first + runs)))
+    if clash:
+        raise UserError(f"--out {out}: runs {clash[0]}..{clash[-1]} are in its runs.parquet already "
+                        f"(it holds {have[0]}..{have[-1]}); --first {have[-1] + 1} extends it, --force replaces it")
+    if meta.get("base_seed") is not None and int(meta["base_seed"]) != base:
+        raise UserError(f"--out {out}: its study has base seed {meta['base_seed']}, not {base}: runs of two seeds "
+                        "do not make one study (--seed, or --force to replace it)")
+    return rows
+
+
 def main(args) -> int:
     if args.runs is not None and args.runs < 1:
         raise UserError(f"--runs {args.runs}: expected an integer >= 1")
@@ -197,6 +233,15 @@ def main(args) -> int:
     if out.exists() and not out.is_dir():
         raise UserError(f"--out {out}: exists and is not a folder")
     raw, mc, runs, base = prepare(args.config, args.runs, args.seed)
+    earlier = earlier_runs(out, args.first, runs, base, getattr(args, "force", False))
+    try:  # a destination that cannot be written fails now, not after the study
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UserError(f"--out {out}: cannot create the folder ({exc.strerror})") from None
+    import os
+
+    if not os.access(out, os.W_OK | os.X_OK):
+        raise UserError(f"--out {out}: cannot write (permission denied)")
     client, cluster = _client(args.workers, args.scheduler)
     # Ctrl-C / SIGTERM: stop collecting, cancel what is pending, write what has finished
     stop: list[int] = []
@@ -234,7 +279,9 @@ def main(args) -> int:
     meta["interrupted"] = bool(stop)
     if not rows:
         return 128 + stop[0] if stop else 1
-    summary = write_outputs(rows, out, meta)
+    if earlier:
+        meta["extends"] = len(earlier)
+    summary = write_outputs(sorted(earlier + rows, key=lambda r: r.get("run", 0)), out, meta)
     _print_summary(summary, out)
     if stop:
         return 128 + stop[0]

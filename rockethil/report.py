@@ -367,11 +367,32 @@ def make_figures(truth: dict, est: dict, out: Path) -> list[Path]:
     return written
 
 
+def _check_out(out: Path) -> None:
+    """Create the figures' folder now, before any figure is drawn; a one-line error if it cannot be written."""
+    import os
+
+    if out.exists() and not out.is_dir():
+        raise UserError(f"--out {out}: exists and is not a folder")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UserError(f"--out {out}: cannot create the folder ({exc.strerror})") from None
+    if not os.access(out, os.W_OK | os.X_OK):
+        raise UserError(f"--out {out}: cannot write (permission denied)")
+
+
 def main(args) -> int:
     folder = Path(args.dir)
     out = Path(args.out) if args.out else folder / "figures"
+    if not folder.is_dir():
+        raise UserError(f"{folder}: no such run folder")
+    _check_out(out)
     truth, est = load_run(folder)
-    paths = make_figures(truth, est, out)
+    try:
+        paths = make_figures(truth, est, out)
+    except OSError as exc:  # a full disk while drawing
+        why = "no space left on the device" if exc.errno == 28 else (exc.strerror or str(exc))
+        raise UserError(f"--out {out}: cannot write the figures ({why})") from None
     print(f"truth: {truth['source']}  estimates: {est['source']}")
     for p in paths:
         print(f"  {p}")

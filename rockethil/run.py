@@ -62,7 +62,10 @@ LOCKSTEP_TIMEOUT_S = 60.0
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", metavar="FILE", default=None, help="configuration (default: the built-in thesis rocket)")
-    parser.add_argument("--out", metavar="DIR", default=None, help="output folder (default: out/run-YYYYmmdd-HHMMSS)")
+    parser.add_argument("--out", metavar="DIR", default=None, help="output folder (default: a new "
+                        "out/run-YYYYmmdd-HHMMSS); an existing folder must be empty unless --force")
+    parser.add_argument("--force", action="store_true", help="write into a non-empty --out folder: the outputs of "
+                        "an earlier run there are deleted first, never shown as this run's")
     pace = parser.add_mutually_exclusive_group()
     pace.add_argument("--speed", metavar="N", type=float, default=None, help="run N times faster than real time")
     pace.add_argument("--lockstep", action="store_true",
@@ -121,7 +124,45 @@ def _hex_ip(host: str) -> str:
 
 
 def default_out_dir() -> Path:
-    return Path("out") / datetime.now().strftime("run-%Y%m%d-%H%M%S")
+    """A new folder out/run-YYYYmmdd-HHMMSS (with -2, -3, ... if a run of the same second has it)."""
+    base = Path("out") / datetime.now().strftime("run-%Y%m%d-%H%M%S")
+    out, k = base, 1
+    while out.exists():
+        k += 1
+        out = base.with_name(f"{base.name}-{k}")
+    return out
+
+
+#: the files a run writes into its folder (what --force deletes before a run)
+RUN_FILES = ("flight.rrd", "flight.tlog", "summary.json", "estimates.csv", "truth.csv", "emulate.json",
+             "commands.txt", "estimate.log", "emulate.log")
+
+
+def prepare_out_dir(out: Path, force: bool) -> None:
+    """Create the run's folder, or accept an existing one only when empty (or with --force, after deleting
+    an earlier run's outputs in it): a failed run must never present an earlier run's results."""
+    if out.exists() and not out.is_dir():
+        raise UserError(f"--out {out}: exists and is not a folder")
+    if out.is_dir():
+        try:
+            entries = sorted(p.name for p in out.iterdir())
+        except OSError as exc:
+            raise UserError(f"--out {out}: cannot read the folder ({exc.strerror})") from None
+        if entries and not force:
+            shown = ", ".join(entries[:3]) + (", ..." if len(entries) > 3 else "")
+            raise UserError(f"--out {out}: folder not empty ({shown}); give a new folder, or --force to replace "
+                            "an earlier run's outputs")
+        for name in RUN_FILES:
+            try:
+                (out / name).unlink(missing_ok=True)
+            except OSError as exc:
+                raise UserError(f"--out {out}: cannot delete the earlier {name} ({exc.strerror})") from None
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UserError(f"--out {out}: cannot create the folder ({exc.strerror})") from None
+    if not os.access(out, os.W_OK | os.X_OK):
+        raise UserError(f"--out {out}: cannot write (permission denied)")
 
 
 def _site_of(config_path: str | None) -> tuple[tuple[float, float, float], tuple[float, float, float] | None]:
@@ -137,14 +178,30 @@ def _site_of(config_path: str | None) -> tuple[tuple[float, float, float], tuple
     return launch_site(raw)
 
 
+def sender_ids_of(config_path: str | None) -> tuple[int, int] | None:
+    """The emulator's MAVLink (system id, component id) of the configuration (`[link] system_id`,
+    `component_id`), which `rockethil run` pins the estimator to; None when the link package is absent."""
+    import importlib.util
+
+    if importlib.util.find_spec("emulator") is None:
+        return None
+    from emulator.link.config import load_link_config
+    from rockethil.config import load_config
+
+    cfg = load_link_config(load_config(config_path))
+    return int(cfg.system_id), int(cfg.component_id)
+
+
 def site_args(pad: tuple[float, float, float] | None, launcher: tuple[float, float, float] | None,
               est_opts: set[str] | None = None) -> list[str]:
-    """The estimator's --pad and --launcher arguments (those of `est_opts` only, when given)."""
+    """The estimator's --pad and --launcher arguments (those of `est_opts` only, when given), each as one
+    `--option=value` word: a value starting with '-' (a site south of the equator or west of Greenwich, a
+    negative azimuth) would otherwise be read as an option."""
     out = []
     if pad is not None and (est_opts is None or "--pad" in est_opts):
-        out += ["--pad", f"{pad[0]:.9f},{pad[1]:.9f},{pad[2]:.3f}"]
+        out += [f"--pad={pad[0]:.9f},{pad[1]:.9f},{pad[2]:.3f}"]
     if launcher is not None and (est_opts is None or "--launcher" in est_opts):
-        out += ["--launcher", ",".join(f"{v:.6f}" for v in launcher)]
+        out += ["--launcher=" + ",".join(f"{v:.6f}" for v in launcher)]
     return out
 
 
@@ -371,14 +428,18 @@ def _fmt_summary(summary: dict) -> str:
 
 def build_commands(args, out: Path, port: int, emu_opts: set[str], est_opts: set[str],
                    pad: tuple[float, float, float] | None,
-                   launcher: tuple[float, float, float] | None = None) -> tuple[list[str], list[str]]:
-    """argv of the estimator and of the emulator for this run."""
+                   launcher: tuple[float, float, float] | None = None,
+                   sender: tuple[int, int] | None = None) -> tuple[list[str], list[str]]:
+    """argv of the estimator and of the emulator for this run. sender: the emulator's (system id,
+    component id), which the estimator is pinned to (no other sender's data is taken)."""
     py = [sys.executable, "-m", "rockethil.cli"]
     est = py + ["estimate", "--listen", f"udp:127.0.0.1:{port}", "--rrd", str(out / "flight.rrd"),
                 "--summary", str(out / "summary.json")]
     if "--estimates" in est_opts:
         est += ["--estimates", str(out / "estimates.csv")]
     est += site_args(pad, launcher, est_opts)
+    if sender is not None and "--sysid" in est_opts:
+        est += ["--sysid", str(sender[0]), "--compid", str(sender[1])]
     if args.config and "--config" in est_opts:
         est += ["--config", str(args.config)]
     emu = py + ["emulate", "--target", f"udp:127.0.0.1:{port}", "--tlog", str(out / "flight.tlog")]
@@ -406,7 +467,33 @@ def build_commands(args, out: Path, port: int, emu_opts: set[str], est_opts: set
         est += ["--idle-timeout", repr(IDLE_TIMEOUT_S)]
     if "--truth-csv" in emu_opts:
         emu += ["--truth-csv", str(out / "truth.csv")]
+    if "--summary-json" in emu_opts:
+        emu += ["--summary-json", str(out / "emulate.json")]
     return est, emu
+
+
+#: a run whose estimator took less than this share of the emulator's IMU samples failed
+MIN_TAKEN_SHARE = 0.5
+
+
+def stream_verdict(summary: dict, emu_summary: dict | None) -> str | None:
+    """Why the estimator's run is no result though both processes exited well (None: it is one): it took
+    (almost) none of the emulator's IMU samples, or it never aligned."""
+    link = summary.get("link") or {}
+    received = int(link.get("sensor_received") or 0)
+    taken = received - sum(int(link.get(k) or 0) for k in ("sensor_duplicates", "sensor_late", "sensor_held",
+                                                          "sensor_implausible_time"))
+    sent = int(((emu_summary or {}).get("sent") or {}).get("HIL_SENSOR") or 0)  # frames, every IMU instance
+    got = int((link.get("by_type") or {}).get("HIL_SENSOR") or 0)
+    if taken <= 0:
+        return (f"the estimator took no IMU sample of the stream (HIL_SENSOR sent {sent or '?'}; foreign sender "
+                f"{link.get('foreign_sender', 0)}, unproven sender {link.get('unproven_sender', 0)}, rejected by "
+                f"signing {sum(int(link.get(k) or 0) for k in ('unsigned_rejected', 'bad_signature', 'replayed'))})")
+    if sent and got < MIN_TAKEN_SHARE * sent:
+        return f"the estimator took only {got} of the {sent} HIL_SENSOR frames sent ({100.0 * got / sent:.1f} %)"
+    if summary.get("alignment") is None:
+        return f"the estimator never aligned ({taken} IMU samples taken)"
+    return None
 
 
 def main(args) -> int:
@@ -419,14 +506,12 @@ def main(args) -> int:
     if args.config is not None and not Path(args.config).is_file():
         raise UserError(f"--config {args.config}: no such file")
     pad, launcher = _site_of(args.config)
+    sender = sender_ids_of(args.config)
     emu_opts = cli_options(EMULATE_MODULE)
     est_opts = cli_options(ESTIMATE_MODULE)
 
     out = Path(args.out) if args.out else default_out_dir()
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise UserError(f"--out {out}: cannot create the folder ({exc.strerror})") from None
+    prepare_out_dir(out, getattr(args, "force", False))
     if args.port is not None:
         if not 1 <= args.port <= 65535:
             raise UserError(f"--port {args.port}: expected 1..65535")
@@ -435,8 +520,11 @@ def main(args) -> int:
         port = args.port
     else:
         port = free_udp_port()
-    est_argv, emu_argv = build_commands(args, out, port, emu_opts, est_opts, pad, launcher)
-    (out / "commands.txt").write_text(" ".join(est_argv) + "\n" + " ".join(emu_argv) + "\n")
+    est_argv, emu_argv = build_commands(args, out, port, emu_opts, est_opts, pad, launcher, sender)
+    try:
+        (out / "commands.txt").write_text(" ".join(est_argv) + "\n" + " ".join(emu_argv) + "\n")
+    except OSError as exc:
+        raise UserError(f"--out {out}: cannot write ({exc.strerror})") from None
 
     tail = ErrorTail(out / "estimates.csv") if "--estimates" in est_opts else None
     progress = Progress(enabled=not args.quiet, error_tail=tail)
@@ -535,6 +623,14 @@ def main(args) -> int:
 
     emu_ok = ok(emulator, emu_rc)
     est_ok = ok(estimator, est_rc) and summary is not None
+    verdict = None
+    if emu_ok and est_ok and not interrupted:
+        emu_summary = None
+        try:
+            emu_summary = json.loads((out / "emulate.json").read_text())
+        except (OSError, ValueError):
+            pass
+        verdict = stream_verdict(summary, emu_summary)
     for child, good, rc in ((emulator, emu_ok, emu_rc), (estimator, est_ok, est_rc)):
         if child is not None and not good:
             print(f"rockethil run: {child.name} failed (exit status {rc}); last lines of {out / (child.name + '.log')}:",
@@ -549,6 +645,8 @@ def main(args) -> int:
     if summary is not None:
         print("summary:")
         print(_fmt_summary(summary) or json.dumps(summary, indent=2))
+    if verdict is not None:
+        print(f"rockethil run: failed: {verdict}", file=sys.stderr)
     if interrupted:
         return 128 + interrupted[0]
-    return 0 if (emu_ok and est_ok) else 1
+    return 0 if (emu_ok and est_ok and verdict is None) else 1

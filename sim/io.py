@@ -59,16 +59,32 @@ def csv_table(traj: Trajectory) -> np.ndarray:
 
 
 def write_trajectory_csv(traj: Trajectory, path: str | Path) -> None:
-    """Write the trajectory as CSV (header row `CSV_COLUMNS`, one row per tick of `traj`)."""
+    """Write the trajectory as CSV (header row `CSV_COLUMNS`, one row per tick of `traj`), whole or not at
+    all: into a temporary file beside it, renamed over `path` when complete (a full disk leaves no
+    partial CSV)."""
+    import errno
+    import os
+
     path = Path(path)
     table = csv_table(traj)
     fmt = ["%.6f", "%d", "%.10f", "%.10f"] + ["%.9g"] * (table.shape[1] - 4)
+    # a device or a pipe (/dev/stdout, /dev/full) is written directly, never renamed over
+    special = path.exists() and not path.is_file()
+    tmp = path if special else path.with_name(f".{path.name}.{os.getpid()}.tmp")
     try:
-        with open(path, "w", encoding="utf-8", newline="") as fh:
+        with open(tmp, "w", encoding="utf-8", newline="") as fh:
             fh.write(",".join(CSV_COLUMNS) + "\n")
             np.savetxt(fh, table, delimiter=",", fmt=fmt)
+        if not special:
+            os.replace(tmp, path)
     except OSError as exc:
-        raise UserError(f"CSV file {str(path)!r}: cannot write ({exc.strerror or exc})") from None
+        try:
+            if not special:
+                tmp.unlink(missing_ok=True)
+        except OSError:
+            pass
+        why = "no space left on the device" if exc.errno == errno.ENOSPC else (exc.strerror or exc)
+        raise UserError(f"CSV file {str(path)!r}: cannot write ({why})") from None
 
 
 write_csv = write_trajectory_csv

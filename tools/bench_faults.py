@@ -1,4 +1,4 @@
-"""`python tools/bench.py faults`: the fault-injection scenarios of issue 7, as a table.
+"""`python tools/bench.py faults`: the fault-injection scenarios of issues 7 and 16, as a table.
 
 One real `rockethil emulate` run is captured over UDP (the default flight with 4 s on the rail, 20 s, or
 `--flight` for the whole default flight); each scenario alters that stream with the proxy's fault model
@@ -229,6 +229,60 @@ class Bench:
                  s["position_rms_m"], ok, f"aligned in flight at {_fmt(init)} s")
 
 
+    def foreign_first(self):
+        """One plausible HIL_SENSOR from system 99 before the stream (issue 16): the stream is still taken."""
+        import test_hostile_use as H
+
+        _e, s = self.h.feed([H.sensor_frame(5_000_000)] + self.d)
+        link, link0 = s["link"], self.s0["link"]
+        ok = (link["sender"] == [1, 51] and link["sensor_received"] == link0["sensor_received"]
+              and link["foreign_sender"] == 1 and s["position_rms_m"] == self.s0["position_rms_m"])
+        self.row("one system-99 HIL_SENSOR before the stream", 1, link["foreign_sender"], link["sensor_lost"], 0,
+                 s["position_rms_m"], ok, f"sender {link['sender']}, {link['sensor_received']} samples taken")
+
+    def signed_ages(self):
+        """Signed captures replayed at ages 0 s, 30 s, 2 min, 24 h to a fresh estimator with the key."""
+        import test_hostile_use as H
+        from estimator.pipeline import Estimator, EstimatorOptions
+
+        notes, ok, injected, rejected = [], True, 0, 0
+        for name, age in H.AGES_S.items():
+            stream = H.signed_capture(self.d[:3000], age)
+            est = Estimator(EstimatorOptions(pad=self.h.default_options().pad, signing_key=H.KEY))
+            for d in stream:
+                est.feed(d)
+            link = est.finish()["link"]
+            taken = link["sensor_received"]
+            ok &= (taken == 3000) if age <= 60 else (taken == 0)
+            if age > 60:
+                injected += len(stream)
+                rejected += link["replayed"]
+            notes.append(f"{name}: {taken} taken")
+        self.row("signed replays aged 0 s / 30 s / 2 min / 24 h", injected, rejected, 0, 0, None, ok, ", ".join(notes))
+
+    def interleaved(self):
+        """A second stream with the same ids, 8 s behind, interleaved in bursts of 1-5 datagrams."""
+        import random
+
+        rng = random.Random(self.seed)
+        a, lag = self.d, 8000
+        seq, ia, ib = [], lag, 0
+        while ia < len(a) and ib < len(a) - lag:
+            n = rng.randint(1, 5)
+            if rng.random() < 0.5:
+                seq += a[ia:ia + n]
+                ia += n
+            else:
+                seq += a[ib:ib + n]
+                ib += n
+        _e, s = self.h.feed(seq)
+        link = s["link"]
+        ok = link["sensor_lost"] == 0
+        self.row("second stream, same ids, 8 s behind, interleaved", ib, link["sensor_late"] + link["sensor_implausible_time"],
+                 link["sensor_lost"], 0, s["position_rms_m"], ok,
+                 f"{link['restarts']} restarts, {link['timeline_switches']} timeline switches (a limit: sign the link)")
+
+
 def print_table(rows: list[dict], markdown: bool) -> None:
     head = ["scenario", "injected", "rejected", "loss counted / actual", "pos RMS m", "result", "notes"]
     body = [[r["scenario"], _fmt(r["injected"]), _fmt(r["rejected"]), f"{_fmt(r['lost'])} / {_fmt(r['actual'])}",
@@ -286,6 +340,9 @@ def main(argv: list[str]) -> int:
     b.run("signing", b.signing)
     b.run("restart", b.restart)
     b.run("midflight", b.midflight)
+    b.run("foreign_first", b.foreign_first)
+    b.run("signed_ages", b.signed_ages)
+    b.run("interleaved", b.interleaved)
     print_table(b.rows, a.markdown)
     n_fail = sum(not r["ok"] for r in b.rows)
     print(f"\n{len(b.rows) - n_fail}/{len(b.rows)} pass; {time.monotonic() - t0:.0f} s wall, "

@@ -118,12 +118,7 @@ def main(args) -> int:
             progress(f"emulate: streaming to udp:{transport.target[0]}:{transport.target[1]} "
                      f"from {transport.local[0]}:{transport.local[1]}")
 
-    if args.truth_csv:
-        try:
-            open(args.truth_csv, "a").close()  # fail now, not after the flight
-        except OSError as exc:
-            raise UserError(f"--truth-csv {args.truth_csv!r}: cannot write ({exc.strerror})") from None
-    truths = [] if args.truth_csv else None
+    truths = TruthCsv(args.truth_csv) if args.truth_csv else None  # fails now, not after the flight
     if args.rt_priority is not None:
         from emulator.link.pacing import set_realtime_priority
 
@@ -140,11 +135,12 @@ def main(args) -> int:
             duration_s=args.duration,
             px4=args.px4,
             progress=progress,
-            truth_sink=truths.append if truths is not None else None,
+            truth_sink=truths.add if truths is not None else None,
             link_config=cfg,
         )
         if truths is not None:
-            truths.append(emu.truth)  # t = 0, as `rockethil simulate` writes it
+            truths.start(emu)
+            truths.add(emu.truth)  # t = 0, as `rockethil simulate` writes it
         if args.px4:
             transport.accept(cfg.connect_timeout_s, progress)
         # SIGINT and SIGTERM ask the loop to stop after the current step (summary printed, .tlog closed
@@ -162,8 +158,12 @@ def main(args) -> int:
         finally:
             for sig, h in old.items():
                 signal.signal(sig, h)
+    truth_error = None
     if truths is not None:
-        _write_truth_csv(args.truth_csv, truths, emu)
+        try:
+            truths.close()
+        except UserError as exc:  # reported after the summary is out
+            truth_error = exc
     if not quiet:
         print(format_summary(summary), file=sys.stderr, flush=True)
     if args.summary_json:
@@ -172,6 +172,8 @@ def main(args) -> int:
                 json.dump(summary, fh, indent=2, default=str)
         except OSError as exc:
             raise UserError(f"--summary-json {args.summary_json!r}: cannot write ({exc.strerror})") from None
+    if truth_error is not None:
+        raise truth_error
     if summary.get("error"):
         raise UserError(summary["error"])
     if summary.get("interrupted"):
@@ -180,18 +182,89 @@ def main(args) -> int:
     return 0
 
 
-def _write_truth_csv(path, truths, emu) -> None:
-    """The flown truth at the simulator's CSV output rate (plus the last tick), as `rockethil simulate`."""
-    from sim.io import write_trajectory_csv
-    from sim.simulation import decimation
-    from sim.truth import Trajectory
+class TruthCsv:
+    """The flown truth as `rockethil simulate`'s CSV, at the simulator's output rate (plus the last tick),
+    written while the flight runs: rows are kept in memory at most FLUSH_S of wall time and appended in
+    one write each, so that a kill -9 leaves a file readable up to about a second before it (whole rows
+    only). A write error (a full disk) stops the writing and is reported, one line, when the run ends."""
 
-    every = decimation(emu.sim.cfg, emu.sim.cfg.simulation.output_rate_hz)
-    rows = truths[::every]
-    if truths and rows[-1] is not truths[-1]:
-        rows.append(truths[-1])
-    traj = Trajectory.from_truths(rows, events=list(emu.sim.events), meta=dict(emu.sim.meta))
-    try:
-        write_trajectory_csv(traj, path)
-    except OSError as exc:
-        raise UserError(f"--truth-csv {str(path)!r}: cannot write ({exc.strerror})") from None
+    FLUSH_S = 0.5
+
+    def __init__(self, path: str):
+        import os
+        import time
+
+        self.path = path
+        self._time = time.monotonic
+        try:
+            self.fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+        except OSError as exc:
+            raise UserError(f"--truth-csv {path!r}: cannot write ({exc.strerror})") from None
+        self.rows: list = []
+        self.k = 0
+        self.every = 1
+        self.last = None
+        self.last_written = None
+        self.error: OSError | None = None
+        self.t_flush = self._time()
+
+    def start(self, emu) -> None:
+        """The decimation of the emulator's simulator; the header row."""
+        from sim.io import CSV_COLUMNS
+        from sim.simulation import decimation
+
+        self.every = decimation(emu.sim.cfg, emu.sim.cfg.simulation.output_rate_hz)
+        self._write((",".join(CSV_COLUMNS) + "\n").encode())
+
+    def add(self, truth) -> None:
+        """One tick's Truth (every tick, in order)."""
+        if self.k % self.every == 0:
+            self.rows.append(truth)
+        self.k += 1
+        self.last = truth
+        if self.rows and self._time() - self.t_flush >= self.FLUSH_S:
+            self.flush()
+
+    def flush(self) -> None:
+        self.t_flush = self._time()
+        if not self.rows or self.error is not None:
+            self.rows = []
+            return
+        import io
+
+        import numpy as np
+
+        from sim.io import csv_table
+        from sim.truth import Trajectory
+
+        table = csv_table(Trajectory.from_truths(self.rows))
+        fmt = ["%.6f", "%d", "%.10f", "%.10f"] + ["%.9g"] * (table.shape[1] - 4)
+        buf = io.StringIO()
+        np.savetxt(buf, table, delimiter=",", fmt=fmt)
+        self.last_written = self.rows[-1]
+        self.rows = []
+        self._write(buf.getvalue().encode())
+
+    def _write(self, data: bytes) -> None:
+        import os
+
+        if self.error is not None:
+            return
+        try:
+            while data:  # one write normally; a short write (a full disk) is finished or fails
+                n = os.write(self.fd, data)
+                data = data[n:]
+        except OSError as exc:
+            self.error = exc
+
+    def close(self) -> None:
+        """The rows still in memory and the last tick; a write error of the run as a UserError."""
+        import os
+
+        if self.last is not None and self.last is not self.last_written and (not self.rows or self.rows[-1] is not self.last):
+            self.rows.append(self.last)
+        self.flush()
+        os.close(self.fd)
+        if self.error is not None:
+            why = "no space left on the device" if self.error.errno == 28 else (self.error.strerror or str(self.error))
+            raise UserError(f"--truth-csv {self.path!r}: cannot write ({why}); the file holds the rows before that")

@@ -5,22 +5,37 @@ trailing newline stripped) hashed with SHA-256, as MAVProxy's ``signing setup PA
 (``hashlib.sha256(passphrase.encode()).digest()``). (A 32-character passphrase file without newline
 is therefore read as a raw key: add the newline.)
 
-Incoming packets: only correctly signed ones with a fresh timestamp are accepted. pymavlink also asks
-the unsigned callback about packets with a *bad* signature, so the callback we install refuses
-everything (a permissive one would let forgeries in). pymavlink records a new stream's timestamp
-before it checks the signature; `Receiver` undoes that for rejected packets so a forged future
-timestamp cannot lock the real peer out.
+Incoming packets: only correctly signed ones with a fresh timestamp are accepted, by the timestamp rules
+of the MAVLink 2 signing specification (https://mavlink.io/en/guide/message_signing.html, "Timestamp
+handling" and "Accepting incoming packets"), in `rockethil.signing_rules.check_timestamp` -- the one
+place they are written (standard library only: the estimator imports nothing of the emulator), used
+by the emulator's command port (installed on its pymavlink object by `setup`) and by the estimator's
+decoder (`estimator.decode`):
+
+- a stream is a (link id, system id, component id); each packet of a stream must carry a timestamp newer
+  than the last one accepted on it (else it is a replay);
+- a *new* stream is accepted only if its timestamp is at most one minute (6,000,000 units of 10 us) behind
+  the local timestamp: a capture older than that cannot open a stream;
+- the local timestamp is the larger of the system clock and the newest timestamp accepted (signed
+  packets may carry a clock ahead of ours).
+
+The signature is checked before the timestamp is recorded (pymavlink's own check records a new stream's
+timestamp first, so a forged packet with a future timestamp could lock the real peer out). pymavlink
+also asks the unsigned callback about packets with a *bad* signature, so the callback we install refuses
+everything (a permissive one would let forgeries in).
 """
 
 from __future__ import annotations
 
 import hashlib
 import time
+import types
 from pathlib import Path
 
 from rockethil.errors import UserError
+from rockethil.signing_rules import (NEW_STREAM_WINDOW, REPLAYED, SIGNING_EPOCH_UNIX_S,  # noqa: F401 (re-exported)
+                                     STALE_STREAM, check_timestamp, now_timestamp)
 
-SIGNING_EPOCH_UNIX_S = 1420070400  # 2015-01-01T00:00:00Z; timestamps count 10 us units from it
 
 
 def load_key(path) -> bytes:
@@ -47,9 +62,19 @@ def passphrase_key(passphrase: str) -> bytes:
     return hashlib.sha256(passphrase.encode("utf-8")).digest()
 
 
-def now_timestamp() -> int:
-    """Signing timestamp of now: 10 us units since 2015-01-01 UTC."""
-    return int((time.time() - SIGNING_EPOCH_UNIX_S) * 100_000)
+def _check_signature(self, msgbuf, srcSystem: int, srcComponent: int) -> bool:
+    """pymavlink `MAVLink.check_signature` with the rules of `check_timestamp` (installed by `setup`): the
+    signature first, then the timestamp against max(own timestamp, system clock)."""
+    sg = self.signing
+    if not signature_valid(sg.secret_key, bytes(msgbuf)):
+        return False
+    tlow, thigh = self.mav_sign_unpacker.unpack(msgbuf[-12:-6])
+    ts = tlow + (thigh << 32)
+    local = max(sg.timestamp, now_timestamp())
+    if check_timestamp(sg.stream_timestamps, (msgbuf[-13], srcSystem, srcComponent), ts, local) is not None:
+        return False
+    sg.timestamp = max(local, ts)  # the next timestamp we send with (the specification's rule)
+    return True
 
 
 def refuse_unsigned(_mav, _msg_id) -> bool:
@@ -66,6 +91,7 @@ def setup(mav, key: bytes, link_id: int = 0) -> None:
     mav.signing.allow_unsigned_callback = refuse_unsigned
     mav.signing.link_id = link_id
     mav.signing.timestamp = max(mav.signing.timestamp, now_timestamp())
+    mav.check_signature = types.MethodType(_check_signature, mav)
 
 
 def signature_valid(key: bytes, packet: bytes) -> bool:

@@ -24,6 +24,26 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", metavar="FILE", required=True, help="output .npz archive")
 
 
+#: --static records at most this long (s): one hour on the rail is 3.6 M ticks at 1 kHz (about 1 GB in
+#: memory); a longer record is refused before any work instead of failing on a huge allocation
+MAX_STATIC_S = 3600.0
+
+
+def _check_out(option: str, out) -> None:
+    """Fail now, not after the work, when the archive cannot be created (one-line UserError)."""
+    import os
+
+    from rockethil.errors import UserError
+
+    parent = out.parent if str(out.parent) else type(out)(".")
+    if out.is_dir():
+        raise UserError(f"{option} {str(out)!r}: cannot write (is a directory)")
+    if not parent.is_dir():
+        raise UserError(f"{option} {str(out)!r}: cannot write (no such directory {str(parent)!r})")
+    if not os.access(parent, os.W_OK | os.X_OK) or (out.exists() and not os.access(out, os.W_OK)):
+        raise UserError(f"{option} {str(out)!r}: cannot write (permission denied)")
+
+
 def main(args: argparse.Namespace) -> int:
     import json
     import time
@@ -37,13 +57,20 @@ def main(args: argparse.Namespace) -> int:
     from rockethil.config import check_config, load_config
     from rockethil.errors import UserError
 
-    if args.duration is not None and not args.duration > 0:
-        raise UserError(f"--duration = {args.duration!r}: expected a number of seconds > 0")
+    import math
+    import os
+
+    if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
+        raise UserError(f"--duration {args.duration!r}: expected a finite number of seconds > 0")
+    if args.static and args.duration is not None and args.duration > MAX_STATIC_S:
+        raise UserError(f"--duration {args.duration!r}: expected at most {MAX_STATIC_S:g} s with --static "
+                        f"({args.duration * 1000:.3g} ticks at 1 kHz would not fit in memory)")
+    if args.seed < 0:
+        raise UserError(f"--seed {args.seed}: expected an integer >= 0")
     out = Path(args.out)
-    if out.suffix != ".npz":
+    if out.suffix != ".npz" and not (out.exists() and not out.is_file()):  # (a device is taken as it is)
         out = out.with_name(out.name + ".npz")
-    if not out.parent.exists():
-        raise UserError(f"--out = {args.out!r}: folder {str(out.parent)!r} does not exist")
+    _check_out("--out", out)
     raw = load_config(args.config)
     check_config(raw)  # every table, not only this command's
     scfg = load_sensor_config(raw)
@@ -79,7 +106,19 @@ def main(args: argparse.Namespace) -> int:
                     for name, _, m, _ in suite.sensors},
     }
     arrays["meta"] = np.array(json.dumps(meta))
-    np.savez(out, **arrays)
+    # written whole or not at all: a temporary file in the same folder, renamed over the target
+    special = out.exists() and not out.is_file()  # a device (/dev/full) is written directly, never renamed over
+    tmp = out if special else out.with_name(f".{out.name}.{os.getpid()}.tmp")
+    try:
+        with open(tmp, "wb") as fh:
+            np.savez(fh, **arrays)
+        if not special:
+            os.replace(tmp, out)
+    except OSError as exc:
+        if not special:
+            tmp.unlink(missing_ok=True)
+        why = "no space left on the device" if exc.errno == 28 else (exc.strerror or str(exc))
+        raise UserError(f"--out {str(out)!r}: cannot write ({why})") from None
     span = (int(traj.t_us[-1]) - int(traj.t_us[0])) * 1e-6
     counts = ", ".join(f"{k} {len(v.get('t_us', []))}" for k, v in rec.items())
     print(f"wrote {out}: {counts} samples over {span:g} s "

@@ -178,7 +178,7 @@ def test_without_magnetometer_or_barometer_the_same(datagrams):
 def test_scan_leaves_every_datagram_it_cannot_vouch_for_to_the_decoder(datagrams):
     """GIVEN plain datagrams altered in each way the decoder checks WHEN scanned THEN none is plain; the
     unaltered ones are, with the fields the decoder gives."""
-    from estimator.decode import Decoder
+    from estimator.decode import ANY_SENDER, Decoder
 
     sc = FP.scan(datagrams[:200], 0, 0, 0)
     plain = [x for x, p, tail in zip(datagrams[:200], sc.plain, sc.rows[:, FP.B_TAIL]) if p and tail < 0]
@@ -204,7 +204,7 @@ def test_scan_leaves_every_datagram_it_cannot_vouch_for_to_the_decoder(datagrams
     sc = FP.scan([bad_crc, bytes(foreign), nan_acc, x + hb, x + b"\x00", x + hb + x, hb + x, ok_msg], 0, 1, 51)
     assert sc.plain == [False, False, False, True, False, False, False, True]
     assert sc.rows[3, FP.B_TAIL] == len(x) and sc.rows[7, FP.B_TAIL] == -1
-    tk = Decoder().decode(ok_msg)[0]
+    tk = Decoder(sender=ANY_SENDER).decode(ok_msg)[0]
     r = sc.rows[7]
     assert r[FP.B_T] == tk.t_us and tuple(r[FP.B_ACCEL:FP.B_ACCEL + 3]) == tk.accel_mps2
     assert tuple(r[FP.B_MAG:FP.B_MAG + 3]) == tk.mag_uT and r[FP.B_P] == tk.pressure_pa

@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 import synth
-from estimator.decode import LIMITS, Decoder, GpsFix, SensorTick, UtcTime
+from estimator.decode import ANY_SENDER, LIMITS, Decoder, GpsFix, SensorTick, UtcTime
+from rockethil.signing_rules import now_timestamp
 from estimator.pipeline import Estimator, EstimatorOptions
 from estimator.stream import DUPLICATE, HELD, LATE, OK, RESTART, StreamTracker
 
@@ -65,17 +66,17 @@ def test_oversized_hil_sensor_payload_is_read_as_extensions_not_a_crash():
     frame = _pack(_sensor(5000))
     payload = frame[10:-2]
     long = _relength(frame, payload + bytes(65 - len(payload)) + b"\x07" * 40)
-    d = Decoder()
+    d = Decoder(sender=ANY_SENDER)
     (tk,) = d.decode(long)
     assert isinstance(tk, SensorTick) and tk.t_us == 5000 and tk.instance == 0
     assert d.c.messages == 1 and d.c.malformed == 0
     # the same through the pymavlink path (a MAVLink 1 byte before it sends the rest there)
-    (tk2,) = Decoder().decode(b"\x00" + long)
+    (tk2,) = Decoder(sender=ANY_SENDER).decode(b"\x00" + long)
     assert tk2.t_us == 5000
 
 
 def test_unknown_message_ids_and_unknown_flags_are_counted():
-    d = Decoder()
+    d = Decoder(sender=ANY_SENDER)
     frame = bytes([0xFD, 4, 0, 0, 0, 1, 51, 0x21, 0x43, 0x65]) + b"abcd" + b"\x00\x00"  # id 0x654321
     assert d.decode(frame) == []
     assert d.c.unknown_msg == 1
@@ -102,7 +103,7 @@ def test_unknown_message_ids_and_unknown_flags_are_counted():
     ("temp", NAN, "HIL_SENSOR.temperature"),
 ])
 def test_absurd_sensor_values_are_rejected_by_reason(field, value, reason):
-    d = Decoder()
+    d = Decoder(sender=ANY_SENDER)
     for path in (b"", b"\x00"):  # fast path and pymavlink path
         assert d.decode(path + _pack(_sensor(1000, **{field: value}))) == []
     assert _rejected(d) == {reason: 2} and d.c.implausible == 2 and d.c.messages == 0
@@ -111,7 +112,7 @@ def test_absurd_sensor_values_are_rejected_by_reason(field, value, reason):
 def test_limits_pass_what_real_sensors_report():
     """GIVEN readings at the edge of real sensors (ADXL375 +-200 g saturated, 4000 deg/s, 16 gauss, 10 hPa near
     apogee, -40 degC) WHEN decoded THEN they pass; fields of groups whose bits are not set are not checked."""
-    d = Decoder()
+    d = Decoder(sender=ANY_SENDER)
     ticks = d.decode(_pack(_sensor(1000, acc=(-1961.3, 1961.3, 0.0), gyr=(69.8, -69.8, 0.0), mag=(16.0, -16.0, 8.0),
                                    p_hpa=10.0, temp=-40.0)))
     assert len(ticks) == 1 and ticks[0].accel_mps2[0] == pytest.approx(-1961.3, rel=1e-6)
@@ -122,7 +123,7 @@ def test_limits_pass_what_real_sensors_report():
 
 
 def test_absurd_times_are_rejected_by_the_decoder():
-    d = Decoder()
+    d = Decoder(sender=ANY_SENDER)
     for msg in (_sensor(2**64 - 1), _sensor(2**63), _hil_gps(2**60), _gps_input(2**53)):
         assert d.decode(_pack(msg)) == []
     assert d.c.implausible == 4
@@ -142,7 +143,7 @@ def test_absurd_times_are_rejected_by_the_decoder():
     ({"alt": -(2**31)}, "HIL_GPS.alt"),
 ])
 def test_absurd_hil_gps_is_rejected(kw, reason):
-    d = Decoder()
+    d = Decoder(sender=ANY_SENDER)
     assert d.decode(_pack(_hil_gps(1000, **kw))) == []
     assert _rejected(d) == {reason: 1}
 
@@ -150,7 +151,7 @@ def test_absurd_hil_gps_is_rejected(kw, reason):
 def test_hil_gps_sentinels_mean_unknown_not_error():
     """UINT16_MAX eph/epv/vel/cog and 255 satellites are 'unknown' (MAVLink), 0 eph an impossible zero error:
     not reported; int16 velocities at +-32767 are clipped (not fused), not absurd."""
-    d = Decoder()
+    d = Decoder(sender=ANY_SENDER)
     (fix,) = d.decode(_pack(_hil_gps(1000, eph=65535, epv=0, v=(32767, 0, -32767))))
     assert isinstance(fix, GpsFix) and fix.eph_m is None and fix.epv_m is None
     assert fix.vel_clipped and fix.v_ned_mps is None
@@ -169,13 +170,13 @@ def test_hil_gps_sentinels_mean_unknown_not_error():
     ({"acc": (0.1, 1.0, 3.4e38)}, "GPS_INPUT.vert_accuracy"),
 ])
 def test_absurd_gps_input_is_rejected(kw, reason):
-    d = Decoder()
+    d = Decoder(sender=ANY_SENDER)
     assert d.decode(_pack(_gps_input(1000, **kw))) == []
     assert _rejected(d) == {reason: 1}
 
 
 def test_gps_input_ignored_fields_are_not_checked():
-    d = Decoder()
+    d = Decoder(sender=ANY_SENDER)
     ign = 8 | 16 | 32 | 2 | 4  # velocities, speed accuracy, hdop, vdop ignored
     (fix,) = d.decode(_pack(_gps_input(1000, v=(NAN, NAN, NAN), hdop=NAN, vdop=INF, acc=(NAN, 1.5, 3.0), ignore=ign)))
     assert fix.v_ned_mps is None and fix.sacc_mps is None and fix.eph_m == 1.5
@@ -185,7 +186,7 @@ def test_gps_input_ignored_fields_are_not_checked():
 
 
 def test_absurd_truth_is_rejected():
-    d = Decoder()
+    d = Decoder(sender=ANY_SENDER)
     bad_q = mavlink.MAVLink_sim_state_message(NAN, 0, 0, 0, 0, 0, 0, 0, 0, -9.8, 0, 0, 0, 38.6, 33.6, 930.0, 1, 1,
                                               0, 0, 0, 386000000, 336000000)
     bad_v = mavlink.MAVLink_sim_state_message(1, 0, 0, 0, 0, 0, 0, 0, 0, -9.8, 0, 0, 0, 38.6, 33.6, 930.0, 1, 1,
@@ -195,20 +196,77 @@ def test_absurd_truth_is_rejected():
 
 
 # ------------------------------------------------------------------------------------------- sender
-def test_decoder_locks_onto_the_first_hil_sensor_sender():
+def _vet_until_locked(d: Decoder, mav, t0_us: int = 0, step_us: int = 1000, limit: int = 100) -> int:
+    """Feed one sample per datagram from `mav` until the decoder trusts a sender; return how many it took."""
+    for k in range(limit):
+        d.decode(_pack(_sensor(t0_us + k * step_us), mav))
+        if not d.vetting:
+            return k + 1
+    return limit
+
+
+def test_decoder_trusts_a_sender_only_once_its_stream_proves_itself():
+    """GIVEN no pinned sender WHEN one plausible HIL_SENSOR from system 42 arrives before the emulator's
+    stream THEN nothing is locked onto it: the emulator (1/51) is trusted after VET_SAMPLES samples on a
+    grid, every held datagram of it is released in order, and system 42's frames count as foreign."""
+    from estimator.decode import VET_SAMPLES
+
     d = Decoder()
     other = _mav(42, 51)
-    assert len(d.decode(_pack(_hil_gps(500), other))) == 1  # before the lock: taken from anyone
-    assert d.decode(_pack(_sensor(1000, acc=(NAN, 0, 0)), other)) == []  # an implausible one does not lock
-    assert d.c.sender is None
-    assert len(d.decode(_pack(_sensor(2000)))) == 1  # the emulator: 1/51
+    assert d.decode(_pack(_hil_gps(500), other)) == []  # held: no sender is trusted yet
+    assert d.decode(_pack(_sensor(1000, acc=(NAN, 0, 0)), other)) == []  # implausible: rejected
+    assert d.decode(_pack(_sensor(2_000_000), other)) == []  # plausible, held
+    assert d.c.sender is None and d.vetting
+    assert _vet_until_locked(d, _mav()) == VET_SAMPLES
     assert d.c.sender == (1, 51)
-    for m in (_sensor(3000), _hil_gps(3000), mavlink.MAVLink_heartbeat_message(9, 8, 0, 0, 4, 3)):
+    released = d.take_released()
+    assert [g[0].t_us for g in released] == [k * 1000 for k in range(VET_SAMPLES)]  # nothing of it lost
+    assert d.c.foreign_sender == 2  # system 42's fix and sample, dropped when 1/51 was trusted
+    for m in (_sensor(99_000), _hil_gps(99_000), mavlink.MAVLink_heartbeat_message(9, 8, 0, 0, 4, 3)):
         assert d.decode(_pack(m, other)) == []
-    assert d.decode(_pack(_sensor(3000), _mav(1, 52))) == []  # same system, another component
-    assert d.c.foreign_sender == 4
-    assert len(d.decode(_pack(_sensor(4000)))) == 1
-    assert d.c.as_dict()["sender"] == [1, 51]
+    assert d.decode(_pack(_sensor(99_000), _mav(1, 52))) == []  # same system, another component
+    assert d.c.foreign_sender == 6
+    assert len(d.decode(_pack(_sensor(100_000)))) == 1
+    c = d.counters()
+    assert c["sender"] == [1, 51] and c["messages"] == VET_SAMPLES + 1 and c["by_type"] == {"HIL_SENSOR": VET_SAMPLES + 1}
+
+
+def test_decoder_vetting_needs_a_time_consistent_run_from_distinct_datagrams():
+    """Samples that jump about in time, or many in one datagram, prove nothing; an unproven sender's frames
+    are reported as unproven_sender, not as data."""
+    from estimator.decode import VET_SAMPLES
+
+    d = Decoder()
+    other = _mav(99, 1)
+    d.decode(b"".join(_pack(_sensor(1000 * k), other) for k in range(3 * VET_SAMPLES)))  # one datagram
+    assert d.vetting
+    for k in range(3 * VET_SAMPLES):  # steps alternating 1 ms and 7.5 ms: off any grid
+        d.decode(_pack(_sensor(10_000_000 + k * 4250 + (k % 2) * 3250), other))
+    assert d.vetting and d.c.sender is None
+    c = d.counters()
+    assert c["unproven_sender"] == 6 * VET_SAMPLES and c["messages"] == 0 and c["foreign_sender"] == 0
+    # a stream losing samples (steps of 1 and 2 periods) still proves itself
+    for k in range(VET_SAMPLES * 2):
+        d.decode(_pack(_sensor(50_000_000 + 1000 * (k + k // 3))))
+        if not d.vetting:
+            break
+    assert d.c.sender == (1, 51)
+
+
+def test_decoder_replaces_a_trusted_sender_that_fell_silent():
+    """A short forged burst that proved itself before the real stream: once the trusted sender is silent for
+    RELOCK_SILENCE datagrams, the stream that proves itself meanwhile is trusted (sender_switches)."""
+    from estimator.decode import RELOCK_SILENCE, VET_SAMPLES
+
+    d = Decoder()
+    _vet_until_locked(d, _mav(99, 1), t0_us=5_000_000)
+    assert d.c.sender == (99, 1)
+    d.take_released()
+    taken = 0
+    for k in range(RELOCK_SILENCE + 2 * VET_SAMPLES):
+        taken += len(d.decode(_pack(_sensor(1000 * k))))
+    assert d.c.sender == (1, 51) and d.c.sender_switches == 1
+    assert 0 < taken <= 2 * VET_SAMPLES  # the stream after the switch, less what the switch took
 
 
 def test_decoder_pinned_and_wildcard_senders():
@@ -226,11 +284,11 @@ def test_decoder_pinned_and_wildcard_senders():
 def test_signed_link_locks_only_onto_a_correctly_signed_sender():
     key = bytes(range(32))
     good = _mav(1, 51)
-    good.signing.secret_key, good.signing.sign_outgoing, good.signing.timestamp = key, True, 1000
+    good.signing.secret_key, good.signing.sign_outgoing, good.signing.timestamp = key, True, now_timestamp()
     d = Decoder(signing_key=key)
     assert d.decode(_pack(_sensor(1000), _mav(42, 51))) == []  # unsigned: rejected, no lock
     assert d.c.unsigned_rejected == 1 and d.c.sender is None
-    assert len(d.decode(_pack(_sensor(2000), good))) == 1
+    _vet_until_locked(d, good)
     assert d.c.sender == (1, 51)
 
 

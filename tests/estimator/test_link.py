@@ -6,7 +6,8 @@ import os
 import numpy as np
 
 import synth
-from estimator.decode import Decoder, GpsFix, SensorTick, load_signing_key
+from estimator.decode import ANY_SENDER, Decoder, GpsFix, SensorTick, load_signing_key
+from rockethil.signing_rules import now_timestamp
 from estimator.pipeline import Estimator, EstimatorOptions
 
 os.environ.setdefault("MAVLINK20", "1")
@@ -20,7 +21,7 @@ def _sensor(t_us, fu=0x3F | 0x1C0 | 0x1A00, inst=0):
 
 def test_units_are_converted_to_si():
     mav = mavlink.MAVLink(None, 1, 51)
-    d = Decoder()
+    d = Decoder(sender=ANY_SENDER)
     (tk,) = d.decode(_sensor(5000).pack(mav))
     assert isinstance(tk, SensorTick)
     assert tk.t_us == 5000 and tk.instance == 0
@@ -36,7 +37,7 @@ def test_clipped_hil_gps_velocity_is_marked_and_gps_input_is_full_range():
                                          65535, 12, 0, 0)
     gi = mavlink.MAVLink_gps_input_message(1000, 0, 0, 0, 0, 3, 386000000, 336000000, 930.0, 1, 1, 400.0, 1.0, -350.0,
                                            0.05, 1.27, 2.5, 12, 0)
-    a, b = Decoder().decode(hg.pack(mav) + gi.pack(mav))
+    a, b = Decoder(sender=ANY_SENDER).decode(hg.pack(mav) + gi.pack(mav))
     assert isinstance(a, GpsFix) and a.vel_clipped and a.v_ned_mps is None
     assert a.eph_m == 1.27 and a.alt_m == 930.0
     assert b.v_ned_mps == (400.0, 1.0, -350.0) and abs(b.sacc_mps - 0.05) < 1e-6
@@ -45,7 +46,7 @@ def test_clipped_hil_gps_velocity_is_marked_and_gps_input_is_full_range():
 def test_malformed_datagrams_are_counted_and_do_not_swallow_the_next():
     mav = mavlink.MAVLink(None, 1, 51)
     good = _sensor(1000).pack(mav)
-    d = Decoder()
+    d = Decoder(sender=ANY_SENDER)
     assert d.decode(good[:20]) == []  # truncated
     bad_crc = bytearray(good)
     bad_crc[15] ^= 0xFF
@@ -60,7 +61,7 @@ def _signed_sender(key):
     mav = mavlink.MAVLink(None, 1, 51)
     mav.signing.secret_key = key
     mav.signing.sign_outgoing = True
-    mav.signing.timestamp = 1_000_000
+    mav.signing.timestamp = now_timestamp()  # a fresh stream (an old one is refused: test_signing_ages)
     return mav
 
 
@@ -70,7 +71,7 @@ def test_signing_rejects_unsigned_wrong_key_and_replays(tmp_path):
     assert key == hashlib.sha256(b"secret passphrase").digest()
     (tmp_path / "raw.key").write_bytes(bytes(range(32)))
     assert load_signing_key(tmp_path / "raw.key") == bytes(range(32))
-    d = Decoder(signing_key=key)
+    d = Decoder(signing_key=key, sender=ANY_SENDER)
     good = _sensor(1000).pack(_signed_sender(key))
     assert len(d.decode(good)) == 1
     assert d.decode(good) == []  # replayed (same timestamp)
