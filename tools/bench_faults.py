@@ -188,9 +188,9 @@ class Bench:
 
         pad = self.h.default_options().pad
         signed = T.resign(self.d, T.KEY)
-        _e0, s0 = self.h.feed(signed, EstimatorOptions(pad=pad, signing_key=T.KEY))
+        _e0, s0 = self.h.feed(signed, EstimatorOptions(pad=pad, signing_key=T.KEY), clock_unix_s=signed.t_unix_s)
         unsigned, forger = T.signer(None, 1, 51), T.signer(T.WRONG_KEY, 1, 51)
-        est = Estimator(EstimatorOptions(pad=pad, signing_key=T.KEY))
+        est = T.clocked(Estimator(EstimatorOptions(pad=pad, signing_key=T.KEY)), signed)
         injected = 0
         want = 0
         for k, d in enumerate(signed):

@@ -167,11 +167,13 @@ def default_options():
     return EstimatorOptions(pad=pad, launcher_deg=launcher)
 
 
-def feed(datagrams, options=None, sinks=None):
-    """(Estimator, summary) after feeding `datagrams` in order to a fresh in-process estimator."""
+def feed(datagrams, options=None, sinks=None, clock_unix_s=None):
+    """(Estimator, summary) after feeding `datagrams` in order to a fresh in-process estimator
+    (clock_unix_s: its signing clock, None = the system's)."""
     from estimator.pipeline import Estimator
 
     est = Estimator(options or default_options(), sinks=sinks)
+    est.decoder.clock_unix_s = clock_unix_s
     for d in datagrams:
         est.feed(d)
     return est, est.finish()

@@ -40,10 +40,27 @@ def parse(datagram: bytes) -> list:
     return [x for x in (m.parse_buffer(datagram) or []) if x.get_type() != "BAD_DATA"]
 
 
-def resign(datagrams: list[bytes], key: bytes) -> list[bytes]:
+class SignedCapture(list):
+    """Signed datagrams and `t_unix_s`, the time they were signed: the local clock of an estimator that
+    takes them as a live stream (`clocked`). A signed capture replayed more than a minute after it was
+    made opens no new stream (the signing specification's rule, tests/faults/test_hostile_use.py)."""
+
+    t_unix_s: float = 0.0
+
+
+def resign(datagrams: list[bytes], key: bytes) -> SignedCapture:
     """The captured stream re-packed as the emulator would send it with a key (system 1, component 51)."""
+    t = time.time()
     mav = signer(key, 1, 51)
-    return [b"".join(bytes(msg.pack(mav)) for msg in parse(d)) for d in datagrams]
+    out = SignedCapture(b"".join(bytes(msg.pack(mav)) for msg in parse(d)) for d in datagrams)
+    out.t_unix_s = t
+    return out
+
+
+def clocked(est, stream):
+    """The estimator with its signing clock at the time `stream` was signed (if it is a SignedCapture)."""
+    est.decoder.clock_unix_s = getattr(stream, "t_unix_s", None)
+    return est
 
 
 def tamper(frame: bytes) -> bytes:
@@ -85,7 +102,8 @@ def signed_clean(signed_stream):
     from estimator.pipeline import EstimatorOptions
 
     opts = harness.default_options()
-    return harness.feed(signed_stream, EstimatorOptions(pad=opts.pad, signing_key=KEY))
+    return harness.feed(signed_stream, EstimatorOptions(pad=opts.pad, signing_key=KEY),
+                        clock_unix_s=signed_stream.t_unix_s)
 
 
 def test_estimator_rejects_unsigned_forged_tampered_replayed(signed_stream, signed_clean):
@@ -94,7 +112,7 @@ def test_estimator_rejects_unsigned_forged_tampered_replayed(signed_stream, sign
     _e0, s0 = signed_clean
     assert s0["link"]["unsigned_rejected"] == s0["link"]["bad_signature"] == s0["link"]["replayed"] == 0
     unsigned, forger = signer(None, 1, 51), signer(WRONG_KEY, 1, 51)
-    est = Estimator(EstimatorOptions(pad=harness.default_options().pad, signing_key=KEY))
+    est = clocked(Estimator(EstimatorOptions(pad=harness.default_options().pad, signing_key=KEY)), signed_stream)
     want = {"unsigned_rejected": 0, "bad_signature": 0, "replayed": 0}
     for k, d in enumerate(signed_stream):
         est.feed(d)
@@ -128,7 +146,7 @@ def test_estimator_ignores_unexpected_system_id(captured, signed_stream, with_ke
     stream = signed_stream if with_key else captured[0]
     other = signer(KEY if with_key else None, 42, 51)
     pad = harness.default_options().pad
-    est = Estimator(EstimatorOptions(pad=pad, signing_key=KEY if with_key else None))
+    est = clocked(Estimator(EstimatorOptions(pad=pad, signing_key=KEY if with_key else None)), stream)
     sent = 0
     for k, d in enumerate(stream):
         est.feed(d)
@@ -136,7 +154,8 @@ def test_estimator_ignores_unexpected_system_id(captured, signed_stream, with_ke
             est.feed(bytes(sensor_msg((est.t_us or 0) + 501).pack(other)))
             sent += 1
     s = est.finish()
-    _e, s0 = harness.feed(stream, EstimatorOptions(pad=pad, signing_key=KEY if with_key else None))
+    _e, s0 = harness.feed(stream, EstimatorOptions(pad=pad, signing_key=KEY if with_key else None),
+                          clock_unix_s=getattr(stream, "t_unix_s", None))
     assert s["link"]["sensor_received"] == s0["link"]["sensor_received"], "system 42's samples were taken"
     assert s["link"]["foreign_sender"] == sent > 1000 and s0["link"]["foreign_sender"] == 0
     assert s["link"]["sender"] == [1, 51]
