@@ -29,8 +29,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--signing-key", metavar="FILE", help="accept only packets signed with this key "
                    "(32 raw bytes, or a passphrase hashed with SHA-256)")
     p.add_argument("--sysid", type=int, metavar="N", help="take data only from MAVLink system N (0 = any "
-                   "system). Default: lock onto the sender of the first HIL_SENSOR (the emulator is system 1, "
-                   "component 51) and ignore any other sender, counted as foreign_sender")
+                   "system; `rockethil run` pins the configuration's [link] ids). Default: trust the first sender "
+                   "whose stream proves itself (16 HIL_SENSOR samples on a consistent time grid, from 16 datagrams; "
+                   "held meanwhile, nothing lost) and ignore any other sender, counted as foreign_sender")
     p.add_argument("--compid", type=int, metavar="N", help="take data only from MAVLink component N (0 = any "
                    "component, the default with --sysid)")
     p.add_argument("--pad", metavar="LAT,LON,ALT", help="surveyed launch-pad position (deg, deg, m ellipsoidal): "
