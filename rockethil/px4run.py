@@ -551,6 +551,7 @@ def main(args) -> int:
     from rockethil import px4 as setup
     from rockethil.run import (
         EMULATE_MODULE, ESTIMATE_MODULE, Child, Progress, _fmt_summary, _site_of, cli_options, default_out_dir,
+        prepare_out_dir,
     )
 
     if args.speed is not None and not args.speed > 0:
@@ -572,10 +573,7 @@ def main(args) -> int:
         raise UserError("--px4: the Python package pyulog is missing (pip install pyulog)") from None
 
     out = Path(args.out) if args.out else default_out_dir()
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise UserError(f"--out {out}: cannot create the folder ({exc.strerror})") from None
+    prepare_out_dir(out, getattr(args, "force", False))
     instance = free_instance()
     port = 4560 + instance
     work = Path(tempfile.mkdtemp(prefix=f"rockethil-px4-{instance}-"))
