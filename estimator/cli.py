@@ -16,8 +16,8 @@ DEFAULT_LISTEN = "udp:0.0.0.0:14560"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--listen", default=None, metavar="udp:HOST:PORT",
-                   help=f"UDP address to receive the HIL stream on (default {DEFAULT_LISTEN})")
+    p.add_argument("--listen", default=None, metavar="udp:HOST:PORT|serial:DEV:BAUD",
+                   help=f"UDP address to receive the HIL stream on (default {DEFAULT_LISTEN}), or a serial line")
     p.add_argument("--replay", metavar="FILE.tlog", help="replay a .tlog as fast as possible instead of listening")
     out = p.add_mutually_exclusive_group()
     out.add_argument("--rrd", metavar="FILE.rrd", help="Rerun recording file (default: estimate.rrd)")
@@ -184,6 +184,10 @@ def main(args) -> int:
     try:
         if args.replay:
             _replay(est, args)
+        elif (args.listen or "").startswith("serial:"):
+            from estimator import serial_link
+
+            serial_link.listen(est, args, _STOP)
         else:
             _listen(est, args)
     except KeyboardInterrupt:  # a Ctrl-C before the handler was in place

@@ -11,6 +11,8 @@ import sys
 
 from rockethil.errors import UserError
 
+PEERS = ("rockethil", "px4")  # emulator.link.emulator.PEERS (not imported: the CLI starts fast)
+
 
 def _speed(text: str) -> float | None:
     if text.lower() in ("max", "inf", "fast", "0"):
@@ -26,11 +28,23 @@ def _speed(text: str) -> float | None:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", metavar="FILE", default=None, help="configuration (default: the built-in thesis rocket)")
-    parser.add_argument("--target", metavar="udp:HOST:PORT", default=None,
-                        help="where the UDP stream goes (default: [link] target, udp:127.0.0.1:14560)")
+    parser.add_argument("--target", metavar="udp:HOST:PORT|serial:DEV:BAUD", default=None,
+                        help="where the stream goes (default: [link] target, udp:127.0.0.1:14560); "
+                             "serial:DEVICE:BAUD = a flight controller in HITL (USB or UART, 8N1)")
     parser.add_argument("--listen", metavar="HOST:PORT", default=None,
                         help="local address of the UDP socket the stream leaves from and commands come back to "
-                             "(default: [link] listen, 0.0.0.0:0 = any free port)")
+                             "(default: [link] listen, port 0 = any free port, on the --bind host)")
+    parser.add_argument("--bind", metavar="HOST", default=None,
+                        help="host the sockets listen on (--px4's TCP port, the UDP socket). Default [link] bind: "
+                             "127.0.0.1, or for a UDP target on another machine the interface that reaches it; "
+                             "0.0.0.0 = every interface")
+    parser.add_argument("--peer", choices=PEERS, default=None,
+                        help="what the other end reads: px4 = only what PX4 takes (no SIM_STATE, GPS_INPUT, "
+                             "SYSTEM_TIME; HIL_GPS time_usec in UTC); rockethil = our estimator (truth, GPS_INPUT). "
+                             "Default: px4 with --px4 or a serial target, else rockethil")
+    parser.add_argument("--bandwidth", action="store_true",
+                        help="print the bytes/s each message and the whole stream need (for the given --peer, "
+                             "--px4, config) against common serial baud rates, and exit")
     parser.add_argument("--px4", action="store_true",
                         help="PX4 SITL: be the TCP server PX4 connects to (port 4560), lockstep, PX4 sensor profile")
     parser.add_argument("--px4-port", metavar="N", type=int, default=None, help="TCP port for --px4 (default 4560; 0 = any free port, printed)")
@@ -46,7 +60,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--command-sysid", metavar="N", type=int, default=None,
                         help="accept commands only from this MAVLink system id (0 = any; default [link] command_system_id = 1)")
     parser.add_argument("--lockstep-timeout", metavar="S", type=float, default=None,
-                        help="stop when the autopilot is silent this long in lockstep (default 5)")
+                        help="stop when the autopilot is silent this long in lockstep, or takes no bytes this "
+                             "long on TCP or serial (a peer that does not read); default 5")
     parser.add_argument("--connect-timeout", metavar="S", type=float, default=None,
                         help="--px4: how long to wait for PX4 to connect (default 120)")
     parser.add_argument("--truth-csv", metavar="FILE", default=None, help="write the truth trajectory (rockethil simulate CSV)")
@@ -76,6 +91,10 @@ def main(args) -> int:
         raise UserError(f"--command-sysid {args.command_sysid}: expected 0..255")
     if args.px4 and args.target:
         raise UserError("--px4 and --target: PX4 SITL connects to us over TCP; give one of them")
+    serial_target = bool(args.target) and args.target.startswith("serial:")
+    if serial_target and args.lockstep:
+        raise UserError("--lockstep with a serial target: PX4 HITL runs on its own clock (no lockstep); "
+                        "drop --lockstep")
 
     raw = load_config(args.config)
     check_config(raw)  # every table, not only this command's
@@ -87,6 +106,8 @@ def main(args) -> int:
         changes["lockstep_timeout_s"] = args.lockstep_timeout
     if args.connect_timeout is not None:
         changes["connect_timeout_s"] = args.connect_timeout
+    if args.bind is not None:
+        changes["bind"] = args.bind
     if args.px4_port is not None:
         if not 0 <= args.px4_port <= 65535:
             raise UserError(f"--px4-port {args.px4_port}: expected 0..65535 (0 = any free port)")
@@ -100,7 +121,8 @@ def main(args) -> int:
         key = load_key(args.signing_key)
 
     from emulator.link.emulator import Emulator, format_summary
-    from emulator.link.transport import TcpServerTransport, UdpTransport, parse_hostport
+    from emulator.link.transport import (SerialTransport, TcpServerTransport, UdpTransport, default_bind,
+                                         parse_hostport, parse_serial)
 
     quiet = args.quiet
 
@@ -108,12 +130,35 @@ def main(args) -> int:
         if not quiet:
             print(line, file=sys.stderr, flush=True)
 
-    if args.px4:
-        transport = TcpServerTransport(("0.0.0.0", cfg.px4_port))
+    target_text = args.target or cfg.target
+    serial_target = not args.px4 and target_text.startswith("serial:")
+    peer = args.peer or ("px4" if args.px4 or serial_target else "rockethil")
+    if serial_target and cfg.state_quaternion_rate_hz > 0:
+        raise UserError(f"[link] state_quaternion_rate_hz = {cfg.state_quaternion_rate_hz:g}: HIL_STATE_QUATERNION "
+                        f"never goes to real hardware (serial target); set it to 0")
+    if args.bandwidth:
+        from emulator.link.bandwidth import format_table, measure
+
+        table = measure(raw, link_config=cfg, peer=peer, px4=args.px4, seed=args.seed, signing_key=key)
+        print(format_table(table, baud=parse_serial(target_text, "--target")[1] if serial_target else None))
+        return 0
+    if serial_target:
+        device, baud = parse_serial(target_text, "--target")
+        from emulator.link.bandwidth import check_baud, measure
+
+        check_baud(measure(raw, link_config=cfg, peer=peer, px4=False, seed=args.seed, signing_key=key), baud,
+                   progress)
+        transport = SerialTransport(device, baud, send_timeout_s=cfg.lockstep_timeout_s)
+        progress(f"emulate: streaming to {transport.name} (peer profile {peer})")
+    elif args.px4:
+        transport = TcpServerTransport((cfg.bind or default_bind(), cfg.px4_port),
+                                       send_timeout_s=cfg.lockstep_timeout_s)
     else:
-        target = parse_hostport(args.target or cfg.target, "--target")
-        listen = parse_hostport(args.listen or cfg.listen, "--listen", default_host="0.0.0.0")
-        transport = UdpTransport(target, bind=listen)
+        target = parse_hostport(target_text, "--target")
+        listen = parse_hostport(args.listen or cfg.listen or "0", "--listen", default_host=cfg.bind or "")
+        if not listen[0]:
+            listen = (None, listen[1])  # default_bind of the resolved target
+        transport = UdpTransport(target, bind=listen, send_timeout_s=cfg.lockstep_timeout_s)
         if not quiet:
             progress(f"emulate: streaming to udp:{transport.target[0]}:{transport.target[1]} "
                      f"from {transport.local[0]}:{transport.local[1]}")
@@ -142,6 +187,8 @@ def main(args) -> int:
             progress=progress,
             truth_sink=truths.append if truths is not None else None,
             link_config=cfg,
+            peer=peer,
+            hardware=serial_target,
         )
         if truths is not None:
             truths.append(emu.truth)  # t = 0, as `rockethil simulate` writes it

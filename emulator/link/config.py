@@ -3,10 +3,16 @@
 ```toml
 [link]
 target = "udp:127.0.0.1:14560"   # where the UDP stream goes (--target overrides)
-listen = "0.0.0.0:0"             # local address of the UDP socket; commands come back to it
-system_id = 1                    # the emulator's MAVLink identity (system 1, component 51)
+listen = ""                      # local HOST:PORT of the UDP socket; commands come back to it
+                                 # ("" = port 0 on the bind address below)
+bind = ""                        # host the sockets listen on (--px4's TCP port, the UDP socket):
+                                 # "" = 127.0.0.1, or for a UDP target elsewhere the address of the
+                                 # interface that reaches it; "0.0.0.0" = every interface
+system_id = 250                  # the emulator's MAVLink identity (system 250, component 51): not 1
+                                 # (PX4 / ArduPilot vehicles, numbered upward in a fleet), 255
+                                 # (QGroundControl, MAVProxy, Mission Planner) or 245 (MAVSDK)
 component_id = 51
-command_system_id = 1            # take commands only from this system id (0 = any); PX4 SITL is 1
+command_system_id = 1            # take commands only from this system id (0 = any); PX4 is 1
 truth_rate_hz = 50.0             # SIM_STATE; 0 = off
 state_quaternion_rate_hz = 0.0   # HIL_STATE_QUATERNION without being asked; 0 = only on request
 allow_state_quaternion_requests = true   # honour SET_MESSAGE_INTERVAL for it (false for HITL)
@@ -16,7 +22,8 @@ hil_gps = true
 gps_input = true                 # GPS_INPUT (#232) alongside HIL_GPS
 px4_port = 4560
 px4_imu_rate_hz = 250.0          # PX4 profile (--px4): IMU rate (instance 0 also within +-16 g)
-lockstep_timeout_s = 5.0         # autopilot silence that ends a lockstep run
+lockstep_timeout_s = 5.0         # autopilot silence that ends a lockstep run; also how long a TCP or
+                                 # serial write may wait for a peer that does not read
 connect_timeout_s = 120.0        # how long --px4 waits for PX4 to connect
 spin_us = 300.0                  # pacing: sleep until this long before a deadline, then spin
 late_threshold_us = 500.0        # a tick released later than this counts as late
@@ -42,8 +49,9 @@ from emulator.link.servo import ServoConfig
 @dataclass(frozen=True)
 class LinkConfig:
     target: str = "udp:127.0.0.1:14560"
-    listen: str = "0.0.0.0:0"
-    system_id: int = 1
+    listen: str = ""
+    bind: str = ""
+    system_id: int = 250
     component_id: int = 51
     command_system_id: int = 1
     truth_rate_hz: float = 50.0
@@ -70,6 +78,7 @@ def load_link_config(raw) -> LinkConfig:
     cfg = dict(
         target=s.str("target", d.target),
         listen=s.str("listen", d.listen),
+        bind=s.str("bind", d.bind),
         system_id=s.int("system_id", d.system_id, ge=1, le=255),
         component_id=s.int("component_id", d.component_id, ge=1, le=255),
         command_system_id=s.int("command_system_id", d.command_system_id, ge=0, le=255),

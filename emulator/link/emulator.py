@@ -9,11 +9,21 @@ One `Emulator.step()` is one simulator tick:
 3. ``Simulation.step`` -> `Truth`; ``SensorSuite.step(truth)`` -> samples;
 4. encode the tick into one datagram: the HIL_SENSOR(s), then SIM_STATE (which takes that
    HIL_SENSOR's time), HIL_STATE_QUATERNION, HIL_GPS + GPS_INPUT for fixes delivered now,
-   HEARTBEAT, SYSTEM_TIME, command acknowledgements;
+   HEARTBEAT, SYSTEM_TIME, command acknowledgements (the peer profile below decides which);
 5. wait for the tick's wall-clock deadline (`pacing.Pacer`), send it, record it to the .tlog.
 
-The transport decides where the bytes go (UDP, PX4's TCP 4560, or a Python callback in-process), so
-the Monte Carlo and the live link run the same code.
+The transport decides where the bytes go (UDP, PX4's TCP 4560, a serial line, or a Python callback
+in-process), so the Monte Carlo and the live link run the same code.
+
+The peer profile decides what goes: ``"rockethil"`` (our estimator: everything above, HIL_GPS
+``time_usec`` = the fix's time of validity on the simulation timeline) or ``"px4"`` (only what PX4
+reads, `SimulatorMavlink.cpp` in SITL and `mavlink_receiver.cpp` in HITL: HEARTBEAT first, HIL_SENSOR,
+HIL_GPS, HIL_STATE_QUATERNION on request (SITL only), command acknowledgements; no SIM_STATE, GPS_INPUT
+or SYSTEM_TIME, which PX4 ignores). PX4 stores HIL_GPS ``time_usec`` as the fix's UTC time
+(``sensor_gps.time_utc_usec``), so the px4 profile sends the UNIX time of the time of validity there, and
+it withholds a fix whose NED velocity does not fit HIL_GPS's int16 cm/s (PX4 takes +-32767 as a real
++-327.67 m/s: docs/ARCHITECTURE.md, wire conventions). On real hardware (``hardware=True``: a serial
+link) HIL_STATE_QUATERNION is never sent: it would overwrite the autopilot's own state estimate.
 """
 
 from __future__ import annotations
@@ -41,9 +51,12 @@ from emulator.link.pacing import Pacer
 from emulator.link.receive import Receiver
 from emulator.link.servo import Servo
 from emulator.link.tlog import TlogWriter
-from emulator.link.transport import LinkClosed, Transport
+from emulator.link.transport import LinkClosed, LinkTimeout, Transport
 from emulator.sensors.samples import BaroSample, GpsSample, ImuSample, MagSample
 
+
+#: the peer profiles (see the module docstring)
+PEERS = ("rockethil", "px4")
 
 #: after the last tick, the emulator reads the autopilot's replies still in flight: until the reply to
 #: the last HIL_SENSOR arrives (a peer stamping its replies with the sensor times), else until no reply
@@ -83,9 +96,12 @@ class Emulator:
     lockstep: one HIL_SENSOR step per HIL_ACTUATOR_CONTROLS after the first one (PX4 contract);
     tlog_path: record every packet sent and received; signing_key: 32-byte MAVLink 2 key or None;
     duration_s: stop after this much simulation time (None: until the simulator is done);
-    px4: PX4 SITL profile (IMU rate / accel range overrides, HIL_STATE_QUATERNION on request);
+    px4: PX4 SITL (HIL_STATE_QUATERNION on request); the px4 peer profile also sets PX4's sensor profile
+    (IMU rate / accel range overrides);
     simulation / sensors: ready-made objects instead of building them from `raw`;
-    progress: callable(str) for status lines (None = silent); truth_sink: callable(Truth) per tick.
+    progress: callable(str) for status lines (None = silent); truth_sink: callable(Truth) per tick;
+    peer: "rockethil" or "px4" (what the other end reads; default "px4" with px4=True, else
+    "rockethil"); hardware: the peer is a real flight controller (never HIL_STATE_QUATERNION).
     """
 
     def __init__(
@@ -106,9 +122,16 @@ class Emulator:
         progress_every_s: float = 1.0,
         truth_sink=None,
         link_config: LinkConfig | None = None,
+        peer: str | None = None,
+        hardware: bool = False,
     ):
         self.cfg = link_config if link_config is not None else load_link_config(raw)
         cfg = self.cfg
+        self.peer = peer or ("px4" if px4 else "rockethil")
+        if self.peer not in PEERS:
+            raise ValueError(f"peer {self.peer!r}: expected one of {', '.join(PEERS)}")
+        self.to_px4 = self.peer == "px4"
+        self.hardware = hardware
         if simulation is None:
             from sim.config import load_sim_config
             from sim.simulation import Simulation
@@ -120,7 +143,7 @@ class Emulator:
             from emulator.sensors.suite import SensorSuite
 
             scfg = load_sensor_config(raw)
-            if px4:  # IMUs at 250 Hz, instance 0 within +-16 g / +-2000 deg/s; noise stays on
+            if self.to_px4:  # IMUs at 250 Hz, instance 0 within +-16 g / +-2000 deg/s; noise stays on
                 scfg = px4_profile(scfg, imu_rate_hz=cfg.px4_imu_rate_hz)
             sensors = SensorSuite(scfg, seed, self.sim.meta, self.sim.dt_us)
         self.sensors = sensors
@@ -147,10 +170,11 @@ class Emulator:
 
         self.utc_start = self._utc_start()
         self.truth_every = _Every(cfg.truth_rate_hz)
-        self.hsq_every = _Every(cfg.state_quaternion_rate_hz)
+        self.hsq_every = _Every(0.0 if hardware else cfg.state_quaternion_rate_hz)
         self.heartbeat_every = _Every(cfg.heartbeat_rate_hz)
         self.systime_every = _Every(cfg.system_time_rate_hz)
-        self.allow_hsq_requests = cfg.allow_state_quaternion_requests
+        self.allow_hsq_requests = cfg.allow_state_quaternion_requests and not hardware
+        self.gps_withheld = 0  # px4 profile: fixes not sent because their velocity does not fit HIL_GPS
 
         self.truth = self.sim.truth()
         self.sensors.warm_up(self.truth)  # before the pacer's clock starts (the simulator's kernel is loaded)
@@ -303,6 +327,9 @@ class Emulator:
         pack = self.packer.pack
         pack_fields = self.packer.pack_fields
         has_id0 = False
+        heartbeat_due = self.heartbeat_every.due(truth.t_us)
+        if heartbeat_due and self.to_px4:  # PX4 HITL takes the simulator's stream only after a heartbeat
+            out.append(pack(enc.heartbeat()))
         if imus:
             if len(imus) > 1:
                 imus.sort(key=_instance)
@@ -330,7 +357,7 @@ class Emulator:
                 if inst == 0:
                     has_id0 = True
                     self._recent_id0_us.append(imu.t_us)
-            if self.truth_every.due(truth.t_us):
+            if not self.to_px4 and self.truth_every.due(truth.t_us):
                 out.append(pack_fields(enc.SIM_STATE, enc.sim_state_fields(truth)))
         if self.hsq_every.due(truth.t_us):
             out.append(pack(enc.hil_state_quaternion(truth, sat=self.sat)))
@@ -339,13 +366,21 @@ class Emulator:
             if last is not None and g.t_us <= last:
                 raise RuntimeError(f"GPS {g.instance}: t_us {g.t_us} not after {last} (sensor contract)")
             self._last_gps_t[g.instance] = g.t_us
+            if self.to_px4:
+                if not self.cfg.hil_gps:
+                    continue
+                if not enc.hil_gps_velocity_fits(g):
+                    self.gps_withheld += 1
+                    continue
+                out.append(pack(enc.hil_gps(g, sat=self.sat, time_usec=enc.utc_unix_us(self.utc_start, g.t_us))))
+                continue
             if self.cfg.hil_gps:
                 out.append(pack(enc.hil_gps(g, sat=self.sat)))
             if self.cfg.gps_input:
                 out.append(pack(enc.gps_input(g, self.utc_start, sat=self.sat)))
-        if self.heartbeat_every.due(truth.t_us):
+        if heartbeat_due and not self.to_px4:
             out.append(pack(enc.heartbeat()))
-        if self.systime_every.due(truth.t_us):
+        if not self.to_px4 and self.systime_every.due(truth.t_us):
             out.append(pack(enc.system_time(self.utc_start, truth.t_us)))
         if self._pending_out:
             out.extend(pack(m) for m in self._pending_out)
@@ -449,7 +484,7 @@ class Emulator:
             if self.progress is not None:
                 self.progress(f"emulate: link closed: {exc}")
             self.link_closed = str(exc)
-        except (LockstepTimeout, SimulationDiverged) as exc:
+        except (LockstepTimeout, LinkTimeout, SimulationDiverged) as exc:
             self.error = str(exc)
         except KeyboardInterrupt:  # Ctrl-C / forwarded SIGINT: stop cleanly, keep the summary
             self.interrupted = True
@@ -531,6 +566,10 @@ class Emulator:
             "rate_sim_hz": {k: v / sim_s for k, v in sent.items()} if sim_s > 0 else {},
             "rate_wall_hz": {k: v / wall for k, v in sent.items()} if wall > 0 else {},
             "saturated": dict(self.sat),
+            "peer": self.peer,
+            "hil_gps_withheld_velocity_range": self.gps_withheld,
+            "system_id": self.cfg.system_id,
+            "component_id": self.cfg.component_id,
             "pacing": self.pacer.stats.summary() if self.speed is not None else {"ticks": 0, "unpaced": True},
             "lockstep": self.lockstep.summary(),
             "commands": dict(self.commands),
@@ -554,6 +593,9 @@ def format_summary(s: dict) -> str:
     ]
     for k in sorted(s["sent"]):
         lines.append(f"    {k:22s} {s['sent'][k]:8d}  {s['rate_sim_hz'].get(k, 0):9.2f} Hz  {s['rate_wall_hz'].get(k, 0):9.2f} Hz")
+    if s.get("hil_gps_withheld_velocity_range"):
+        lines.append(f"  HIL_GPS withheld (velocity beyond +-327.67 m/s, which PX4 would take as real): "
+                     f"{s['hil_gps_withheld_velocity_range']} fixes")
     if s["saturated"]:
         lines.append("  saturated fields (sent as +-32767 / 65534): " + ", ".join(f"{k} {v}" for k, v in sorted(s["saturated"].items())))
     p = s["pacing"]

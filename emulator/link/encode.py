@@ -184,23 +184,34 @@ def _gps_has_fix(gps) -> bool:
     return int(gps.fix_type) >= 2
 
 
-def hil_gps(gps, *, sat: Saturation):
+def hil_gps_velocity_fits(gps) -> bool:
+    """Whether the fix's NED velocity fits HIL_GPS's int16 cm/s fields without clipping (|v| <= 327.66 m/s
+    per axis). A fix without a position (fix_type < 2) carries no velocity: it fits."""
+    if not _gps_has_fix(gps):
+        return True
+    return all(abs(float(v)) * 100.0 < INT16_MAX_VALID + 0.5 for v in gps.v_ned_mps)
+
+
+def hil_gps(gps, *, sat: Saturation, time_usec: int | None = None):
     """HIL_GPS (#113) from a `GpsSample`: degE7, mm, cm/s (int16 saturating), eph/epv 1-sigma cm.
 
-    `time_usec` is the fix's time of validity. Without a fix (fix_type < 2) the position, velocity
-    and accuracy fields carry their 'unknown' values.
+    `time_usec` is the fix's time of validity on the simulation timeline (the default), or the value
+    given: PX4 stores this field as the fix's UTC time, so its link passes the UNIX time in us of the
+    time of validity (`utc_unix_us`). Without a fix (fix_type < 2) the position, velocity and accuracy
+    fields carry their 'unknown' values.
     """
+    t_field = int(gps.t_us) if time_usec is None else int(time_usec)
     sats = int(gps.satellites) if 0 <= int(gps.satellites) < 255 else 255
     if not _gps_has_fix(gps):
         return mavlink.MAVLink_hil_gps_message(
-            int(gps.t_us), int(gps.fix_type), 0, 0, 0, UINT16_UNKNOWN, UINT16_UNKNOWN, UINT16_UNKNOWN,
+            t_field, int(gps.fix_type), 0, 0, 0, UINT16_UNKNOWN, UINT16_UNKNOWN, UINT16_UNKNOWN,
             0, 0, 0, UINT16_UNKNOWN, sats, int(gps.instance), 0,
         )
     vn, ve, vd = (float(v) for v in gps.v_ned_mps)
     ground_mps = math.hypot(vn, ve)
     cog_cdeg = int(round(math.degrees(math.atan2(ve, vn)) * 100.0)) % 36000
     return mavlink.MAVLink_hil_gps_message(
-        int(gps.t_us),
+        t_field,
         int(gps.fix_type),
         clip_int32(gps.lat_deg * 1e7, "HIL_GPS.lat", sat),
         clip_int32(gps.lon_deg * 1e7, "HIL_GPS.lon", sat),
@@ -359,12 +370,15 @@ class Packer:
     def __init__(self, mav):
         self.mav = mav
         self.counts: Counter = Counter()
+        self.bytes: Counter = Counter()  # bytes packed per message type (frames with header, CRC, signature)
         self._direct: dict = {}
 
     def pack(self, msg) -> bytes:
         buf = msg.pack(self.mav)
         self.mav.seq = (self.mav.seq + 1) % 256
-        self.counts[msg.get_type()] += 1
+        name = msg.get_type()
+        self.counts[name] += 1
+        self.bytes[name] += len(buf)
         return buf
 
     def pack_fields(self, cls, fields: tuple) -> bytes:
@@ -385,4 +399,5 @@ class Packer:
         crc = _MCRF4XX(frame[1:] + bytes((cls.crc_extra,)), 0xFFFF)
         mav.seq = (seq + 1) % 256
         self.counts[cls.msgname] += 1
+        self.bytes[cls.msgname] += len(frame) + 2
         return frame + _CRC.pack(crc)

@@ -1,4 +1,4 @@
-"""Byte transports for the link: one interface, three carriers.
+"""Byte transports for the link: one interface, four carriers.
 
 A `Transport` moves whole MAVLink packets' bytes:
 - ``send(data)`` sends one datagram (UDP) or writes the bytes to the stream (TCP);
@@ -9,8 +9,14 @@ A `Transport` moves whole MAVLink packets' bytes:
 
 `UdpTransport` sends to a fixed target from one socket and receives commands on that same socket
 (the natural reply address for a peer). `TcpServerTransport` is the simulator side of PX4 SITL's
-TCP 4560 link (PX4 connects as the client). `CallbackTransport` runs in-process: the same emulator
-code path hands its bytes to a function (the Monte Carlo feeds the estimator directly).
+TCP 4560 link (PX4 connects as the client). `SerialTransport` writes to a serial device (a flight
+controller in HITL over USB or a UART; pymavlink's `mavserial` opens it with pyserial).
+`CallbackTransport` runs in-process: the same emulator code path hands its bytes to a function (the
+Monte Carlo feeds the estimator directly).
+
+Nothing blocks for ever: every send waits at most `send_timeout_s` for the peer to take the bytes (a TCP
+peer that connected and never reads, a serial line without a reader) and then raises `LinkTimeout`.
+Sockets listen on 127.0.0.1 unless told otherwise (`default_bind`).
 """
 
 from __future__ import annotations
@@ -26,6 +32,37 @@ from rockethil.errors import UserError
 
 class LinkClosed(Exception):
     """The peer closed the connection (TCP) or the link can no longer carry data."""
+
+
+class LinkTimeout(UserError):
+    """The peer has not taken the bytes sent to it for `send_timeout_s` (it stopped reading)."""
+
+
+def _send_timeout(what: str, timeout_s: float, queued: int, sent: int) -> LinkTimeout:
+    return LinkTimeout(f"{what}: the peer has taken no data for {timeout_s:g} s ({sent} bytes sent, {queued} "
+                       f"still queued); it is not reading (stopped or hung): see --lockstep-timeout")
+
+
+def default_bind(target_host: str | None = None) -> str:
+    """The host to listen on when none is given: 127.0.0.1, or for a UDP target that is not on this
+    machine the address of the interface that reaches it (the kernel's route), so that the socket still
+    listens on one interface only."""
+    if target_host is None:
+        return "127.0.0.1"
+    try:
+        host = socket.getaddrinfo(target_host, 1, socket.AF_INET, socket.SOCK_DGRAM)[0][4][0]
+    except socket.gaierror:
+        return "127.0.0.1"  # the target's own resolution reports the error
+    if host.startswith("127.") or host == "0.0.0.0":
+        return "127.0.0.1"
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        s.connect((host, 1))  # no packet is sent: this only asks the routing table
+        return s.getsockname()[0]
+    except OSError:
+        return "0.0.0.0"
+    finally:
+        s.close()
 
 
 class Transport:
@@ -84,8 +121,12 @@ class UdpTransport(Transport):
 
     stream = False
 
-    def __init__(self, target: tuple[str, int], bind: tuple[str, int] = ("0.0.0.0", 0)):
+    def __init__(self, target: tuple[str, int], bind: tuple[str | None, int] = ("127.0.0.1", 0),
+                 send_timeout_s: float = 5.0):
         self.target = _resolve(target[0], target[1], "link target")
+        if bind[0] is None:  # the default: see `default_bind`
+            bind = (default_bind(self.target[0]), bind[1])
+        self.send_timeout_s = send_timeout_s
         self.name = f"udp:{self.target[0]}:{self.target[1]}"
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
@@ -100,12 +141,20 @@ class UdpTransport(Transport):
             if exc.errno == errno.EADDRINUSE:
                 raise UserError(f"listen address {bind[0]}:{bind[1]}: port already in use") from None
             raise UserError(f"listen address {bind[0]}:{bind[1]}: cannot bind ({exc.strerror})") from None
+        self.sock.setblocking(False)
         self.local = self.sock.getsockname()[:2]
         self.send_errors = 0
 
     def send(self, data: bytes) -> None:
         try:
-            self.sock.sendto(data, self.target)
+            try:
+                self.sock.sendto(data, self.target)
+            except BlockingIOError:  # send buffer full: wait for room, at most send_timeout_s
+                if not select.select([], [self.sock], [], self.send_timeout_s)[1]:
+                    raise _send_timeout(self.name, self.send_timeout_s, len(data), 0) from None
+                self.sock.sendto(data, self.target)
+        except BlockingIOError:
+            self.send_errors += 1
         except OSError as exc:
             if exc.errno in (errno.ENETUNREACH, errno.EHOSTUNREACH, errno.EADDRNOTAVAIL, errno.EACCES, errno.EINVAL):
                 raise UserError(f"link target {self.target[0]}:{self.target[1]}: unreachable ({exc.strerror})") from None
@@ -136,7 +185,9 @@ class TcpServerTransport(Transport):
 
     stream = True
 
-    def __init__(self, bind: tuple[str, int] = ("0.0.0.0", 4560)):
+    def __init__(self, bind: tuple[str, int] = ("127.0.0.1", 4560), send_timeout_s: float = 5.0):
+        self.send_timeout_s = send_timeout_s
+        self.bytes_sent = 0
         self.srv = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
         self.srv.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         try:
@@ -165,6 +216,7 @@ class TcpServerTransport(Transport):
             if ready:
                 conn, addr = self.srv.accept()
                 conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+                conn.setblocking(False)  # every send waits in select, at most send_timeout_s
                 self.conn, self.peer = conn, addr
                 if progress:
                     progress(f"autopilot connected from {addr[0]}:{addr[1]}")
@@ -173,8 +225,25 @@ class TcpServerTransport(Transport):
     def send(self, data: bytes) -> None:
         if self.conn is None:
             raise LinkClosed("no autopilot connected")
+        view = memoryview(data)
+        t_end = None
         try:
-            self.conn.sendall(data)
+            while view:
+                try:
+                    n = self.conn.send(view)
+                except BlockingIOError:
+                    n = 0
+                if n:
+                    view = view[n:]
+                    self.bytes_sent += n
+                    t_end = None  # progress: the wait restarts
+                    continue
+                now = time.monotonic()
+                if t_end is None:
+                    t_end = now + self.send_timeout_s
+                if now >= t_end or not select.select([], [self.conn], [], t_end - now)[1]:
+                    raise _send_timeout(f"PX4 TCP link {self.local[0]}:{self.local[1]}", self.send_timeout_s,
+                                        len(view), self.bytes_sent)
         except (BrokenPipeError, ConnectionResetError):
             raise LinkClosed("autopilot closed the TCP connection") from None
 
@@ -218,6 +287,85 @@ class TcpServerTransport(Transport):
                 pass
             conn.close()
         self.srv.close()
+
+
+def parse_serial(text: str, what: str) -> tuple[str, int]:
+    """'serial:DEVICE:BAUD' -> (device, baud); the device may itself contain ':' (the last one splits)."""
+    body = text[len("serial:"):] if text.startswith("serial:") else text
+    device, sep, baud_s = body.rpartition(":")
+    if not sep or not device:
+        raise UserError(f"{what} = {text!r}: expected serial:DEVICE:BAUD (e.g. serial:/dev/ttyACM0:921600)")
+    try:
+        baud = int(baud_s)
+    except ValueError:
+        raise UserError(f"{what} = {text!r}: baud rate {baud_s!r} is not an integer") from None
+    if not 50 <= baud <= 20_000_000:
+        raise UserError(f"{what} = {text!r}: baud rate {baud} outside 50..20000000")
+    return device, baud
+
+
+def open_serial(device: str, baud: int, what: str):
+    """Open `device` at `baud` with pymavlink's serial transport (`mavutil.mavserial`, pyserial underneath),
+    8N1, no flow control; returns the pyserial port (non-blocking reads). UserError when it cannot."""
+    import emulator.link.mav  # noqa: F401  (MAVLINK20 before mavutil)
+
+    try:
+        import serial  # noqa: F401
+    except ImportError:
+        raise UserError(f"{what}: serial links need pyserial (pip install pyserial)") from None
+    import os
+
+    from pymavlink import mavutil
+
+    if not os.path.exists(device):
+        raise UserError(f"{what}: serial device {device!r} does not exist")
+    try:
+        link = mavutil.mavserial(device, baud=baud, autoreconnect=False)
+    except Exception as exc:  # serial.SerialException, OSError
+        raise UserError(f"{what}: cannot open serial device {device!r} ({exc})") from None
+    return link.port
+
+
+class SerialTransport(Transport):
+    """A serial line (HITL: a flight controller on USB or a UART): a byte stream, like TCP."""
+
+    stream = True
+
+    def __init__(self, device: str, baud: int, send_timeout_s: float = 5.0):
+        self.device, self.baud = device, baud
+        self.name = f"serial:{device}:{baud}"
+        self.send_timeout_s = send_timeout_s
+        self.port = open_serial(device, baud, "--target")
+        self.port.write_timeout = send_timeout_s
+        self.bytes_sent = 0
+
+    def send(self, data: bytes) -> None:
+        import serial
+
+        try:
+            n = self.port.write(data)
+        except serial.SerialTimeoutException:
+            raise _send_timeout(self.name, self.send_timeout_s, len(data), self.bytes_sent) from None
+        except (serial.SerialException, OSError) as exc:
+            raise LinkClosed(f"serial device {self.device}: {exc}") from None
+        self.bytes_sent += n or 0
+
+    def recv(self, timeout: float = 0.0) -> list[bytes]:
+        import serial
+
+        try:
+            if timeout > 0 and not select.select([self.port.fileno()], [], [], timeout)[0]:
+                return []
+            n = self.port.in_waiting
+            return [self.port.read(n)] if n else []
+        except (serial.SerialException, OSError) as exc:
+            raise LinkClosed(f"serial device {self.device}: {exc}") from None
+
+    def close(self) -> None:
+        try:
+            self.port.close()
+        except Exception:
+            pass
 
 
 class CallbackTransport(Transport):

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import socket
 import sys
@@ -138,7 +139,7 @@ def main() -> int:
             send_raw(bytes(unk))  # unknown message id
         out["injected"] += 1
 
-    out = {"injected": 0, "sensors": 0, "replies": 0, "after_stop": 0, "dt_us": {}, "sim_state": [], "hsq": 0, "acks": [],
+    out = {"injected": 0, "sensors": 0, "replies": 0, "after_stop": 0, "dt_us": {}, "sim_state": [], "hsq": 0, "hsq_state": [], "types": {}, "acks": [],
            "signed_in": 0, "bad": 0, "first_reply_at_sensor": None, "eof": False}
     last_t = None
     said_hello = False
@@ -164,9 +165,15 @@ def main() -> int:
                 if not said_hello and (peer is not None or a.tcp):
                     said_hello = True
                     send(mavlink.MAVLink_heartbeat_message(2, 12, 0, 0, 3, 3))
-                    send(mavlink.MAVLink_command_long_message(1, 51, 511, 0, 115, 5000, 0, 0, 0, 0, 0))
-                if typ == "HIL_STATE_QUATERNION":
+                    send(mavlink.MAVLink_command_long_message(0, 0, 511, 0, 115, 5000, 0, 0, 0, 0, 0))
+                out["types"][typ] = out["types"].get(typ, 0) + 1
+                if typ == "HIL_STATE_QUATERNION":  # the truth PX4 may ask for, in the same columns as SIM_STATE
                     out["hsq"] += 1
+                    w, x, y, z = m.attitude_quaternion
+                    pitch = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
+                    yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+                    out["hsq_state"].append([m.time_usec, m.lat, m.lon, m.alt * 1e-3, m.vx * 0.01, m.vy * 0.01,
+                                             m.vz * 0.01, pitch, yaw])
                 elif typ == "COMMAND_ACK":
                     out["acks"].append([m.command, m.result])
                 elif typ == "SIM_STATE":

@@ -10,6 +10,7 @@ import pytest
 
 from emulator.link.emulator import Emulator
 from emulator.link.transport import CallbackTransport
+from emulator.link.config import LinkConfig
 from rockethil.config import load_config
 
 from linkhelpers import mavlink
@@ -90,7 +91,7 @@ def test_state_quaternion_by_configuration_and_request_policy():
     raw = load_config(CONFIG, overrides={"link": {"state_quaternion_rate_hz": 100.0, "truth_rate_hz": 25.0,
                                                    "allow_state_quaternion_requests": False}})
     req = mavlink.MAVLink(None, 1, 1)
-    pending = [mavlink.MAVLink_command_long_message(1, 51, 511, 0, 115, 5000, 0, 0, 0, 0, 0).pack(req)]
+    pending = [mavlink.MAVLink_command_long_message(LinkConfig().system_id, 51, 511, 0, 115, 5000, 0, 0, 0, 0, 0).pack(req)]
 
     def recv():
         out_ = list(pending)

@@ -80,8 +80,10 @@ def test_px4_tcp_lockstep_and_fins_change_the_trajectory(tmp_path):
     rc, text, idle, s2 = px4_run(tmp_path, common, ["--duration", "2.5"], "disarmed")
     assert rc == 0, text
     assert s2["commands"].get("applied", 0) == 0 and s2["commands"]["disarmed"] > 0
-    a = {round(r[0], -3): r for r in armed["sim_state"] if r[0] is not None}
-    b = {round(r[0], -3): r for r in idle["sim_state"] if r[0] is not None}
+    # PX4's link carries only what PX4 reads: no SIM_STATE, GPS_INPUT or SYSTEM_TIME; truth by request
+    assert not {"SIM_STATE", "GPS_INPUT", "SYSTEM_TIME"} & set(armed["types"]), armed["types"]
+    a = {round(r[0], -3): r for r in armed["hsq_state"]}
+    b = {round(r[0], -3): r for r in idle["hsq_state"]}
     early = [t for t in a if t in b and t < 0.9e6]
     late = [t for t in a if t in b and t > 2.3e6]
     assert early and late

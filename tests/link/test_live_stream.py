@@ -48,7 +48,7 @@ def test_no_bad_data_and_all_mavlink2_from_the_emulator(run):
         assert raw[0] == 0xFD
         for m in dg:
             assert m.get_type() != "BAD_DATA", m
-            assert (m.get_srcSystem(), m.get_srcComponent()) == (1, 51)
+            assert (m.get_srcSystem(), m.get_srcComponent()) == (250, 51)  # [link] system_id: not PX4's 1
     hb = msgs(run, "HEARTBEAT")
     assert hb and all((h.type, h.autopilot) == (9, 8) for h in hb)
 
