@@ -150,6 +150,10 @@ def main(args) -> int:
                             declination_deg=args.declination, signing_key=key,
                             gps_outage=outage)
     sender = _parse_sender(args)
+    if (args.listen or "").startswith("serial:") and not args.replay:  # a bad serial line fails now
+        from estimator.serial_link import check_device
+
+        check_device(args.listen)
     # every output path is checked before anything is created or received
     rrd = None if args.no_rrd or args.viewer else (args.rrd or "estimate.rrd")
     for option, path in (("--rrd", rrd), ("--estimates", args.estimates), ("--summary", args.summary)):

@@ -1,8 +1,8 @@
 """`rockethil estimate --listen serial:DEVICE:BAUD`: the estimator at the end of a serial line.
 
 A serial line is a byte stream, not datagrams: frames may arrive split across reads and garbage may sit
-between them. One persistent pymavlink parser (robust mode) finds the frames (resynchronising after
-garbage, checking each CRC); the frames are regrouped the way the emulator writes them and the way a
+between them. `Regrouper` finds the frames (checking each CRC, resynchronising byte by byte after
+garbage); the frames are regrouped the way the emulator writes them and the way a
 .tlog replay groups them (`estimator.tlog`): a group starts at each HIL_SENSOR of the primary IMU
 instance and holds everything up to the next one. A group is handed to `Estimator.feed` when the next one
 starts, or when the line has been quiet for `FLUSH_S` (the last tick of a burst, or a sender waiting for
@@ -25,8 +25,9 @@ from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 from rockethil.errors import UserError  # noqa: E402
 
 HIL_SENSOR_ID = 107
-#: a group still open is fed after the line has been quiet this long
-FLUSH_S = 0.002
+#: a group still open is fed after the line has been quiet this long: longer than the gaps inside one
+#: tick's bytes on a real line (a USB-serial adapter delivers in bursts: FTDI's latency timer is 16 ms)
+FLUSH_S = 0.05
 
 
 def parse_serial(text: str) -> tuple[str, int]:
@@ -41,6 +42,13 @@ def parse_serial(text: str) -> tuple[str, int]:
         raise UserError(f"--listen {text!r}: expected serial:DEVICE:BAUD with a baud rate in 50..20000000 "
                         f"(e.g. serial:/dev/ttyUSB0:921600)")
     return device, baud
+
+
+def check_device(text: str) -> None:
+    """The --listen serial form and the device's existence, checked before any work (one-line UserError)."""
+    device, baud = parse_serial(text)
+    if not os.path.exists(device):
+        raise UserError(f"--listen serial:{device}:{baud}: serial device {device!r} does not exist")
 
 
 def open_port(device: str, baud: int):
@@ -59,35 +67,82 @@ def open_port(device: str, baud: int):
         raise UserError(f"--listen serial:{device}:{baud}: cannot open ({exc})") from None
 
 
+try:
+    from fastcrc.crc16 import mcrf4xx as _mcrf4xx
+except ImportError:  # pymavlink's own CRC (slower)
+    _mcrf4xx = None
+
+_CRC_EXTRA = {k: v.crc_extra for k, v in mavlink.mavlink_map.items()}
+
+
+def _crc(data: bytes) -> int:
+    if _mcrf4xx is not None:
+        return _mcrf4xx(data, 0xFFFF)
+    return mavlink.x25crc(data).crc
+
+
 class Regrouper:
-    """Byte stream -> datagram-like groups of whole frames (see the module docstring)."""
+    """Byte stream -> datagram-like groups of whole frames (see the module docstring).
+
+    Framing: a frame starts at 0xFD (MAVLink 2) or 0xFE (MAVLink 1); its length comes from the header and
+    its CRC (with the message's CRC_EXTRA) must hold. A start byte whose frame fails the CRC, or whose
+    message id is unknown, is one byte of garbage: the search goes on from the next byte, so a fake start
+    marker in garbage never swallows the real frame behind it. Garbage runs come out on their own."""
 
     def __init__(self, primary_instance: int = 0):
         self.primary = primary_instance
-        self.mav = mavlink.MAVLink(None)
-        self.mav.robust_parsing = True
+        self.buf = bytearray()
         self.group: list[bytes] = []
         self.bytes_in = 0
 
     def feed(self, chunk: bytes) -> list[bytes]:
         """The groups (and rejected byte runs) completed by `chunk`, in order."""
         self.bytes_in += len(chunk)
+        self.buf += chunk
+        buf = self.buf
         out: list[bytes] = []
-        try:
-            msgs = self.mav.parse_buffer(chunk) or []
-        except Exception:  # never crash on what the line carries
-            out.append(bytes(chunk))
-            return out
-        for m in msgs:
-            if m.get_msgId() < 0:  # MAVLink_bad_data: garbage, bad CRC
-                out.append(bytes(getattr(m, "data", b"")) or b"\x00")
-                continue
-            frame = bytes(m.get_msgbuf())
-            if m.get_msgId() == HIL_SENSOR_ID and int(getattr(m, "id", 0)) == self.primary and self.group:
+        i, n = 0, len(buf)
+        junk_start = None
+        while i < n:
+            b = buf[i]
+            ln = 0
+            if b == 0xFD and i + 10 <= n:
+                ln = 10 + buf[i + 1] + 2 + (13 if buf[i + 2] & 1 else 0)
+                msgid = buf[i + 7] | (buf[i + 8] << 8) | (buf[i + 9] << 16)
+                body = 10 + buf[i + 1]
+            elif b == 0xFE and i + 6 <= n:
+                ln = 6 + buf[i + 1] + 2
+                msgid = buf[i + 5]
+                body = 6 + buf[i + 1]
+            elif b in (0xFD, 0xFE):
+                break  # a header still incomplete: wait for more bytes
+            if ln:
+                if i + ln > n:
+                    break  # wait for the rest of the frame
+                extra = _CRC_EXTRA.get(msgid)
+                frame = bytes(buf[i:i + ln])
+                if extra is not None and _crc(frame[1:body] + bytes((extra,))) == frame[body] | (frame[body + 1] << 8):
+                    if junk_start is not None:
+                        out.append(bytes(buf[junk_start:i]))
+                        junk_start = None
+                    self._frame(frame, msgid, out)
+                    i += ln
+                    continue
+            if junk_start is None:
+                junk_start = i
+            i += 1
+        if junk_start is not None:
+            out.append(bytes(buf[junk_start:i]))
+        del buf[:i]
+        return out
+
+    def _frame(self, frame: bytes, msgid: int, out: list) -> None:
+        if msgid == HIL_SENSOR_ID and self.group:
+            inst = (frame[10 + 64] if frame[1] > 64 else 0) if frame[0] == 0xFD else 0
+            if inst == self.primary:
                 out.append(b"".join(self.group))
                 self.group = []
-            self.group.append(frame)
-        return out
+        self.group.append(frame)
 
     def flush(self) -> bytes | None:
         if not self.group:

@@ -189,7 +189,7 @@ class Bench:
         pad = self.h.default_options().pad
         signed = T.resign(self.d, T.KEY)
         _e0, s0 = self.h.feed(signed, EstimatorOptions(pad=pad, signing_key=T.KEY))
-        unsigned, forger = T.signer(None, 1, 51), T.signer(T.WRONG_KEY, 1, 51)
+        unsigned, forger = T.signer(None, *self.h.EMULATOR_ID), T.signer(T.WRONG_KEY, *self.h.EMULATOR_ID)
         est = Estimator(EstimatorOptions(pad=pad, signing_key=T.KEY))
         injected = 0
         want = 0

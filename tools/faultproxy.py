@@ -501,7 +501,7 @@ class Fuzzer:
     "plausible time" kinds (offset by an odd number of microseconds so it never equals a good tick).
     """
 
-    def __init__(self, seed: int = 0, templates: list[bytes] | None = None, system_id: int = 1,
+    def __init__(self, seed: int = 0, templates: list[bytes] | None = None, system_id: int = 250,
                  component_id: int = 51, kinds: tuple[str, ...] = FUZZ_KINDS):
         os.environ.setdefault("MAVLINK20", "1")
         from pymavlink.dialects.v20 import common as mavlink
@@ -540,7 +540,7 @@ class Fuzzer:
             return self._pack(m.MAVLink_heartbeat_message(9, 8, 0, 0, 4, 3))
         if k == 5:
             return self._pack(m.MAVLink_hil_actuator_controls_message(t_us, [0.1] * 16, 129, 1))
-        return self._pack(m.MAVLink_command_long_message(1, 51, 511, 0, 115, 5000, 0, 0, 0, 0, 0))
+        return self._pack(m.MAVLink_command_long_message(250, 51, 511, 0, 115, 5000, 0, 0, 0, 0, 0))  # to the emulator
 
     N_VALID = 7
 

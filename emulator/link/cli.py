@@ -146,9 +146,13 @@ def main(args) -> int:
         device, baud = parse_serial(target_text, "--target")
         from emulator.link.bandwidth import check_baud, measure
 
-        check_baud(measure(raw, link_config=cfg, peer=peer, px4=False, seed=args.seed, signing_key=key), baud,
-                   progress)
         transport = SerialTransport(device, baud, send_timeout_s=cfg.lockstep_timeout_s)
+        try:
+            check_baud(measure(raw, link_config=cfg, peer=peer, px4=False, seed=args.seed, signing_key=key,
+                               sim_s=2.0), baud, progress)
+        except BaseException:
+            transport.close()
+            raise
         progress(f"emulate: streaming to {transport.name} (peer profile {peer})")
     elif args.px4:
         transport = TcpServerTransport((cfg.bind or default_bind(), cfg.px4_port),

@@ -246,7 +246,11 @@ def innovation_recorder():
 M_PER_DEG_LAT = 111_013.0  # at 38.6 deg (WGS-84 meridian arc), 0.1 % is plenty here
 
 
-def rewrite_gps(datagrams, offset_fn, system=(1, 51)):
+#: the emulator's MAVLink identity ([link] system_id, component_id defaults)
+EMULATOR_ID = (250, 51)
+
+
+def rewrite_gps(datagrams, offset_fn, system=EMULATOR_ID):
     """Datagrams with HIL_GPS / GPS_INPUT altered: offset_fn(t_s) -> None (unchanged) or
     (dn_m, de_m, dvn_mps, dve_mps) added to the fix of time of validity t_s. Other messages, and the
     order within each datagram, are kept; frames are re-packed (seq numbers change)."""

@@ -41,8 +41,8 @@ def parse(datagram: bytes) -> list:
 
 
 def resign(datagrams: list[bytes], key: bytes) -> list[bytes]:
-    """The captured stream re-packed as the emulator would send it with a key (system 1, component 51)."""
-    mav = signer(key, 1, 51)
+    """The captured stream re-packed as the emulator would send it with a key (its system and component)."""
+    mav = signer(key, *harness.EMULATOR_ID)
     return [b"".join(bytes(msg.pack(mav)) for msg in parse(d)) for d in datagrams]
 
 
@@ -93,7 +93,7 @@ def test_estimator_rejects_unsigned_forged_tampered_replayed(signed_stream, sign
 
     _e0, s0 = signed_clean
     assert s0["link"]["unsigned_rejected"] == s0["link"]["bad_signature"] == s0["link"]["replayed"] == 0
-    unsigned, forger = signer(None, 1, 51), signer(WRONG_KEY, 1, 51)
+    unsigned, forger = signer(None, *harness.EMULATOR_ID), signer(WRONG_KEY, *harness.EMULATOR_ID)
     est = Estimator(EstimatorOptions(pad=harness.default_options().pad, signing_key=KEY))
     want = {"unsigned_rejected": 0, "bad_signature": 0, "replayed": 0}
     for k, d in enumerate(signed_stream):
@@ -121,7 +121,7 @@ def test_estimator_rejects_unsigned_forged_tampered_replayed(signed_stream, sign
 
 @pytest.mark.parametrize("with_key", [False, True], ids=["unsigned-link", "signed-link"])
 def test_estimator_ignores_unexpected_system_id(captured, signed_stream, with_key):
-    """The estimator locks onto the sender of the first HIL_SENSOR (the emulator, 1/51): a well-formed (and,
+    """The estimator locks onto the sender of the first HIL_SENSOR (the emulator, 250/51): a well-formed (and,
     with a key, correctly signed) HIL_SENSOR from system 42 is counted as foreign and ignored."""
     from estimator.pipeline import Estimator, EstimatorOptions
 
@@ -139,7 +139,7 @@ def test_estimator_ignores_unexpected_system_id(captured, signed_stream, with_ke
     _e, s0 = harness.feed(stream, EstimatorOptions(pad=pad, signing_key=KEY if with_key else None))
     assert s["link"]["sensor_received"] == s0["link"]["sensor_received"], "system 42's samples were taken"
     assert s["link"]["foreign_sender"] == sent > 1000 and s0["link"]["foreign_sender"] == 0
-    assert s["link"]["sender"] == [1, 51]
+    assert s["link"]["sender"] == list(harness.EMULATOR_ID)
     assert s["link"]["unsigned_rejected"] == s["link"]["bad_signature"] == s["link"]["replayed"] == 0
     assert s["sensors"] == s0["sensors"]
     assert s["position_rms_m"] == pytest.approx(s0["position_rms_m"], abs=1e-9)  # the same filter, bit for bit
@@ -207,7 +207,7 @@ def test_signed_emulator_and_estimator_processes_under_attack(tmp_path):
         emu = harness.start(argv)
         peer, unsigned, forger = signer(KEY, 1, 1), signer(None, 1, 1), signer(WRONG_KEY, 1, 1)
         foreign = signer(KEY, 42, 1)
-        est_unsigned, est_forger = signer(None, 1, 51), signer(WRONG_KEY, 1, 51)
+        est_unsigned, est_forger = signer(None, *harness.EMULATOR_ID), signer(WRONG_KEY, *harness.EMULATOR_ID)
         n = {"legit": 0, "emu_hostile": 0, "est_hostile": 0}
         last = None
         time.sleep(4.0)  # the emulator is up and streaming by now (it exits on its own at 10 s of flight)

@@ -34,7 +34,7 @@ class PtyCable:
     def _run(self):
         peer = {self.m_a: self.m_b, self.m_b: self.m_a}
         while not self._stop:
-            r, _, _ = select.select(list(peer), [], [], 0.1)
+            r, _, _ = select.select(list(peer), [], [], 0.05)
             for fd in r:
                 try:
                     data = os.read(fd, 65536)
@@ -51,7 +51,7 @@ class PtyCable:
                     try:
                         view = view[os.write(peer[fd], view):]
                     except BlockingIOError:
-                        select.select([], [peer[fd]], [], 0.1)
+                        select.select([], [peer[fd]], [], 0.005)
 
     def close(self):
         self._stop = True
