@@ -16,8 +16,8 @@ DEFAULT_LISTEN = "udp:0.0.0.0:14560"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--listen", default=None, metavar="udp:HOST:PORT",
-                   help=f"UDP address to receive the HIL stream on (default {DEFAULT_LISTEN})")
+    p.add_argument("--listen", default=None, metavar="udp:HOST:PORT|serial:DEV:BAUD",
+                   help=f"UDP address to receive the HIL stream on (default {DEFAULT_LISTEN}), or a serial line")
     p.add_argument("--replay", metavar="FILE.tlog", help="replay a .tlog as fast as possible instead of listening")
     out = p.add_mutually_exclusive_group()
     out.add_argument("--rrd", metavar="FILE.rrd", help="Rerun recording file (default: estimate.rrd)")
@@ -195,6 +195,10 @@ def main(args) -> int:
                             declination_deg=args.declination, signing_key=key,
                             gps_outage=outage)
     sender = _parse_sender(args)
+    if (args.listen or "").startswith("serial:") and not args.replay:  # a bad serial line fails now
+        from estimator.serial_link import check_device
+
+        check_device(args.listen)
     # every output path is checked before anything is created or received
     rrd = None if args.no_rrd or args.viewer else (args.rrd or "estimate.rrd")
     for option, path in (("--rrd", rrd), ("--estimates", args.estimates), ("--summary", args.summary)):
@@ -229,6 +233,10 @@ def main(args) -> int:
     try:
         if args.replay:
             _replay(est, args)
+        elif (args.listen or "").startswith("serial:"):
+            from estimator import serial_link
+
+            serial_link.listen(est, args, _STOP)
         else:
             _listen(est, args)
     except KeyboardInterrupt:  # a Ctrl-C before the handler was in place

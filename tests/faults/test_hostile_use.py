@@ -79,7 +79,7 @@ def test_one_foreign_datagram_before_the_stream_does_not_take_the_estimator(tmp_
         est.kill()
     e = json.loads((tmp_path / "emu.json").read_text())
     link = json.loads(est.summary.read_text())["link"]
-    assert link["sender"] == [1, 51]
+    assert link["sender"] == list(harness.EMULATOR_ID)
     assert link["sensor_received"] == e["ticks"]  # every sample of the stream, none of system 99
     assert link["foreign_sender"] == 1
     assert link["restarts"] == 0
