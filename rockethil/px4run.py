@@ -500,6 +500,10 @@ def build_emulate_argv(args, out: Path, port: int, sysid: int, emu_opts: set[str
     """argv of ``rockethil emulate --px4`` for this run."""
     emu = [sys.executable, "-m", "rockethil.cli", "emulate", "--px4", "--px4-port", str(port),
            "--tlog", str(out / "flight.tlog")]
+    if "--peer" in emu_opts:
+        # our estimator replays flight.tlog after the flight: it needs the truth (SIM_STATE), GPS_INPUT and
+        # HIL_GPS on the simulation timeline, which the px4 profile leaves out (PX4 ignores them)
+        emu += ["--peer", "rockethil"]
     if "--command-sysid" in emu_opts:
         emu += ["--command-sysid", str(sysid)]  # PX4 instance N speaks as MAVLink system N + 1
     if "--lockstep-timeout" in emu_opts:

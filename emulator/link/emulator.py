@@ -96,8 +96,9 @@ class Emulator:
     lockstep: one HIL_SENSOR step per HIL_ACTUATOR_CONTROLS after the first one (PX4 contract);
     tlog_path: record every packet sent and received; signing_key: 32-byte MAVLink 2 key or None;
     duration_s: stop after this much simulation time (None: until the simulator is done);
-    px4: PX4 SITL (HIL_STATE_QUATERNION on request); the px4 peer profile also sets PX4's sensor profile
-    (IMU rate / accel range overrides);
+    px4: PX4 SITL (HIL_STATE_QUATERNION on request); PX4 SITL and the px4 peer profile also set PX4's sensor
+    profile (IMU rate / accel range overrides), whatever the peer profile (`rockethil run --px4` streams
+    the rockethil profile's messages to PX4 as well, so that our estimator can replay the recording);
     simulation / sensors: ready-made objects instead of building them from `raw`;
     progress: callable(str) for status lines (None = silent); truth_sink: callable(Truth) per tick;
     peer: "rockethil" or "px4" (what the other end reads; default "px4" with px4=True, else
@@ -143,7 +144,7 @@ class Emulator:
             from emulator.sensors.suite import SensorSuite
 
             scfg = load_sensor_config(raw)
-            if self.to_px4:  # IMUs at 250 Hz, instance 0 within +-16 g / +-2000 deg/s; noise stays on
+            if self.to_px4 or px4:  # IMUs at 250 Hz, instance 0 within +-16 g / +-2000 deg/s; noise stays on
                 scfg = px4_profile(scfg, imu_rate_hz=cfg.px4_imu_rate_hz)
             sensors = SensorSuite(scfg, seed, self.sim.meta, self.sim.dt_us)
         self.sensors = sensors
