@@ -39,6 +39,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    "azimuth from true north, and the vehicle's roll on the rail, as [launch] gives them. The "
                    "rail alignment then starts from it (0.1 deg pointing, 0.5 deg roll) instead of levelling "
                    "the accelerometer, which makes the accelerometer and magnetometer biases observable on the rail")
+    p.add_argument("--pad-sigma", metavar="N,E,D", help="1 sigma of the surveyed pad position, north, east, "
+                   "down (m); the survey is the filter's position prior at the rail alignment (default 0.05 m)")
+    p.add_argument("--launcher-sigma", metavar="EL,AZ,ROLL", help="1 sigma of the surveyed launcher's elevation, "
+                   "azimuth and roll (deg) (default: 0.1 deg pointing, 0.5 deg roll)")
+    p.add_argument("--config", metavar="FILE.toml", help="the run's configuration: the filter's sensor model "
+                   "(noise, bias stability, ranges, rates, GNSS accuracy and correlation, mounting positions) "
+                   "from its [sensors] datasheet presets and overrides (default: the built-in default suite)")
     p.add_argument("--declination", type=float, metavar="DEG", help="magnetic declination for the initial heading "
                    "(default: WMM at the pad on the stream's date when pygeomag is available, else 0)")
     p.add_argument("--gps-outage", metavar="START,END", help="ignore GPS fixes from START to END seconds after "
@@ -82,6 +89,34 @@ def _parse_launcher(text: str | None):
     if not (0 < el <= 90 and math.isfinite(az) and math.isfinite(roll)):
         raise UserError(f"--launcher {text!r}: elevation must be in (0, 90] deg, azimuth and roll finite")
     return (el, az, roll)
+
+
+def _parse_sigmas(option: str, text: str | None, expected: str):
+    from rockethil.errors import UserError
+
+    if text is None:
+        return None
+    v = _three_numbers(option, text, expected)
+    if not all(math.isfinite(x) and x > 0 for x in v):
+        raise UserError(f"{option} {text!r}: expected {expected}, each a positive finite 1 sigma")
+    return v
+
+
+def _sensor_spec(path: str | None, quiet: bool):
+    """(specification, source text) of --config, or (None, None) with a line on stderr."""
+    if path is None:
+        if not quiet:
+            print("estimate: no --config: the filter uses its built-in sensor model (the default suite: BMI088, "
+                  "RM3100, MS5611, u-blox M9 class)", file=sys.stderr, flush=True)
+        return None, None
+    import os
+
+    from rockethil.errors import UserError
+    from estimator.spec import load_sensor_spec
+
+    if not os.path.isfile(path):
+        raise UserError(f"--config {path!r}: no such file")
+    return load_sensor_spec(path), f"configuration {path}"
 
 
 def _parse_udp(text: str) -> tuple[str, int]:
@@ -146,9 +181,14 @@ def main(args) -> int:
         if not b > a:
             raise UserError(f"--gps-outage {args.gps_outage!r}: END must be after START")
         outage = (a, b)
+    spec, spec_source = _sensor_spec(args.config, args.quiet)
     opts = EstimatorOptions(pad=_parse_pad(args.pad), launcher_deg=_parse_launcher(args.launcher),
                             declination_deg=args.declination, signing_key=key,
-                            gps_outage=outage)
+                            gps_outage=outage,
+                            pad_sigma_ned_m=_parse_sigmas("--pad-sigma", args.pad_sigma, "N,E,D (m)"),
+                            launcher_sigma_deg=_parse_sigmas("--launcher-sigma", args.launcher_sigma,
+                                                             "EL,AZ,ROLL (deg)"),
+                            sensor_spec=spec, sensor_spec_source=spec_source)
     sender = _parse_sender(args)
     # every output path is checked before anything is created or received
     rrd = None if args.no_rrd or args.viewer else (args.rrd or "estimate.rrd")
@@ -325,6 +365,18 @@ def _print_summary(s: dict) -> None:
     print(f"  velocity RMS {f('velocity_rms_mps', 'm/s')}  max {f('velocity_max_mps', 'm/s')}")
     print(f"  tilt RMS {f('tilt_rms_deg', 'deg')}  heading RMS {f('heading_rms_deg', 'deg')}")
     print(f"  mean NEES {f('nees_mean', '')} (dof {s.get('nees_dof')})")
+    sv = s.get("survey") or {}
+    if sv.get("pad") is not None:
+        print(f"  told: pad sigma N/E/D {', '.join(f'{v:g}' for v in sv['pad_sigma_ned_m'])} m"
+              f" ({'given' if sv.get('pad_sigma_given') else 'built-in default'})", end="")
+        if sv.get("launcher_deg") is not None:
+            print(f", launcher sigma el/az/roll {', '.join(f'{v:g}' for v in sv['launcher_sigma_deg'])} deg"
+                  f" ({'given' if sv.get('launcher_sigma_given') else 'built-in default'})", end="")
+        print()
+    sm = s.get("sensor_model") or {}
+    if sm:
+        print(f"  sensor model: {sm.get('source')} (imu {sm.get('imu_preset')}, mag {sm.get('mag_preset')}, "
+              f"baro {sm.get('baro_preset')}, gps {sm.get('gps_preset')})")
     for name, c in (s.get("sensors") or {}).items():
         print(f"  {name}: fused {c['fused']} rejected {c['rejected']} skipped {c['skipped']}")
     link = s.get("link", {})

@@ -12,7 +12,8 @@ transport differs), so the Monte Carlo engine can run it in process:
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
+from typing import Any
 
 import numpy as np
 
@@ -23,6 +24,7 @@ from estimator.align import (LiftoffDetector, StaticAccumulator, coarse_alignmen
                              is_static_sample)
 from estimator.decode import Decoder, GpsFix, SensorTick, TruthSample, UtcTime
 from estimator.earth import LocalFrame
+from estimator.spec import FilterModel, filter_model
 from estimator.fusion import Innovation, chi2_gate
 from estimator.fusion.baro import BaroFusion, BaroParams, pressure_altitude_m
 from estimator.fusion.gps import GpsFusion, GpsParams
@@ -138,6 +140,20 @@ class EstimatorOptions:
     #: the rail: ZYX Euler angles of body x along the rail, as `[launch]` of the configuration gives
     #: them). None: level with the accelerometer and find the heading with the magnetometer.
     launcher_deg: tuple[float, float, float] | None = None
+    #: 1 sigma of the surveyed pad position (north, east, down, m). None: `InitSigma.pad_pos_m` per axis.
+    #: The survey is one measurement of the pad: it is the filter's position prior at the rail alignment
+    #: (not a constraint repeated on the rail, which would count the same survey error again and again)
+    pad_sigma_ned_m: tuple[float, float, float] | None = None
+    #: 1 sigma of the surveyed launcher's elevation, azimuth and roll (deg), as errors of those ZYX Euler
+    #: angles. None: `InitSigma.launcher_pointing_rad` about the body's y and z axes, `launcher_roll_rad`
+    #: about x
+    launcher_sigma_deg: tuple[float, float, float] | None = None
+    #: the datasheet sensor specification (`emulator.sensors.config.SensorSuiteConfig`, from the run's
+    #: `[sensors]` table: `estimator.spec.load_sensor_spec`). None: the built-in model of the default
+    #: suite. The filter's noise model, limits and rates come from it (`estimator.spec.filter_model`)
+    sensor_spec: Any = None
+    #: where the specification came from (for the summary), e.g. the configuration file's path
+    sensor_spec_source: str | None = None
     declination_deg: float | None = None
     align_s: float = 2.0
     cov_rate_hz: float = 200.0
@@ -174,11 +190,31 @@ class EstimatorOptions:
     flight_align_min_climb_mps: float = 10.0  # GPS vertical speed needed: nose-first flight before apogee
 
 
+def apply_sensor_model(opt: EstimatorOptions) -> tuple[EstimatorOptions, FilterModel]:
+    """The options with the filter's sensor model taken from `opt.sensor_spec` (a copy; `opt` is not
+    changed), and that model. Without a specification: `opt` itself and the built-in model it already
+    carries (the default suite's)."""
+    if opt.sensor_spec is None:
+        return opt, FilterModel.builtin()
+    m = filter_model(opt.sensor_spec, opt.imu_instance, opt.sensor_spec_source or "specification")
+    noise = replace(opt.noise, gyro_nd_radps_rthz=m.gyro_nd_radps_rthz, accel_nd_mps2_rthz=m.accel_nd_mps2_rthz,
+                    gyro_bias_rw=m.gyro_bias_rw, accel_bias_rw=m.accel_bias_rw, baro_bias_rw_m=m.baro_bias_rw_m,
+                    gps_gm_sigma_h_m=m.gps_sigma_h_m, gps_gm_sigma_v_m=m.gps_sigma_v_m, gps_gm_tau_s=m.gps_tau_s)
+    init = replace(opt.init, gyro_bias_radps=m.gyro_turn_on_radps, gyro_bias_flight_radps=m.gyro_turn_on_flight_radps,
+                   accel_bias_mps2=m.accel_turn_on_mps2, accel_misalign=m.accel_misalign,
+                   gyro_misalign=m.gyro_misalign, gyro_gsens=m.gyro_gsens)
+    out = replace(opt, noise=noise, init=init, accel_range_mps2=m.accel_range_mps2,
+                  mag=replace(opt.mag, noise_uT=m.mag_noise_uT), baro=replace(opt.baro, noise_m=m.baro_noise_m),
+                  gps=replace(opt.gps, vel_noise_mps=m.gps_vel_sigma_mps),
+                  mag_rate_hz=min(opt.mag_rate_hz, m.mag_rate_hz), baro_rate_hz=min(opt.baro_rate_hz, m.baro_rate_hz))
+    return out, m
+
+
 class Estimator:
     """One estimator run (re-initialised on a sender restart). See the module docstring."""
 
     def __init__(self, options: EstimatorOptions | None = None, sinks: list | None = None):
-        self.opt = options or EstimatorOptions()
+        self.opt, self.model = apply_sensor_model(options or EstimatorOptions())
         self.decoder = Decoder(self.opt.signing_key)
         self.stream = StreamTracker(self.opt.restart_back_s)
         self.sinks = list(sinks or [])
@@ -555,6 +591,7 @@ class Estimator:
         self.summary.counters = counters
         res = self.summary.result(link)
         res["alignment"] = self.alignment
+        res.update(self.told())
         res["launcher_check"] = self.launcher_check
         res["gps_integrity"] = None if self.gps_f is None else self.gps_f.integrity.as_dict()
         res["gaps"] = {"count": len(self.gaps), "max_s": max((g["duration_s"] for g in self.gaps), default=0.0),
@@ -699,7 +736,10 @@ class Estimator:
             f = self.static.f_mean
             cos_a = float(-f @ down_b) / max(float(np.linalg.norm(f)), 1e-9)
             diff = math.degrees(math.acos(max(-1.0, min(1.0, cos_a))))
-            limit = math.degrees(3.0 * math.hypot(i.accel_bias_mps2 / 9.80665, i.launcher_pointing_rad))
+            p_theta = self._launcher_cov(q_launcher)
+            # the largest tilt sigma of the survey (the horizontal block of its covariance)
+            tilt_sig = math.sqrt(max(float(np.linalg.eigvalsh(p_theta[0:2, 0:2])[-1]), 0.0))
+            limit = math.degrees(3.0 * math.hypot(i.accel_bias_mps2 / 9.80665, tilt_sig))
             self.launcher_check = {"tilt_difference_deg": round(diff, 3), "limit_deg": round(limit, 3),
                                    "used": diff <= limit}
             if diff > limit:
@@ -707,8 +747,6 @@ class Estimator:
         if q_launcher is not None:
             q = q_launcher
             c = E.qdcm(q)
-            p_theta = c @ np.diag([i.launcher_roll_rad**2, i.launcher_pointing_rad**2,
-                                   i.launcher_pointing_rad**2]) @ c.T
             m_n = None if m_mean is None else c @ m_mean
             how = "launcher"
         else:
@@ -724,6 +762,27 @@ class Estimator:
                 m_n, sig_mn = m_wmm, i.mag_earth_wmm_uT
         bg = self.static.w_mean - E.qdcm(q).T @ frame.omega_ie_n0
         self._start_filter(t, frame, q, m_n, bg, p_theta, None, how, sig_mn)
+
+    def _launcher_cov(self, q_launcher: np.ndarray) -> np.ndarray:
+        """Covariance (3, 3) of the attitude error (global small angle, n0) of the surveyed launcher.
+
+        With `launcher_sigma_deg` (elevation, azimuth, roll errors of the ZYX Euler angles, q = Rz(az)
+        Ry(el) Rx(roll)): dtheta = e_z d_az + Rz(az) e_y d_el + Rz(az) Ry(el) e_x d_roll (the Euler-angle
+        rates mapped to the angular velocity; Titterton & Weston eq. 3.47), P = J diag(sigma^2) J^T.
+        Without: `InitSigma`'s pointing sigma about the body y and z axes and roll sigma about x."""
+        o, i = self.opt, self.opt.init
+        if o.launcher_sigma_deg is None:
+            c = E.qdcm(q_launcher)
+            return c @ np.diag([i.launcher_roll_rad**2, i.launcher_pointing_rad**2,
+                                i.launcher_pointing_rad**2]) @ c.T
+        el, az, _roll = (math.radians(v) for v in o.launcher_deg)
+        s_el, s_az, s_roll = (math.radians(v) for v in o.launcher_sigma_deg)
+        ca, sa, ce, se = math.cos(az), math.sin(az), math.cos(el), math.sin(el)
+        rz = np.array([[ca, -sa, 0.0], [sa, ca, 0.0], [0.0, 0.0, 1.0]])
+        ry = np.array([[ce, 0.0, se], [0.0, 1.0, 0.0], [-se, 0.0, ce]])
+        J = np.column_stack((rz @ np.array([0.0, 1.0, 0.0]), np.array([0.0, 0.0, 1.0]),
+                             rz @ ry @ np.array([1.0, 0.0, 0.0])))
+        return J @ np.diag([s_el**2, s_az**2, s_roll**2]) @ J.T
 
     def _try_init_in_flight(self, t: int, accel: np.ndarray) -> None:
         """In-flight alignment (`estimator.align.flight_alignment`): once a fresh 3D GPS fix shows the
@@ -809,7 +868,8 @@ class Estimator:
         P[np.diag_indices(S.NE)] = d
         P[S.ETH:S.ETH + 3, S.ETH:S.ETH + 3] = p_theta
         if moving is None and o.pad is not None:
-            P[S.EP:S.EP + 3, S.EP:S.EP + 3] = np.eye(3) * i.pad_pos_m**2
+            # the surveyed pad: its survey is the position prior (n0 is the NED frame at the pad)
+            P[S.EP:S.EP + 3, S.EP:S.EP + 3] = np.diag(np.asarray(self._pad_sigma(), dtype=np.float64) ** 2)
         else:
             # p = z_gps - b_gps: position and GPS error perfectly anticorrelated at the fix
             if moving is None:
@@ -844,7 +904,8 @@ class Estimator:
         self.filt.acc[E.ACC_HAVE_PREV] = 0.0
         self.filt.imu(t, np.zeros(3), np.zeros(3), 0.0)  # seed the history ring at t
         self.filt.acc[E.ACC_HAVE_PREV] = 0.0
-        pad_n0 = np.zeros(3) if o.pad is not None else None
+        # the pad survey is fused once, as the position prior above; the rail adds zero velocity only
+        pad_n0 = None
         self.gps_f = GpsFusion(frame, o.gps)
         self.baro_f = BaroFusion(frame, o.baro)
         self.mag_f = MagFusion(o.mag)
@@ -853,6 +914,27 @@ class Estimator:
         self.summary.frame = frame
         for s in self.sinks:
             s.initialised(frame, t)
+
+    def _pad_sigma(self) -> tuple[float, float, float]:
+        o = self.opt
+        return tuple(o.pad_sigma_ned_m) if o.pad_sigma_ned_m is not None else (o.init.pad_pos_m,) * 3
+
+    def told(self) -> dict:
+        """What the estimator was told: the survey (values, sigmas and whether they were given or the
+        built-in ones), and the sensor model (its source and figures)."""
+        o = self.opt
+        survey = {
+            "pad": None if o.pad is None else list(o.pad),
+            "pad_sigma_ned_m": None if o.pad is None else list(self._pad_sigma()),
+            "pad_sigma_given": o.pad_sigma_ned_m is not None,
+            "launcher_deg": None if o.launcher_deg is None else list(o.launcher_deg),
+            "launcher_sigma_deg": (None if o.launcher_deg is None else list(o.launcher_sigma_deg)
+                                   if o.launcher_sigma_deg is not None else
+                                   [math.degrees(o.init.launcher_pointing_rad)] * 2
+                                   + [math.degrees(o.init.launcher_roll_rad)]),
+            "launcher_sigma_given": o.launcher_sigma_deg is not None,
+        }
+        return {"survey": survey, "sensor_model": self.model.as_dict()}
 
     def _gps(self, fix: GpsFix) -> None:
         if self.last_gps_t_us is not None and fix.t_us <= self.last_gps_t_us:
