@@ -40,15 +40,33 @@ def launch_site(raw: RawConfig) -> tuple[Site, Site | None]:
     return pad, (float(launch.elevation_deg), float(launch.azimuth_deg), float(launch.roll_deg))
 
 
-def make_estimator(raw: RawConfig, pad: Site | None, launcher: Site | None = None):
+def make_estimator(raw: RawConfig, pad: Site | None, launcher: Site | None = None, *,
+                   pad_sigma_ned_m: Site | None = None, launcher_sigma_deg: Site | None = None):
     """The estimator pipeline as `rockethil estimate` builds it, without output sinks (no Rerun, no CSV).
 
     `pad`: the surveyed launch pad (lat deg, lon deg, ellipsoidal alt m) and `launcher` the surveyed
-    launcher attitude (elevation, azimuth, roll deg), as `rockethil run` passes them.
+    launcher attitude (elevation, azimuth, roll deg), with their survey 1-sigmas (NED m; deg), as
+    `rockethil run` passes them. The sensor specification comes from the configuration's `[sensors]`
+    table, as `rockethil estimate --config` reads it. Options this build's estimator does not have are
+    not passed.
     """
+    import dataclasses
+
     from estimator.pipeline import Estimator, EstimatorOptions
 
-    return Estimator(EstimatorOptions(pad=pad, launcher_deg=launcher))
+    have = {f.name for f in dataclasses.fields(EstimatorOptions)}
+    kw: dict[str, Any] = {"pad": pad, "launcher_deg": launcher}
+    if "pad_sigma_ned_m" in have and pad is not None:
+        kw["pad_sigma_ned_m"] = pad_sigma_ned_m
+    if "launcher_sigma_deg" in have and launcher is not None:
+        kw["launcher_sigma_deg"] = launcher_sigma_deg
+    if "sensor_spec" in have:
+        from emulator.sensors.config import load_sensor_config
+
+        kw["sensor_spec"] = load_sensor_config(raw)  # what `estimator.spec.load_sensor_spec` reads from a file
+        if "sensor_spec_source" in have:
+            kw["sensor_spec_source"] = f"configuration {raw.path if raw.path else '(built-in thesis)'}"
+    return Estimator(EstimatorOptions(**kw))
 
 
 def make_emulator(raw: RawConfig, seed: int, sink, truth_sink=None):
@@ -131,16 +149,23 @@ class TruthFigures:
 SUMMARY_KEYS = ("position_rms_m", "position_max_m", "velocity_rms_mps", "tilt_rms_deg", "heading_rms_deg",
                 "nees_mean", "nees_dof", "position_n_rms_m", "position_e_rms_m", "position_d_rms_m",
                 "velocity_max_mps", "tilt_max_deg", "heading_max_deg", "flight_position_rms_m",
-                "flight_position_max_m", "flight_nees_mean", "samples")
+                "flight_position_max_m", "flight_nees_mean", "samples",
+                *(f"outside3_{q}_{ax}" for q in ("pos", "vel", "att") for ax in "ned"), "outside3_max")
 
 
-def run_flight(raw: RawConfig, seed: int) -> tuple[dict[str, Any], dict[str, float]]:
+def run_flight(raw: RawConfig, seed: int, surveyed=None) -> tuple[dict[str, Any], dict[str, float]]:
     """Fly `raw` once through emulator and estimator in this process.
 
-    Returns (estimator summary with ``datagrams``/``bytes`` counts added, truth figures of
-    `TruthFigures`).
+    The estimator is given the surveyed pad and launcher of run seed `seed` (`rockethil.survey`; or
+    `surveyed`, a `Surveyed`, when given). Returns (estimator summary with ``datagrams``/``bytes``
+    counts, the ``survey`` block (`Surveyed.as_dict`) and the consistency figures of
+    `consistency_figures` added; truth figures of `TruthFigures`).
     """
-    est = make_estimator(raw, *launch_site(raw))
+    from rockethil.survey import surveyed_site
+
+    site = surveyed if surveyed is not None else surveyed_site(raw, seed)
+    est = make_estimator(raw, site.pad, site.launcher, pad_sigma_ned_m=site.pad_sigma_ned_m,
+                         launcher_sigma_deg=site.launcher_sigma_deg)
     counts = {"datagrams": 0, "bytes": 0}
     pending: list[bytes] = []  # the estimator takes the stream in batches (Estimator.feed_many)
 
@@ -158,7 +183,40 @@ def run_flight(raw: RawConfig, seed: int) -> tuple[dict[str, Any], dict[str, flo
     est.feed_many(pending)
     summary = dict(est.finish() or {})
     summary.update(counts)
+    summary["survey"] = site.as_dict()
+    summary.update(consistency_figures(est.summary.table()))
     return summary, figures.result(getattr(emu.sim, "events", ()))
+
+
+#: axes of the consistency figures: (name, error column, sigma column) of `SummaryAccumulator.table`
+_AXES = tuple((f"{q}_{ax}", e0 + k, s0 + k) for q, e0, s0 in (("pos", 2, 12), ("vel", 5, 15), ("att", 8, 18))
+              for k, ax in enumerate("ned"))
+
+
+def consistency_figures(table) -> dict[str, float]:
+    """Share of truth comparisons whose error lies outside +-3 sigma of the filter's covariance, per
+    local NED axis of position, velocity and attitude (``outside3_pos_n`` ...), and the worst of them
+    (``outside3_max``), over the whole run; ``outside3_samples`` counts the comparisons (those with a
+    finite error and sigma). A consistent Gaussian filter has 0.27 % per axis."""
+    import numpy as np
+
+    a = np.asarray(table, dtype=float)
+    out: dict[str, float] = {}
+    if a.ndim != 2 or a.shape[0] == 0 or a.shape[1] < 21:
+        return out
+    worst = 0.0
+    n_min = a.shape[0]
+    for name, ei, si in _AXES:
+        e, s = a[:, ei], a[:, si]
+        ok = np.isfinite(e) & np.isfinite(s)
+        n_min = min(n_min, int(ok.sum()))
+        share = float(np.mean(np.abs(e[ok]) > 3.0 * s[ok])) if ok.any() else float("nan")
+        out[f"outside3_{name}"] = share
+        if share == share:
+            worst = max(worst, share)
+    out["outside3_max"] = worst
+    out["outside3_samples"] = float(n_min)
+    return out
 
 
 def _flat_numbers(summary: dict[str, Any]) -> dict[str, float]:
@@ -182,13 +240,17 @@ def run_dispersed(data: dict[str, Any], directory: str, base_seed: int, index: i
     c0 = time.process_time()
     row: dict[str, Any] = {"run": int(index), "worker": f"{socket.gethostname()}:{os.getpid()}"}
     try:
+        from rockethil.survey import surveyed_site
+
         row["seed"] = dispersion.run_seed(base_seed, index)
         nominal = RawConfig(data=data, path=None, directory=Path(directory))
         mc = dispersion.load_montecarlo_config(nominal)
         values = dispersion.sample_run(mc.dispersions, base_seed, index)
         row.update(dispersion.flat_inputs(mc.dispersions, values))
         raw = RawConfig(data=dispersion.apply_values(data, mc.dispersions, values), path=None, directory=Path(directory))
-        summary, figures = run_flight(raw, row["seed"])
+        site = surveyed_site(raw, row["seed"])  # about the dispersed launch site and rail
+        row.update(site.record())
+        summary, figures = run_flight(raw, row["seed"], surveyed=site)
         row.update(figures)
         row.update(_flat_numbers(summary))
         row["status"] = "ok"

@@ -124,27 +124,48 @@ def default_out_dir() -> Path:
     return Path("out") / datetime.now().strftime("run-%Y%m%d-%H%M%S")
 
 
-def _site_of(config_path: str | None) -> tuple[tuple[float, float, float], tuple[float, float, float] | None]:
+def _site_of(config_path: str | None, seed: int = 0):
     """Check the configuration (the simulator's, the sensors' and the link's tables, before any process
-    starts: a mistake is a one-line error, exit 2); return its launch pad (lat deg, lon deg, alt m) and
-    launcher attitude (elevation, azimuth, roll deg; None for a free-flight start): the surveyed values
-    the estimator is given, as a launch crew would give them."""
+    starts: a mistake is a one-line error, exit 2); return its surveyed launch site for run seed `seed`
+    (`rockethil.survey.Surveyed`: the pad (lat deg, lon deg, alt m) and launcher attitude (elevation,
+    azimuth, roll deg; None for a free-flight start) as a launch crew surveys them, true value plus a
+    survey error drawn from the seed, with the survey's 1-sigmas): what the estimator is given."""
     from rockethil.config import check_config, load_config
-    from rockethil.offline import launch_site
+    from rockethil.survey import surveyed_site
 
     raw = load_config(config_path)
     check_config(raw)
-    return launch_site(raw)
+    return surveyed_site(raw, seed)
+
+
+def cli_default(module_name: str, dest: str):
+    """The default of option `dest` in a subcommand's parser (e.g. the emulator's --seed)."""
+    module = importlib.import_module(module_name)
+    parser = argparse.ArgumentParser(add_help=False)
+    module.add_arguments(parser)
+    return next((a.default for a in parser._actions if a.dest == dest), None)
+
+
+def _csv(values, fmt: str) -> str:
+    return ",".join(format(float(v), fmt) for v in values)
 
 
 def site_args(pad: tuple[float, float, float] | None, launcher: tuple[float, float, float] | None,
-              est_opts: set[str] | None = None) -> list[str]:
-    """The estimator's --pad and --launcher arguments (those of `est_opts` only, when given)."""
+              est_opts: set[str] | None = None, *, pad_sigma: tuple[float, float, float] | None = None,
+              launcher_sigma: tuple[float, float, float] | None = None) -> list[str]:
+    """The estimator's --pad, --launcher (and --pad-sigma, --launcher-sigma) arguments (those of
+    `est_opts` only, when given), each as one ``--opt=value`` word: a value starting with '-' (a southern
+    latitude) would otherwise read as an option."""
     out = []
-    if pad is not None and (est_opts is None or "--pad" in est_opts):
-        out += ["--pad", f"{pad[0]:.9f},{pad[1]:.9f},{pad[2]:.3f}"]
-    if launcher is not None and (est_opts is None or "--launcher" in est_opts):
-        out += ["--launcher", ",".join(f"{v:.6f}" for v in launcher)]
+
+    def add(opt: str, value) -> None:
+        if value is not None and (est_opts is None or opt in est_opts):
+            out.append(f"{opt}={value}")
+
+    add("--pad", None if pad is None else f"{pad[0]:.9f},{pad[1]:.9f},{pad[2]:.3f}")
+    add("--pad-sigma", None if pad is None or pad_sigma is None else _csv(pad_sigma, ".6g"))
+    add("--launcher", None if launcher is None else _csv(launcher, ".6f"))
+    add("--launcher-sigma", None if launcher is None or launcher_sigma is None else _csv(launcher_sigma, ".6g"))
     return out
 
 
@@ -369,18 +390,35 @@ def _fmt_summary(summary: dict) -> str:
     return "\n".join(lines)
 
 
+def _fmt_survey(site) -> str:
+    """One line: the survey error the estimator was given, and its 1-sigma."""
+    e, sg = site.pad_error_ned_m, site.pad_sigma_ned_m
+    text = (f"survey error   pad N {e[0]:+.3f} E {e[1]:+.3f} D {e[2]:+.3f} m "
+            f"(1-sigma {sg[0]:g}/{sg[1]:g}/{sg[2]:g} m)")
+    if site.launcher is not None:
+        le, ls = site.launcher_error_deg, site.launcher_sigma_deg
+        text += (f", launcher el {le[0]:+.3f} az {le[1]:+.3f} roll {le[2]:+.3f} deg "
+                 f"(1-sigma {ls[0]:g}/{ls[1]:g}/{ls[2]:g} deg)")
+    return text
+
+
 def build_commands(args, out: Path, port: int, emu_opts: set[str], est_opts: set[str],
                    pad: tuple[float, float, float] | None,
-                   launcher: tuple[float, float, float] | None = None) -> tuple[list[str], list[str]]:
-    """argv of the estimator and of the emulator for this run."""
+                   launcher: tuple[float, float, float] | None = None, *,
+                   pad_sigma: tuple[float, float, float] | None = None,
+                   launcher_sigma: tuple[float, float, float] | None = None) -> tuple[list[str], list[str]]:
+    """argv of the estimator and of the emulator for this run (`pad`, `launcher`: the surveyed site,
+    with the survey's 1-sigmas)."""
     py = [sys.executable, "-m", "rockethil.cli"]
     est = py + ["estimate", "--listen", f"udp:127.0.0.1:{port}", "--rrd", str(out / "flight.rrd"),
                 "--summary", str(out / "summary.json")]
     if "--estimates" in est_opts:
         est += ["--estimates", str(out / "estimates.csv")]
-    est += site_args(pad, launcher, est_opts)
-    if args.config and "--config" in est_opts:
-        est += ["--config", str(args.config)]
+    est += site_args(pad, launcher, est_opts, pad_sigma=pad_sigma, launcher_sigma=launcher_sigma)
+    if "--config" in est_opts:  # the sensor specification (the built-in thesis file without --config)
+        from rockethil.config import builtin_config_path
+
+        est += [f"--config={args.config or builtin_config_path('thesis')}"]
     emu = py + ["emulate", "--target", f"udp:127.0.0.1:{port}", "--tlog", str(out / "flight.tlog")]
     if args.config:
         emu += ["--config", str(args.config)]
@@ -418,9 +456,10 @@ def main(args) -> int:
         raise UserError(f"--seed {args.seed}: expected an integer >= 0")
     if args.config is not None and not Path(args.config).is_file():
         raise UserError(f"--config {args.config}: no such file")
-    pad, launcher = _site_of(args.config)
     emu_opts = cli_options(EMULATE_MODULE)
     est_opts = cli_options(ESTIMATE_MODULE)
+    seed = args.seed if args.seed is not None else int(cli_default(EMULATE_MODULE, "seed") or 0)
+    site = _site_of(args.config, seed)  # the survey error is drawn from the run's (the sensors') seed
 
     out = Path(args.out) if args.out else default_out_dir()
     try:
@@ -435,7 +474,9 @@ def main(args) -> int:
         port = args.port
     else:
         port = free_udp_port()
-    est_argv, emu_argv = build_commands(args, out, port, emu_opts, est_opts, pad, launcher)
+    est_argv, emu_argv = build_commands(args, out, port, emu_opts, est_opts, site.pad, site.launcher,
+                                        pad_sigma=site.pad_sigma_ned_m, launcher_sigma=site.launcher_sigma_deg)
+    (out / "survey.json").write_text(json.dumps(site.as_dict(), indent=2) + "\n")
     (out / "commands.txt").write_text(" ".join(est_argv) + "\n" + " ".join(emu_argv) + "\n")
 
     tail = ErrorTail(out / "estimates.csv") if "--estimates" in est_opts else None
@@ -524,6 +565,12 @@ def main(args) -> int:
             summary = json.loads(summary_path.read_text())
         except (OSError, ValueError):
             summary = None
+    if isinstance(summary, dict):  # the run's summary records the survey error the estimator was given
+        summary["survey"] = site.as_dict()
+        try:
+            summary_path.write_text(json.dumps(summary, indent=2, default=float) + "\n")
+        except OSError:
+            pass
 
     def ok(child: Child | None, rc: int | None) -> bool:
         if child is None or rc is None:
@@ -549,6 +596,7 @@ def main(args) -> int:
     if summary is not None:
         print("summary:")
         print(_fmt_summary(summary) or json.dumps(summary, indent=2))
+        print("  " + _fmt_survey(site))
     if interrupted:
         return 128 + interrupted[0]
     return 0 if (emu_ok and est_ok) else 1

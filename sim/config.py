@@ -25,6 +25,10 @@ Schema (defaults in brackets):
   [initial]].
 - ``[launch]`` lat_deg, lon_deg, alt_m, date (ISO), rail_length_m (> 0), elevation_deg [90], azimuth_deg
   [0], roll_deg [0], wait_s [0] (on the rail before ignition).
+- ``[launch.survey]`` what the launch crew's survey of the pad and the launcher is worth, 1-sigma:
+  pad_sigma_ned_m [0.05, 0.05, 0.10] (north, east, down), launcher_sigma_deg [0.1, 0.5, 0.5]
+  (elevation, azimuth, roll); optional pad_error_ned_m / launcher_error_deg: a given survey error
+  (surveyed minus true) instead of one drawn from the run seed (`rockethil.survey`).
 - ``[initial]`` (instead of a rail launch: free flight from t = 0, as in the NESC check-cases)
   lat_deg, lon_deg, alt_m, date, v_ned_mps (relative to Earth), euler_deg = [roll, pitch, yaw]
   (3-2-1 from local NED), omega_body_degps, omega_relative_to = "ned" | "earth" | "inertial" ["ned"].
@@ -100,6 +104,28 @@ class EnvironmentConfig:
     ground_alt_m: float
 
 
+#: Default survey 1-sigmas of `[launch.survey]`, for a careful survey. Pad: an RTK GNSS fix on the pad
+#: marker (u-blox ZED-F9P class: 0.01 m + 1 ppm CEP horizontal, about twice that vertical) plus taping
+#: the vehicle's reference point from the marker on the rail: 5 cm north and east, 10 cm down (the
+#: height also carries the antenna-height and datum bookkeeping). Launcher: rail elevation from a
+#: digital inclinometer laid on the rail (0.1 deg class, e.g. a digital level's +-0.1 deg at 0/90 deg);
+#: rail azimuth and the vehicle's roll on the rail (the direction of the rail's face) from a sighting
+#: compass (+-0.5 deg, declination taken from the World Magnetic Model).
+SURVEY_PAD_SIGMA_NED_M = (0.05, 0.05, 0.10)
+SURVEY_LAUNCHER_SIGMA_DEG = (0.1, 0.5, 0.5)
+
+
+@dataclass(frozen=True)
+class SurveyConfig:
+    """`[launch.survey]`: 1-sigma of the surveyed pad position (NED m) and launcher attitude (elevation,
+    azimuth, roll deg); a given error (surveyed minus true) replaces the draw when not None."""
+
+    pad_sigma_ned_m: tuple[float, float, float] = SURVEY_PAD_SIGMA_NED_M
+    launcher_sigma_deg: tuple[float, float, float] = SURVEY_LAUNCHER_SIGMA_DEG
+    pad_error_ned_m: tuple[float, float, float] | None = None
+    launcher_error_deg: tuple[float, float, float] | None = None
+
+
 @dataclass
 class LaunchConfig:
     """Rail launch (rail is not None) or free-flight initial state (initial is not None)."""
@@ -118,6 +144,7 @@ class LaunchConfig:
     euler_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)
     omega_body_degps: tuple[float, float, float] = (0.0, 0.0, 0.0)
     omega_relative_to: str = "ned"
+    survey: SurveyConfig = field(default_factory=SurveyConfig)
 
 
 @dataclass
@@ -365,8 +392,23 @@ def _read_launch(sec: Section) -> LaunchConfig:
     az = sec.float("azimuth_deg", 0.0, ge=-360.0, le=360.0)
     roll = sec.float("roll_deg", 0.0, ge=-360.0, le=360.0)
     wait = sec.float("wait_s", 0.0, ge=0.0)
+    survey = _read_survey(sec.section("survey", {}))
     sec.finish()
-    return LaunchConfig(lat, lon, alt, date, rail, el, az, roll, wait)
+    return LaunchConfig(lat, lon, alt, date, rail, el, az, roll, wait, survey=survey)
+
+
+def _read_survey(sec: Section) -> SurveyConfig:
+    pad = tuple(sec.floats("pad_sigma_ned_m", list(SURVEY_PAD_SIGMA_NED_M), n=3, gt=0.0))
+    launcher = tuple(sec.floats("launcher_sigma_deg", list(SURVEY_LAUNCHER_SIGMA_DEG), n=3, gt=0.0))
+    pad_err = sec.floats("pad_error_ned_m", None, n=3)
+    launcher_err = sec.floats("launcher_error_deg", None, n=3)
+    if pad_err is not None and any(abs(v) > 1000.0 for v in pad_err):
+        raise sec.fail("pad_error_ned_m", pad_err, "errors within 1000 m")
+    if launcher_err is not None and any(abs(v) > 30.0 for v in launcher_err):
+        raise sec.fail("launcher_error_deg", launcher_err, "errors within 30 deg")
+    sec.finish()
+    return SurveyConfig(pad, launcher, None if pad_err is None else tuple(pad_err),
+                        None if launcher_err is None else tuple(launcher_err))
 
 
 def _read_initial(sec: Section) -> LaunchConfig:

@@ -1,5 +1,11 @@
 """`python tools/bench.py ekf [--tlog FILE] [--no-rrd] [--per-datagram] [--repeat N]`: estimator replay throughput.
 
+`python tools/bench.py ekf --profiles [--seeds N] [--jobs J] [--only NAME,...] [--json FILE]`: accuracy and
+consistency on the profile suite `configs/profiles/*.toml` (and the survey cases), N seeded real flights
+each through the offline path (`rockethil.offline.run_flight`: surveyed pad and launcher drawn from the
+seed, the configuration's sensor specification given), with the issue's acceptance bars (see
+`bench_profiles.py`).
+
 `python tools/bench.py ekf --nees-runs N [--jobs J] [--seed0 S] [--config FILE]`: filter consistency on
 the real default flight: N seeded runs of simulator -> sensors -> MAVLink -> estimator in process
 (`rockethil.offline.run_flight`, the `rockethil run` code path without sockets, surveyed pad given),
@@ -58,6 +64,10 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--jobs", type=int, default=1, help="worker processes for --nees-runs")
     ap.add_argument("--seed0", type=int, default=0, help="first seed for --nees-runs")
     ap.add_argument("--config", default=None, help="configuration for --nees-runs (default: the thesis flight)")
+    if "--profiles" in argv:
+        from bench_profiles import main as profiles_main
+
+        return profiles_main([v for v in argv if v != "--profiles"])
     a = ap.parse_args(argv)
     if a.nees_runs > 0:
         return _nees_main(a)

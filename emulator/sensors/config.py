@@ -26,6 +26,8 @@ list ``imu = []`` removes them; unknown keys, unknown presets, negative noise, r
     preset = "ms5611"              # ms5611 | bmp388 | px4-gazebo
     [sensors.gps]                  # GpsConfig fields
     preset = "ublox-m9"            # ublox-m9 | matlab-gpssensor | px4-gazebo
+    position_m = [1.0, 0.0, 0.0]   # antenna [m aft of the nose tip, right, down]; default: at IMU
+                                   # instance 0 (the receiver on the flight computer), or the CG without an IMU
 
 Vector parameters take a number (all axes) or a list of 3; matrices a 3x3 list of lists
 (`misalignment_pct` also a number: every off-diagonal term).
@@ -192,11 +194,22 @@ def _default(kind: str) -> list:
     return out
 
 
+def _gps_at_imu(cfg: SensorSuiteConfig) -> SensorSuiteConfig:
+    """Receivers without an antenna position get the primary IMU's (instance 0, else the first; none
+    without an IMU: at the centre of mass)."""
+    if not cfg.imu or all(g.position_m is not None for g in cfg.gps):
+        return cfg
+    imu = next((c for c in cfg.imu if c.instance == 0), cfg.imu[0])
+    pos = tuple(float(v) for v in imu.position_m)
+    return replace(cfg, gps=tuple(g if g.position_m is not None else replace(g, position_m=pos) for g in cfg.gps))
+
+
 def default_suite_config() -> SensorSuiteConfig:
     """The thesis rocket's suite: BMI088 (imu 0) and ADXL375 (imu 1) at 1 kHz, RM3100 at 100 Hz,
-    MS5611 at 50 Hz, u-blox M9-class GNSS at 10 Hz (see `presets.DEFAULT_SUITE`)."""
-    return SensorSuiteConfig(imu=tuple(_default("imu")), mag=tuple(_default("mag")),
-                             baro=tuple(_default("baro")), gps=tuple(_default("gps")))
+    MS5611 at 50 Hz, u-blox M9-class GNSS at 10 Hz with its antenna at the avionics bay (see
+    `presets.DEFAULT_SUITE`)."""
+    return _gps_at_imu(SensorSuiteConfig(imu=tuple(_default("imu")), mag=tuple(_default("mag")),
+                                         baro=tuple(_default("baro")), gps=tuple(_default("gps"))))
 
 
 def load_sensor_config(raw: RawConfig) -> SensorSuiteConfig:
@@ -221,8 +234,8 @@ def load_sensor_config(raw: RawConfig) -> SensorSuiteConfig:
             seen.add(c.instance)
         out[kind] = sorted(items, key=lambda c: c.instance)
     sec.finish()
-    cfg = SensorSuiteConfig(imu=tuple(out["imu"]), mag=tuple(out["mag"]), baro=tuple(out["baro"]),
-                            gps=tuple(out["gps"]), profile=profile)
+    cfg = _gps_at_imu(SensorSuiteConfig(imu=tuple(out["imu"]), mag=tuple(out["mag"]), baro=tuple(out["baro"]),
+                                        gps=tuple(out["gps"]), profile=profile))
     return px4_profile(cfg) if profile == "px4" else cfg
 
 

@@ -9,6 +9,15 @@ exp(-1 / (rate_hz * correlation_time_s)). (MATLAB drives its recursion with sigm
 accuracy parameters are the stationary 1-sigma errors, which is what eph/epv report.)
 Velocity error: white, `velocity_accuracy_mps` per NED axis.
 
+Antenna lever arm: the receiver reports the antenna's position and velocity. With the antenna at
+`position_m` = [metres aft of the nose tip, right, down] and the centre of mass at `cg_from_nose_m`
+(truth), the lever arm in body axes is r = [cg - x, y, z] and (rigid body, Titterton & Weston sec. 11.2.2)
+    p_ant = p_cg + C r,    v_ant = v_cg + C (omega x r)            (C = C_body_to_ned)
+with omega the truth's body rate (`omega_body_radps`, inertial; the Earth-rate part of omega x r is
+below 0.1 mm/s for a lever arm of 1 m and is kept). `position_m` None: at the centre of mass (no lever
+arm); the `[sensors]` reader puts a receiver without a position at the primary IMU (`config`).
+The fix logic below uses the centre of mass's acceleration.
+
 Reported position: lat/lon/height of truth + error, with the NED metres turned into geodetic increments
 by the WGS84 radii of curvature (dlat = e_n / (M + h), dlon = e_e / ((N + h) cos lat), dh = -e_d).
 The error keeps evolving during an outage (the receiver's error state is not reset).
@@ -59,6 +68,8 @@ class GpsConfig:
     export_logic: str = "and"  # "and" | "or"
     reacquisition_s: float = 1.0
     instance: int = 0
+    #: antenna position [m aft of the nose tip, m right, m down]; None: at the centre of mass
+    position_m: tuple | None = None
 
     def k(self) -> float:
         """Per-sample decay factor."""
@@ -111,14 +122,27 @@ class GpsModel:
         self.err = np.array([e0, e1, e2])
         vt0, vt1, vt2 = truth.v_ned_mps.tolist()
         va = cfg.velocity_accuracy_mps
-        v0, v1, v2 = vt0 + va * n3, vt1 + va * n4, vt2 + va * n5
         w, x, y, z = truth.q_body_to_ned.tolist()
+        o0 = o1 = o2 = 0.0
+        if cfg.position_m is not None:  # antenna lever arm (module docstring), as `_lever` row by row
+            r0 = float(truth.cg_from_nose_m) - float(cfg.position_m[0])
+            r1, r2 = float(cfg.position_m[1]), float(cfg.position_m[2])
+            p, q, rr = truth.omega_body_radps.tolist()
+            c0, c1, c2 = q * r2 - rr * r1, rr * r0 - p * r2, p * r1 - q * r0
+            o0 = (w * w + x * x - y * y - z * z) * r0 + 2.0 * (x * y - w * z) * r1 + 2.0 * (x * z + w * y) * r2
+            o1 = 2.0 * (x * y + w * z) * r0 + (w * w - x * x + y * y - z * z) * r1 + 2.0 * (y * z - w * x) * r2
+            o2 = 2.0 * (x * z - w * y) * r0 + 2.0 * (y * z + w * x) * r1 + (w * w - x * x - y * y + z * z) * r2
+            vt0 += (w * w + x * x - y * y - z * z) * c0 + 2.0 * (x * y - w * z) * c1 + 2.0 * (x * z + w * y) * c2
+            vt1 += 2.0 * (x * y + w * z) * c0 + (w * w - x * x + y * y - z * z) * c1 + 2.0 * (y * z - w * x) * c2
+            vt2 += 2.0 * (x * z - w * y) * c0 + 2.0 * (y * z + w * x) * c1 + (w * w - x * x - y * y + z * z) * c2
+        v0, v1, v2 = vt0 + va * n3, vt1 + va * n4, vt2 + va * n5
         a, b, c = truth.f_body_mps2.tolist()
         g0, g1, g2 = truth.g_ned_mps2.tolist()
         a0 = (w * w + x * x - y * y - z * z) * a + 2.0 * (x * y - w * z) * b + 2.0 * (x * z + w * y) * c + g0
         a1 = 2.0 * (x * y + w * z) * a + (w * w - x * x + y * y - z * z) * b + 2.0 * (y * z - w * x) * c + g1
         a2 = 2.0 * (x * z - w * y) * a + 2.0 * (y * z + w * x) * b + (w * w - x * x - y * y + z * z) * c + g2
         a_mag = math.sqrt(a0 * a0 + a1 * a1 + a2 * a2)
+        vt0, vt1, vt2 = truth.v_ned_mps.tolist()  # the fix logic: the centre of mass
         v_h = math.sqrt(vt0 * vt0 + vt1 * vt1)
         speed = math.sqrt(vt0 * vt0 + vt1 * vt1 + vt2 * vt2)
         alt = float(truth.alt_m)
@@ -135,9 +159,9 @@ class GpsModel:
         den = 1.0 - WGS84_E2 * sin_lat * sin_lat
         r_n = WGS84_A_M / math.sqrt(den)
         r_m = r_n * (1.0 - WGS84_E2) / den
-        lat_deg = (lat + e0 / (r_m + alt)) * (180.0 / math.pi)
-        lon_deg = (float(truth.lon_rad) + e1 / ((r_n + alt) * cos_lat)) * (180.0 / math.pi)
-        alt_m = alt - e2
+        lat_deg = (lat + (e0 + o0) / (r_m + alt)) * (180.0 / math.pi)
+        lon_deg = (float(truth.lon_rad) + (e1 + o1) / ((r_n + alt) * cos_lat)) * (180.0 / math.pi)
+        alt_m = alt - (e2 + o2)
         nan = 1.0 if fixed else math.nan
         return GpsSample(
             t_us=t_us, t_deliver_us=t_us + self.latency_us, instance=cfg.instance, fix_type=3 if fixed else 0,
@@ -145,6 +169,22 @@ class GpsModel:
             v_ned_mps=np.array([v0 * nan, v1 * nan, v2 * nan]), eph_m=cfg.horizontal_accuracy_m * nan,
             epv_m=cfg.vertical_accuracy_m * nan, sacc_mps=cfg.velocity_accuracy_mps * nan,
             satellites=cfg.satellites if fixed else 0)
+
+    def _lever(self, cols: dict, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """(C r, C (omega x r)) per row (N, 3) in NED: the antenna's offset from the centre of mass and
+        its velocity relative to it (zeros without an antenna position)."""
+        pos = self.cfg.position_m
+        if pos is None:
+            return np.zeros((n, 3)), np.zeros((n, 3))
+        r = np.empty((n, 3))
+        r[:, 0] = np.asarray(cols["cg_from_nose_m"], float) - float(pos[0])
+        r[:, 1] = float(pos[1])
+        r[:, 2] = float(pos[2])
+        w = np.asarray(cols["omega_body_radps"], float)
+        wxr = np.stack([w[:, 1] * r[:, 2] - w[:, 2] * r[:, 1], w[:, 2] * r[:, 0] - w[:, 0] * r[:, 2],
+                        w[:, 0] * r[:, 1] - w[:, 1] * r[:, 0]], axis=1)
+        q = np.asarray(cols["q_body_to_ned"], float)
+        return rotate_body_to_ned(q, r), rotate_body_to_ned(q, wxr)
 
     def measure(self, cols: dict) -> dict:
         """cols: ``t_us``, ``lat_rad``, ``lon_rad``, ``alt_m`` (N,), ``v_ned_mps``, ``f_body_mps2``,
@@ -160,7 +200,8 @@ class GpsModel:
         noise = self.noise.take(n)
         k = self.kf
         err, self.err = ar1(self.sigma * math.sqrt(1.0 - k * k) * noise[:, 0:3], k, self.err)
-        v = cols["v_ned_mps"] + cfg.velocity_accuracy_mps * noise[:, 3:6]
+        off, v_lever = self._lever(cols, n)
+        v = (cols["v_ned_mps"] + v_lever) + cfg.velocity_accuracy_mps * noise[:, 3:6]
         # fix conditions
         a_ned = rotate_body_to_ned(cols["q_body_to_ned"], cols["f_body_mps2"]) + cols["g_ned_mps2"]
         vt = cols["v_ned_mps"]
@@ -186,9 +227,10 @@ class GpsModel:
         den = 1.0 - WGS84_E2 * sin_lat * sin_lat
         r_n = WGS84_A_M / np.sqrt(den)  # prime-vertical radius N
         r_m = r_n * (1.0 - WGS84_E2) / den  # meridian radius M
-        lat_deg = (lat + err[:, 0] / (r_m + alt)) * (180.0 / math.pi)
-        lon_deg = (np.asarray(cols["lon_rad"], float) + err[:, 1] / ((r_n + alt) * cos_lat)) * (180.0 / math.pi)
-        alt_m = alt - err[:, 2]
+        pe = err + off
+        lat_deg = (lat + pe[:, 0] / (r_m + alt)) * (180.0 / math.pi)
+        lon_deg = (np.asarray(cols["lon_rad"], float) + pe[:, 1] / ((r_n + alt) * cos_lat)) * (180.0 / math.pi)
+        alt_m = alt - pe[:, 2]
         nan = np.where(fixed, 1.0, np.nan)
         return {
             "t_us": t_us,

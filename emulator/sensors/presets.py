@@ -186,5 +186,5 @@ DEFAULT_SUITE = {
             ("adxl375", {"rate_hz": 1000.0, "position_m": AVIONICS_BAY_M})],
     "mag": [("rm3100", {"rate_hz": 100.0})],
     "baro": [("ms5611", {"rate_hz": 50.0, "position_m": AVIONICS_BAY_M})],
-    "gps": [("ublox-m9", {"rate_hz": 10.0})],
+    "gps": [("ublox-m9", {"rate_hz": 10.0, "position_m": AVIONICS_BAY_M})],  # patch antenna on the bay's lid
 }

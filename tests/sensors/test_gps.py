@@ -105,3 +105,56 @@ def test_latency_delivery_in_tick_mode():
             got.append((row.t_us, s.t_us, s.t_deliver_us))
     assert [g[1] for g in got] == list(range(0, 2_000_001 - 120_000, 200_000))
     assert all(tick == t + 120_000 == d for tick, t, d in got)
+
+
+LEVER_COLS = GPS_COLS + ("cg_from_nose_m", "omega_body_radps")
+
+
+def _exact(**kw) -> GpsConfig:
+    """A receiver without errors (every accuracy 0), so the report is the antenna's truth."""
+    return GpsConfig(preset="t", horizontal_accuracy_m=0.0, vertical_accuracy_m=0.0, velocity_accuracy_mps=0.0,
+                     rate_hz=10.0, export_limit=False, **kw)
+
+
+def test_antenna_lever_arm_against_a_hand_computed_case():
+    """Antenna 1.0 m ahead of the CG and 0.1 m right; body rate (6, 0, 0.5) rad/s (a spinning rocket with a
+    yaw rate). Level, body x north: r = (1.0, 0.1, 0) m and omega x r = (0*0 - 0.5*0.1, 0.5*1.0 - 6*0,
+    6*0.1 - 0*1.0) = (-0.05, 0.5, 0.6) m/s, so v_ant = v_cg + (-0.05, 0.5, 0.6) and the antenna sits 1.0 m
+    north and 0.1 m east of the CG. Pitched up 90 deg (body x up): r is (0, 0.1, -1.0) m in NED and
+    omega x r turns with it: C (-0.05, 0.5, 0.6) = (0.6, 0.5, 0.05) m/s."""
+    import pymap3d
+
+    v_cg = np.array([10.0, 0.0, -100.0])
+    cases = (
+        (np.array([1.0, 0.0, 0.0, 0.0]), np.array([1.0, 0.1, 0.0]), np.array([-0.05, 0.5, 0.6])),
+        (np.array([math.sqrt(0.5), 0.0, math.sqrt(0.5), 0.0]), np.array([0.0, 0.1, -1.0]), np.array([0.6, 0.5, 0.05])),
+    )
+    for q, off_ned, dv_ned in cases:
+        traj = make_traj(3, dt_us=100_000, q_body_to_ned=q, v_ned_mps=v_cg, cg_from_nose_m=2.0,
+                         omega_body_radps=[6.0, 0.0, 0.5], f_body_mps2=[0.0, 0.0, 0.0], g_ned_mps2=[0.0, 0.0, 0.0])
+        r = GpsModel(_exact(position_m=(1.0, 0.1, 0.0)), 3, 0).measure({k: getattr(traj, k) for k in LEVER_COLS})
+        np.testing.assert_allclose(r["v_ned_mps"], np.broadcast_to(v_cg + dv_ned, (3, 3)), atol=1e-12)
+        ned = pymap3d.geodetic2ned(r["lat_deg"][0], r["lon_deg"][0], r["alt_m"][0], math.degrees(traj.lat_rad[0]),
+                                   math.degrees(traj.lon_rad[0]), traj.alt_m[0])
+        np.testing.assert_allclose(ned, off_ned, atol=1e-5)
+        # the one-epoch path gives the same fix, bit for bit
+        m = GpsModel(_exact(position_m=(1.0, 0.1, 0.0)), 3, 0)
+        s = m.tick(traj.row(0), int(traj.t_us[0]))
+        assert s.lat_deg == r["lat_deg"][0] and s.alt_m == r["alt_m"][0]
+        assert np.array_equal(s.v_ned_mps, r["v_ned_mps"][0])
+    # no position: the centre of mass, as before
+    r0 = GpsModel(_exact(), 3, 0).measure({k: getattr(traj, k) for k in GPS_COLS})
+    np.testing.assert_allclose(r0["v_ned_mps"][0], v_cg, atol=1e-12)
+
+
+def test_receiver_without_a_position_sits_at_the_primary_imu():
+    from emulator.sensors.config import default_suite_config, load_sensor_config
+    from emulator.sensors.presets import AVIONICS_BAY_M
+    from rockethil.config import RawConfig
+
+    assert default_suite_config().gps[0].position_m == AVIONICS_BAY_M
+    raw = RawConfig(data={"sensors": {"imu": [{"preset": "icm42688", "position_m": [0.9, 0.02, 0.0]}],
+                                      "gps": {"preset": "ublox-m9"}}}, path=None, directory=Path("."))
+    assert load_sensor_config(raw).gps[0].position_m == (0.9, 0.02, 0.0)
+    raw.data["sensors"]["gps"]["position_m"] = [0.5, 0.0, -0.05]
+    assert load_sensor_config(raw).gps[0].position_m == (0.5, 0.0, -0.05)
