@@ -22,8 +22,8 @@ from numba import njit
 
 from estimator.earth import gravity_ecef, GM_M3PS2
 from estimator.state import (
-    NE, NX, XQ, XV, XP, XBG, XBA, XMN, XMB, XBB, XGB, XMA, XMG, XKG,
-    ETH, EV, EP, EBG, EBA, EMN, EMB, EBB, EGB, EMA, EMG, EKG,
+    NE, NX, XQ, XV, XP, XBG, XBA, XMN, XMB, XBB, XGB, XMA, XMG, XKG, XSA, XSG,
+    ETH, EV, EP, EBG, EBA, EMN, EMB, EBB, EGB, EMA, EMG, EKG, ESA, ESG,
 )
 
 #: accel_misalign / gyro_misalign component k -> (row, column) of M_a / M_g, as numba-friendly tuples (state.MISALIGN_IJ)
@@ -203,16 +203,17 @@ def imu_step(x: np.ndarray, acc: np.ndarray, hist: np.ndarray, t_us: float, gyro
     fm2 = accel[2] - x[XBA + 2]
     # f = (I + M_a)^-1 (a - b_a) ~ (a - b_a) - M_a (a - b_a)  (M_a ~ 1e-2: the second order is 1e-4 of it);
     # M_a's off-diagonal terms in the order of state.MISALIGN_IJ: (0,1) (0,2) (1,0) (1,2) (2,0) (2,1)
-    f0 = fm0 - x[XMA] * fm1 - x[XMA + 1] * fm2
-    f1 = fm1 - x[XMA + 2] * fm0 - x[XMA + 3] * fm2
-    f2 = fm2 - x[XMA + 4] * fm0 - x[XMA + 5] * fm1
+    # (the scale-factor errors s_a are the diagonal of the same first-order inverse)
+    f0 = fm0 - x[XMA] * fm1 - x[XMA + 1] * fm2 - x[XSA] * fm0
+    f1 = fm1 - x[XMA + 2] * fm0 - x[XMA + 3] * fm2 - x[XSA + 1] * fm1
+    f2 = fm2 - x[XMA + 4] * fm0 - x[XMA + 5] * fm1 - x[XSA + 2] * fm2
     # w = (I + M_g)^-1 (g - b_g - k_g * f) ~ wm - M_g wm, as for the accelerometer
     wm0 = gyro[0] - x[XBG] - x[XKG] * f0
     wm1 = gyro[1] - x[XBG + 1] - x[XKG + 1] * f1
     wm2 = gyro[2] - x[XBG + 2] - x[XKG + 2] * f2
-    w0 = wm0 - x[XMG] * wm1 - x[XMG + 1] * wm2
-    w1 = wm1 - x[XMG + 2] * wm0 - x[XMG + 3] * wm2
-    w2 = wm2 - x[XMG + 4] * wm0 - x[XMG + 5] * wm1
+    w0 = wm0 - x[XMG] * wm1 - x[XMG + 1] * wm2 - x[XSG] * wm0
+    w1 = wm1 - x[XMG + 2] * wm0 - x[XMG + 3] * wm2 - x[XSG + 1] * wm1
+    w2 = wm2 - x[XMG + 4] * wm0 - x[XMG + 5] * wm1 - x[XSG + 2] * wm2
     if acc[ACC_HAVE_PREV] > 0.5 and dt > 0.0:
         d0 = 0.5 * (w0 + acc[ACC_WPREV]) * dt
         d1 = 0.5 * (w1 + acc[ACC_WPREV + 1]) * dt
@@ -336,6 +337,12 @@ def transition(x: np.ndarray, dv_n0: np.ndarray, dt: float, consts: np.ndarray, 
     # gyroscope g-sensitivity: d(dtheta)/dk_i = -C[:, i] f_i dt ~ -C[:, i] (C^T dv_n0)_i
     for i in range(3):
         _gyro_error_column(phi, EKG + i, -c[:, i] * dvb[i], sdv)
+    # scale factors (the diagonal terms of M): accelerometer -C[:, i] f_i dt, gyroscope -C[:, i] dth_b_i
+    for i in range(3):
+        for r_ in range(3):
+            phi[EV + r_, ESA + i] = -c[r_, i] * dvb[i]
+            phi[EP + r_, ESA + i] = -0.5 * c[r_, i] * dvb[i] * dt
+        _gyro_error_column(phi, ESG + i, -c[:, i] * dth_b[i], sdv)
     return phi
 
 
@@ -470,6 +477,8 @@ def inject(x: np.ndarray, dx: np.ndarray) -> None:
     x[XMA:XMA + 6] += dx[EMA:EMA + 6]
     x[XMG:XMG + 6] += dx[EMG:EMG + 6]
     x[XKG:XKG + 3] += dx[EKG:EKG + 3]
+    x[XSA:XSA + 3] += dx[ESA:ESA + 3]
+    x[XSG:XSG + 3] += dx[ESG:ESG + 3]
 
 
 @njit(cache=True)

@@ -215,6 +215,9 @@ class Estimator:
 
     def __init__(self, options: EstimatorOptions | None = None, sinks: list | None = None):
         self.opt, self.model = apply_sensor_model(options or EstimatorOptions())
+        #: the GPS antenna relative to the navigation point (the primary IMU), body axes, m (None: at it)
+        lever = np.array(self.model.lever_gps_m(), dtype=np.float64)
+        self._lever_gps = lever if lever.any() else None
         self.decoder = Decoder(self.opt.signing_key)
         self.stream = StreamTracker(self.opt.restart_back_s)
         self.sinks = list(sinks or [])
@@ -226,6 +229,7 @@ class Estimator:
         self.declination_used_deg: float | None = None
         self.sensor_ticks_in_last_datagram: list[int] = []
         self.gaps: list[dict] = []  # gaps in the IMU stream: start_s, end_s, duration_s, action
+        self.last_temp_degc: float | None = None  # the temperature HIL_SENSOR reported with the latest sample
         self._warm = False
         self._new_run()
 
@@ -610,6 +614,8 @@ class Estimator:
         self.t_us = t
         if tk.pressure_pa is not None:
             self.last_baro = (t, tk.pressure_pa)
+        # the temperature of this sample (the one that starts the filter: always this path, not the batch's)
+        self.last_temp_degc = tk.temperature_degc
         if tk.mag_uT is not None:
             self.last_mag = (t, np.array(tk.mag_uT))
         if tk.gyro_radps is None or tk.accel_mps2 is None:
@@ -865,6 +871,9 @@ class Estimator:
         d[S.EMA:S.EMA + 6] = i.accel_misalign**2
         d[S.EMG:S.EMG + 6] = i.gyro_misalign**2
         d[S.EKG:S.EKG + 3] = i.gyro_gsens**2
+        sa, sg = self._scale_sigmas()
+        d[S.ESA:S.ESA + 3] = sa**2
+        d[S.ESG:S.ESG + 3] = sg**2
         P[np.diag_indices(S.NE)] = d
         P[S.ETH:S.ETH + 3, S.ETH:S.ETH + 3] = p_theta
         if moving is None and o.pad is not None:
@@ -915,6 +924,16 @@ class Estimator:
         for s in self.sinks:
             s.initialised(frame, t)
 
+    def _scale_sigmas(self) -> tuple[float, float]:
+        """1 sigma of the accelerometer and gyroscope scale-factor errors at the start: the datasheet's
+        tolerance and its temperature coefficient times the sensor's distance from 25 degC (the temperature
+        reported with the sample that starts the filter; 30 K when it has none), `estimator.spec`."""
+        m = self.model
+        t = self.last_temp_degc
+        dt_k = 30.0 if t is None else abs(t - 25.0)
+        return (math.hypot(m.accel_scale_sigma, m.accel_scale_tc_per_k * dt_k),
+                math.hypot(m.gyro_scale_sigma, m.gyro_scale_tc_per_k * dt_k))
+
     def _pad_sigma(self) -> tuple[float, float, float]:
         o = self.opt
         return tuple(o.pad_sigma_ned_m) if o.pad_sigma_ned_m is not None else (o.init.pad_pos_m,) * 3
@@ -958,7 +977,10 @@ class Estimator:
                 return
         if not o.use_gps_vel:
             fix.v_ned_mps = None
-        innov = self.gps_f.fuse(f, fix, self.t_us)
+        omega = None
+        if self._lever_gps is not None and self.prev_imu is not None:
+            omega = self.prev_imu[1] - f.x[S.NOMINAL["gyro_bias"].idx]
+        innov = self.gps_f.fuse(f, fix, self.t_us, self._lever_gps, omega)
         if innov:
             for s in self.sinks:
                 s.innovations(innov)

@@ -69,6 +69,11 @@ class FilterModel:
     accel_misalign: float = 0.005
     gyro_misalign: float = 0.005
     gyro_gsens: float = math.radians(0.1) / G0
+    #: scale-factor error priors: the tolerance (fraction, 1 sigma) and the temperature coefficient (per K)
+    accel_scale_sigma: float = 0.001
+    gyro_scale_sigma: float = 0.001
+    accel_scale_tc_per_k: float = 0.002e-2
+    gyro_scale_tc_per_k: float = 0.03e-2
     accel_range_mps2: float = 0.995 * 24 * G0
     gyro_range_radps: float = math.radians(2000.0)
     imu_rate_hz: float = 1000.0
@@ -167,6 +172,11 @@ def filter_model(spec, imu_instance: int = 0, source: str = "specification") -> 
     m.accel_misalign = max(_misalign_sigma(a.misalignment_pct), 0.001)
     m.gyro_misalign = max(_misalign_sigma(g.misalignment_pct), 0.001)
     m.gyro_gsens = max(_vmax(g.g_sensitivity), 1e-5)
+    # scale: the datasheet's scale tolerance (% per axis, at least 0.1 %: the parts' calibration residual)
+    m.accel_scale_sigma = max(_vmax(a.scale_factor_pct) / 100.0, 0.001)
+    m.gyro_scale_sigma = max(_vmax(g.scale_factor_pct) / 100.0, 0.001)
+    m.accel_scale_tc_per_k = _vmax(a.temperature_scale_factor_pct) / 100.0
+    m.gyro_scale_tc_per_k = _vmax(g.temperature_scale_factor_pct) / 100.0
     m.accel_range_mps2 = 0.995 * a.measurement_range
     m.gyro_range_radps = 0.995 * g.measurement_range
     m.imu_rate_hz = imu.rate_hz

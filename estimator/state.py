@@ -13,7 +13,7 @@ Frames and units
 * Attitude error is the *global* small angle (Sola, "Quaternion kinematics for the error-state Kalman
   filter", 2017, sec. 7.2 "global angular error"): q_true = Exp(dtheta) (x) q_nominal, dtheta in n0.
 
-Nominal state (NX = 41, error state NE = 40)
+Nominal state (NX = 47, error state NE = 46)
 ---------------------------------------------
 q(4) [-], v_n0_mps(3), p_n0_m(3), gyro bias b_g (3) rad/s, accel bias b_a (3) m/s^2,
 Earth field m_n0_uT (3) microtesla, magnetometer bias b_m (3) microtesla (body), baro bias b_baro (1) m,
@@ -43,6 +43,14 @@ drag of the supersonic descent (-2 to -3 g along body x) the roll rate is then o
 in the descent the body axis points almost along the magnetic field, where the magnetometer cannot see
 roll. The bias random walk cannot follow such steps; the burn (f_x changing from 1 to 2 g, with the
 magnetometer seeing the roll) makes k_g observable before the descent needs it.
+
+Why the scale-factor states (s_a, s_g: the diagonal of the same matrices, a = (I + diag(s_a) + M_a) f + b_a,
+w = (I + diag(s_g) + M_g) w + ...): a MEMS part's sensitivity moves with temperature (BMI088 gyro 0.03 %/K:
+0.9 % at -5 degC, 30 K below its reference), and a rocket spinning at 6 rad/s then integrates a roll error of
+3 deg/s that the bias cannot absorb (it scales with the rate); an 18 g burn turns 0.1 % of accelerometer
+scale into 0.18 m/s^2 along the thrust. Their prior is the datasheet's scale tolerance and temperature
+coefficient times the sensor's distance from 25 degC at alignment (`estimator.spec`); the spin (gyro x),
+the turn over at apogee (y, z) and the burn against GPS (accelerometer x) observe them.
 
 The first 22 states are the thesis's insfilterMARG set (with a baro bias instead of nothing); the three
 Gauss-Markov GPS-error states model the correlated GPS error so the filter stays consistent
@@ -95,6 +103,8 @@ NOMINAL = _layout(
         ("accel_misalign", 6),  # accelerometer cross-axis terms [xy, xz, yx, yz, zx, zy], dimensionless
         ("gyro_misalign", 6),  # gyroscope cross-axis terms, same order, dimensionless
         ("gyro_gsens", 3),  # gyroscope g-sensitivity per axis, (rad/s)/(m/s^2)
+        ("accel_scale", 3),  # accelerometer scale-factor error per axis, dimensionless
+        ("gyro_scale", 3),  # gyroscope scale-factor error per axis, dimensionless
     ]
 )
 #: error-state blocks: the quaternion becomes a 3-vector small angle, everything else is additive
@@ -112,6 +122,8 @@ ERROR = _layout(
         ("accel_misalign", 6),
         ("gyro_misalign", 6),
         ("gyro_gsens", 3),
+        ("accel_scale", 3),
+        ("gyro_scale", 3),
     ]
 )
 NX = max(b.stop for b in NOMINAL.values())
@@ -130,6 +142,8 @@ XGB = NOMINAL["gps_bias"].start
 XMA = NOMINAL["accel_misalign"].start
 XMG = NOMINAL["gyro_misalign"].start
 XKG = NOMINAL["gyro_gsens"].start
+XSA = NOMINAL["accel_scale"].start
+XSG = NOMINAL["gyro_scale"].start
 
 ETH = ERROR["theta"].start
 EV = ERROR["vel"].start
@@ -143,6 +157,8 @@ EGB = ERROR["gps_bias"].start
 EMA = ERROR["accel_misalign"].start
 EMG = ERROR["gyro_misalign"].start
 EKG = ERROR["gyro_gsens"].start
+ESA = ERROR["accel_scale"].start
+ESG = ERROR["gyro_scale"].start
 #: (row i, column j) of the misalignment matrix M (accelerometer M_a, gyroscope M_g) for component k
 MISALIGN_IJ = ((0, 1), (0, 2), (1, 0), (1, 2), (2, 0), (2, 1))
 

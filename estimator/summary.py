@@ -110,6 +110,15 @@ def truth_row(t_s: float, flying: bool, x: np.ndarray, P: np.ndarray, consts: np
     return row, p_true, v_true, q_est_ned
 
 
+def nees_band(dof: int, n: int, p: float = 0.95) -> tuple[float, float]:
+    """Two-sided band of the mean of n independent chi-square(dof) draws (Bar-Shalom, Li, Kirubarajan 2001,
+    sec. 5.4.2): [chi2inv((1 - p)/2, n dof), chi2inv((1 + p)/2, n dof)] / n."""
+    from scipy.stats import chi2
+
+    k = dof * n
+    return float(chi2.ppf((1 - p) / 2, k) / n), float(chi2.ppf((1 + p) / 2, k) / n)
+
+
 class SummaryAccumulator:
     """Collects per-truth-sample errors of the current run (a restart starts a new run; the summary
     reports the last run, plus the number of runs)."""
@@ -175,7 +184,39 @@ class SummaryAccumulator:
         out[f"{prefix}heading_max_deg"] = float(np.max(head))
         fin = np.isfinite(nv)
         out[f"{prefix}nees_mean"] = float(np.mean(nv[fin])) if fin.any() else math.nan
+        # share of samples outside +-3 sigma, per axis (N, E, D): position, velocity, attitude
+        for name, e_col, s_col in (("position", 2, 12), ("velocity", 5, 15), ("attitude", 8, 18)):
+            e, sg = a[:, e_col:e_col + 3], a[:, s_col:s_col + 3]
+            ok = np.all(np.isfinite(e), axis=1)
+            out[f"{prefix}{name}_outside_3sigma"] = (
+                [float(np.mean(np.abs(e[ok, k]) > 3.0 * sg[ok, k])) for k in range(3)] if ok.any() else None)
         out[f"{prefix}samples"] = int(len(a))
+        return out
+
+    def consistency(self, stats: dict, prefix: str = "") -> dict:
+        """The consistency tests of a run: the mean NEES against its 95 % band (chi-square with NEES_DOF
+        degrees of freedom: a run's samples are correlated in time, so one run counts as one independent
+        draw of the time-averaged NEES; the bench pools seeds: band of chi2(dof n) / n for n runs), the
+        share of samples outside +-3 sigma per axis (expected 0.27 % for a Gaussian error), and the mean
+        NIS per sensor with its own 95 % band over the sensor's fused samples."""
+        lo, hi = nees_band(NEES_DOF, 1)
+        m = stats.get(f"{prefix}nees_mean", math.nan)
+        out = {"nees_mean": m, "nees_band_95": [lo, hi], "nees_in_band": bool(lo <= m <= hi) if m == m else None}
+        worst = 0.0
+        for name in ("position", "velocity", "attitude"):
+            v = stats.get(f"{prefix}{name}_outside_3sigma")
+            out[f"{name}_outside_3sigma"] = v
+            if v:
+                worst = max(worst, max(v))
+        out["max_outside_3sigma"] = worst
+        nis = {}
+        for sensor, c in (self.counters or {}).items():
+            if c.get("fused") and c.get("dof") and c.get("nis_mean") is not None:
+                n = int(c["fused"])
+                lo_s, hi_s = nees_band(int(c["dof"]), n)
+                nis[sensor] = {"nis_mean": c["nis_mean"], "dof": c["dof"], "band_95": [lo_s, hi_s],
+                               "in_band": bool(lo_s <= c["nis_mean"] <= hi_s)}
+        out["nis"] = nis
         return out
 
     def result(self, link: dict) -> dict:
@@ -191,5 +232,8 @@ class SummaryAccumulator:
         out["initialised_s"] = None if self.init_t_us is None else self.init_t_us * 1e-6
         out["liftoff_s"] = None if self.liftoff_t_us is None else self.liftoff_t_us * 1e-6
         out["sensors"] = self.counters
+        out["consistency"] = self.consistency(out)
+        if "flight_nees_mean" in out:
+            out["flight_consistency"] = self.consistency(out, "flight_")
         out["link"] = link
         return out

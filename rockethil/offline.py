@@ -33,11 +33,43 @@ def launch_site(raw: RawConfig) -> tuple[Site, Site | None]:
     as surveyed."""
     from sim.config import load_sim_config
 
-    launch = load_sim_config(raw).launch
+    cfg = load_sim_config(raw)
+    launch = cfg.launch
     pad = (float(launch.lat_deg), float(launch.lon_deg), float(launch.alt_m))
     if launch.free_flight:
         return pad, None
-    return pad, (float(launch.elevation_deg), float(launch.azimuth_deg), float(launch.roll_deg))
+    launcher = (float(launch.elevation_deg), float(launch.azimuth_deg), float(launch.roll_deg))
+    return nav_point_on_rail(raw, cfg, pad, launcher), launcher
+
+
+def nav_point_on_rail(raw: RawConfig, cfg, pad: Site, launcher: Site) -> Site:
+    """The surveyed pad as the estimator takes it: the position of its navigation point, the primary IMU,
+    at rest on the rail. The simulator's launch point is the centre of mass at ignition; the IMU sits at
+    r = [x_cg - x_imu, y, z] from it (body FRD, positions aft of the nose), so p_imu = p_cg + C r with C the
+    launcher's attitude (ZYX: azimuth, elevation, roll)."""
+    from emulator.sensors.config import load_sensor_config
+
+    imus = sorted(load_sensor_config(raw).imu, key=lambda c: c.instance)
+    if not imus:
+        return pad
+    v = cfg.vehicle
+    m_p = v.mass_initial_kg - v.mass_final_kg
+    x_p = cfg.motor.propellant_cg_from_nose_m if cfg.motor.kind != "none" else v.cg_final_from_nose_m
+    x_cg = (v.mass_final_kg * v.cg_final_from_nose_m + m_p * x_p) / v.mass_initial_kg  # sim.kernel.mass_properties
+    x, y, z = imus[0].position_m
+    r = (x_cg - x, y, z)
+    el, az, roll = (math.radians(a) for a in launcher)
+    ce, se, ca, sa, cr, sr = math.cos(el), math.sin(el), math.cos(az), math.sin(az), math.cos(roll), math.sin(roll)
+    c = ((ca * ce, ca * se * sr - sa * cr, ca * se * cr + sa * sr),
+         (sa * ce, sa * se * sr + ca * cr, sa * se * cr - ca * sr),
+         (-se, ce * sr, ce * cr))
+    d = [sum(c[i][k] * r[k] for k in range(3)) for i in range(3)]
+    lat = math.radians(pad[0])
+    a_m, e2 = 6378137.0, 6.69437999014e-3
+    w = 1.0 - e2 * math.sin(lat) ** 2
+    n_m, m_m = a_m / math.sqrt(w), a_m * (1.0 - e2) / w**1.5
+    return (pad[0] + math.degrees(d[0] / (m_m + pad[2])),
+            pad[1] + math.degrees(d[1] / ((n_m + pad[2]) * math.cos(lat))), pad[2] - d[2])
 
 
 def make_estimator(raw: RawConfig, pad: Site | None, launcher: Site | None = None, *,

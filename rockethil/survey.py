@@ -101,7 +101,10 @@ def surveyed_site(raw: RawConfig, seed: int) -> Surveyed:
 
     launch = load_sim_config(raw).launch
     survey = launch.survey
-    true_pad = (float(launch.lat_deg), float(launch.lon_deg), float(launch.alt_m))
+    # the true pad as the estimator takes it: its navigation point (the primary IMU) on the rail
+    from rockethil.offline import launch_site
+
+    true_pad = launch_site(raw)[0]
     pad_err, launcher_err, drawn = draw_errors(survey, seed)
     lat, lon, alt = pymap3d.ned2geodetic(*pad_err, *true_pad)
     pad = (float(lat), float(lon), float(alt))

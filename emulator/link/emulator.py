@@ -52,6 +52,39 @@ DRAIN_QUIET_S = 0.25
 DRAIN_MAX_S = 2.0
 
 
+def truth_at_point(truth, position_m):
+    """The truth moved from the centre of mass to a body point (rigid body), for SIM_STATE and
+    HIL_STATE_QUATERNION: the link's truth is that of the navigation reference point, the primary IMU, so
+    that an estimator navigating there (it cannot know the moving centre of mass) is scored where it
+    navigates. `position_m` = [m aft of the nose tip, right, down]; the lever from the centre of mass is
+    r = [cg - x, y, z] (body, FRD). p = p_cg + C r; v = v_cg + C ((omega_ib - C^T omega_ie) x r), Earth rate
+    neglected (7e-5 rad/s: under 0.1 mm/s per metre). Geodetic increments by the WGS-84 radii of curvature.
+    Returns `truth` itself when the lever is zero."""
+    import dataclasses
+    import math
+
+    if position_m is None:
+        return truth
+    r = np.array([truth.cg_from_nose_m - position_m[0], position_m[1], position_m[2]], dtype=np.float64)
+    if not r.any():
+        return truth
+    w, x, y, z = (float(v) for v in truth.q_body_to_ned)
+    c = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                  [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                  [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+    d = c @ r
+    dv = c @ np.cross(truth.omega_body_radps, r)
+    lat = float(truth.lat_rad)
+    a, e2 = 6378137.0, 6.69437999014e-3
+    s2 = math.sin(lat) ** 2
+    n_rad = a / math.sqrt(1 - e2 * s2)
+    m_rad = a * (1 - e2) / (1 - e2 * s2) ** 1.5
+    h = float(truth.alt_m)
+    return dataclasses.replace(truth, lat_rad=lat + d[0] / (m_rad + h),
+                               lon_rad=float(truth.lon_rad) + d[1] / ((n_rad + h) * math.cos(lat)),
+                               alt_m=h - d[2], v_ned_mps=truth.v_ned_mps + dv, ned_m=truth.ned_m + d)
+
+
 def _instance(sample) -> int:
     return sample.instance
 
@@ -124,6 +157,10 @@ class Emulator:
                 scfg = px4_profile(scfg, imu_rate_hz=cfg.px4_imu_rate_hz)
             sensors = SensorSuite(scfg, seed, self.sim.meta, self.sim.dt_us)
         self.sensors = sensors
+        #: the body point whose truth SIM_STATE / HIL_STATE_QUATERNION carry: the primary IMU (instance 0;
+        #: the centre of mass when the suite has none or its configuration is not at hand)
+        imus = sorted(getattr(getattr(sensors, "cfg", None), "imu", ()) or (), key=lambda c: c.instance)
+        self.truth_point_m = tuple(imus[0].position_m) if imus else None
         self.transport = transport
         self.speed = speed
         self.duration_us = None if duration_s is None else int(round(duration_s * 1e6))
@@ -331,9 +368,9 @@ class Emulator:
                     has_id0 = True
                     self._recent_id0_us.append(imu.t_us)
             if self.truth_every.due(truth.t_us):
-                out.append(pack_fields(enc.SIM_STATE, enc.sim_state_fields(truth)))
+                out.append(pack_fields(enc.SIM_STATE, enc.sim_state_fields(truth_at_point(truth, self.truth_point_m))))
         if self.hsq_every.due(truth.t_us):
-            out.append(pack(enc.hil_state_quaternion(truth, sat=self.sat)))
+            out.append(pack(enc.hil_state_quaternion(truth_at_point(truth, self.truth_point_m), sat=self.sat)))
         for g in gpss:
             last = self._last_gps_t.get(g.instance)
             if last is not None and g.t_us <= last:

@@ -41,7 +41,7 @@ import numpy as np
 from estimator import state as S
 from estimator.decode import GpsFix
 from estimator.earth import LocalFrame
-from estimator.ekf import Q_GPS_SIG_H, Q_GPS_SIG_V, Ekf
+from estimator.ekf import Q_GPS_SIG_H, Q_GPS_SIG_V, Ekf, qdcm, skew
 from estimator.fusion import Counter, Innovation, chi2_gate, fuse
 
 
@@ -115,8 +115,16 @@ class GpsFusion:
         self.last_usable_t_us: int | None = None  # time of validity of the last fix offered to the gate
         self.integrity = IntegrityMonitor(self.p.integrity_window, self.p.integrity_alarm_prob, self.p.gate_prob)
 
-    def fuse(self, filt: Ekf, fix: GpsFix, t_now_us: int) -> list[Innovation]:
-        """Fuse one fix whose time of validity fix.t_us <= t_now_us (the current filter time)."""
+    def fuse(self, filt: Ekf, fix: GpsFix, t_now_us: int, lever_b_m: np.ndarray | None = None,
+             omega_b_radps: np.ndarray | None = None) -> list[Innovation]:
+        """Fuse one fix whose time of validity fix.t_us <= t_now_us (the current filter time).
+
+        lever_b_m: the antenna relative to the navigation point (the IMU), body axes (FRD), m; omega_b_radps
+        the body rate (bias-corrected gyro). The fix is that of the antenna (Groves 2013, eqs. 14.121 and
+        14.122): z_pos = p + C r + b_gps, z_vel = v + C (omega x r). Jacobians on the global attitude error
+        (C_true = (I + [dtheta]x) C): d(C u) = -[C u]x dtheta; on the gyro bias (omega = w_meas - b_g):
+        d(C (omega x r)) = C [r]x db_g. The attitude and rate are the current ones, not those at the
+        fix's time of validity (an error under |omega_dot| latency |r| and |omega| latency |r omega|)."""
         out: list[Innovation] = []
         if fix.fix_type < 3:
             self.pos.skipped += 1
@@ -139,6 +147,12 @@ class GpsFusion:
         H[:, S.ERROR["pos"].idx] = np.eye(3)
         H[:, S.ERROR["vel"].idx] = -delay_s * np.eye(3)
         H[:, S.ERROR["gps_bias"].idx] = np.eye(3)
+        lever = lever_b_m is not None and bool(np.any(lever_b_m))
+        if lever:
+            c_b = qdcm(filt.x[S.NOMINAL["q"].idx].copy())
+            cr = c_b @ lever_b_m
+            hz = hz + cr
+            H[:, S.ERROR["theta"].idx] = -skew(cr)
         R = np.eye(3) * self.p.pos_white_m**2
         inn = fuse(filt, "gps_pos", fix.t_us, z, hz, H, R, self.p.gate_prob, self.pos, force=outage)
         out.append(inn)
@@ -157,6 +171,12 @@ class GpsFusion:
         hzv = hist[3:6]
         Hv = np.zeros((3, S.NE))
         Hv[:, S.ERROR["vel"].idx] = np.eye(3)
+        if lever and omega_b_radps is not None:
+            c_b = qdcm(filt.x[S.NOMINAL["q"].idx].copy())
+            cwr = c_b @ np.cross(omega_b_radps, lever_b_m)
+            hzv = hzv + cwr
+            Hv[:, S.ERROR["theta"].idx] = -skew(cwr)
+            Hv[:, S.ERROR["gyro_bias"].idx] = c_b @ skew(lever_b_m)
         sv = max(fix.sacc_mps if fix.sacc_mps else self.p.vel_noise_mps, self.p.vel_noise_floor_mps)
         out.append(fuse(filt, "gps_vel", fix.t_us, zv, hzv, Hv, np.eye(3) * sv**2, self.p.gate_prob, self.vel,
                         force=outage))

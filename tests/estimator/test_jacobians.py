@@ -95,8 +95,9 @@ def test_transition_matches_finite_differences_of_the_mechanisation():
     scales[S.EMA:S.EMA + 6] = 1e-4  # accelerometer cross-axis terms (dimensionless)
     scales[S.EMG:S.EMG + 6] = 1e-4  # gyroscope cross-axis terms
     scales[S.EKG:S.EKG + 3] = 1e-5  # gyroscope g-sensitivity, (rad/s)/(m/s^2)
+    scales[S.ESA:S.ESG + 3] = 1e-4  # accelerometer and gyroscope scale-factor errors
     cols = list(range(S.ETH, S.ETH + 3)) + list(range(S.EV, S.EP + 3)) + list(range(S.EBG, S.EBA + 3))
-    for j in cols + list(range(S.EMA, S.EMA + 6)) + list(range(S.EMG, S.EKG + 3)):
+    for j in cols + list(range(S.EMA, S.EMA + 6)) + list(range(S.EMG, S.ESG + 3)):
         dx = np.zeros(S.NE)
         dx[j] = scales[j]
         xp, _ = run(_perturbed(x0, dx))

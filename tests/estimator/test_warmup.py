@@ -67,8 +67,9 @@ def test_warm_up_compiles_every_kernel_the_recorded_flight_uses(site):
     # every sensor was fused (no sample was implausible to the decoder)
     s = r["summary"]
     assert s["alignment"] == ("launcher" if site else "static") and s["liftoff_s"] is not None and s["implausible"] == 0
-    for name in ("gps_pos", "gps_vel", "baro", "mag", "rail_vel") + (("pad_pos",) if site else ()):
+    for name in ("gps_pos", "gps_vel", "baro", "mag", "rail_vel"):
         assert s["sensors"][name]["fused"] > 0, name
+    assert s["sensors"]["pad_pos"]["fused"] == 0  # the pad survey is the position prior, fused once
     if site:  # the synthetic rail agrees with the surveyed launcher, as a real one would
         lc = s["launcher_check"]
         assert lc["used"] and lc["tilt_difference_deg"] < 0.1

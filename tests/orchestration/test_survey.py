@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 import json
 
 import numpy as np
@@ -70,7 +71,12 @@ def test_surveyed_site_is_truth_plus_the_error(tmp_path):
     raw = _raw(tmp_path, "[launch]\nlat_deg = -30.95\nlon_deg = 136.53\nalt_m = 170.0\n"
                "[launch.survey]\npad_sigma_ned_m = [2, 2, 2]\nlauncher_sigma_deg = [0.5, 1, 2]\n")
     site = surveyed_site(raw, 3)
-    assert site.drawn and site.true_pad == (-30.95, 136.53, 170.0)
+    assert site.drawn
+    # the true pad is the estimator's navigation point, the primary IMU (1.2 m aft of the nose) on the 89 deg
+    # rail: 2.109 - 1.2 = 0.909 m up the rail from the centre of mass at ignition, the configured launch point
+    up = pymap3d.geodetic2ned(*site.true_pad, -30.95, 136.53, 170.0)
+    assert np.allclose(up, [0.909 * math.cos(math.radians(89.0)), 0.0, -0.909 * math.sin(math.radians(89.0))],
+                       atol=2e-3)
     ned = pymap3d.geodetic2ned(*site.pad, *site.true_pad)
     assert np.allclose(ned, site.pad_error_ned_m, atol=1e-6)
     assert np.linalg.norm(site.pad_error_ned_m) > 0.1
