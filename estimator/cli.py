@@ -365,6 +365,17 @@ def _print_summary(s: dict) -> None:
     print(f"  velocity RMS {f('velocity_rms_mps', 'm/s')}  max {f('velocity_max_mps', 'm/s')}")
     print(f"  tilt RMS {f('tilt_rms_deg', 'deg')}  heading RMS {f('heading_rms_deg', 'deg')}")
     print(f"  mean NEES {f('nees_mean', '')} (dof {s.get('nees_dof')})")
+    c = s.get("consistency") or {}
+    if c.get("nees_band_95"):
+        lo, hi = c["nees_band_95"]
+        print(f"  consistency: NEES {f('nees_mean', '')} in 95 % band [{lo:.2f}, {hi:.2f}]: "
+              f"{'yes' if c.get('nees_in_band') else 'no'}; outside 3 sigma (N/E/D %): "
+              + "  ".join(f"{k[:3]} " + "/".join(f"{100 * v:.1f}" for v in (c.get(f'{k}_outside_3sigma') or []))
+                          for k in ("position", "velocity", "attitude")))
+        nis = c.get("nis") or {}
+        if nis:
+            print("  NIS: " + "  ".join(f"{k} {v['nis_mean']:.2f} ({v['dof']} dof, band "
+                                        f"{v['band_95'][0]:.2f}-{v['band_95'][1]:.2f})" for k, v in nis.items()))
     sv = s.get("survey") or {}
     if sv.get("pad") is not None:
         print(f"  told: pad sigma N/E/D {', '.join(f'{v:g}' for v in sv['pad_sigma_ned_m'])} m"
