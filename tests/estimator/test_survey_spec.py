@@ -199,3 +199,24 @@ def test_the_summary_reports_consistency():
     assert set(c["nis"]) >= {"gps_pos", "gps_vel", "mag", "baro"}
     g = c["nis"]["gps_pos"]
     assert g["dof"] == 3 and g["band_95"][0] < 3.0 < g["band_95"][1]
+
+
+# ------------------------------------------------------------------ command line
+def test_estimate_options_parse_and_refuse_bad_values(tmp_path, capsys):
+    """GIVEN --pad-sigma / --launcher-sigma / --config values WHEN parsed THEN good ones come through, a
+    non-positive sigma or a missing file is a one-line UserError naming the option, and no --config says
+    on stderr that the built-in model is used."""
+    from estimator.cli import _parse_sigmas, _sensor_spec
+    from rockethil.errors import UserError
+
+    assert _parse_sigmas("--pad-sigma", "1,2,3", "N,E,D (m)") == (1.0, 2.0, 3.0)
+    assert _parse_sigmas("--pad-sigma", None, "N,E,D (m)") is None
+    for bad in ("1,-1,1", "1,2", "a,b,c", "0,1,1", "nan,1,1"):
+        with pytest.raises(UserError, match="--launcher-sigma"):
+            _parse_sigmas("--launcher-sigma", bad, "EL,AZ,ROLL (deg)")
+    with pytest.raises(UserError, match="--config .*no such file"):
+        _sensor_spec(str(tmp_path / "missing.toml"), quiet=True)
+    assert _sensor_spec(None, quiet=False) == (None, None)
+    assert "built-in sensor model" in capsys.readouterr().err
+    spec, source = _sensor_spec(_write(tmp_path, '[[sensors.imu]]\npreset = "adis16470"\n'), quiet=True)
+    assert spec.imu[0].preset == "adis16470" and source.startswith("configuration ")
