@@ -105,9 +105,6 @@ def _parse_sigmas(option: str, text: str | None, expected: str):
 def _sensor_spec(path: str | None, quiet: bool):
     """(specification, source text) of --config, or (None, None) with a line on stderr."""
     if path is None:
-        if not quiet:
-            print("estimate: no --config: the filter uses its built-in sensor model (the default suite: BMI088, "
-                  "RM3100, MS5611, u-blox M9 class)", file=sys.stderr, flush=True)
         return None, None
     import os
 
@@ -117,6 +114,14 @@ def _sensor_spec(path: str | None, quiet: bool):
     if not os.path.isfile(path):
         raise UserError(f"--config {path!r}: no such file")
     return load_sensor_spec(path), f"configuration {path}"
+
+
+def _note_builtin_model(args) -> None:
+    """The line on stderr saying that without --config the built-in sensor model is used (printed once the
+    command is under way, so that a user error stays the only line)."""
+    if args.config is None and not args.quiet:
+        print("estimate: no --config: the filter uses its built-in sensor model (the default suite: BMI088, "
+              "RM3100, MS5611, u-blox M9 class)", file=sys.stderr, flush=True)
 
 
 def _parse_udp(text: str) -> tuple[str, int]:
@@ -266,7 +271,11 @@ def _replay(est, args) -> None:
     from estimator import tlog
 
     batch: list[bytes] = []
+    noted = False
     for d in tlog.datagrams(args.replay, est.opt.imu_instance):
+        if not noted:  # the recording opened and reads: the command is under way
+            _note_builtin_model(args)
+            noted = True
         if _STOP[0]:
             break
         if args.duration is not None:
@@ -316,6 +325,7 @@ def _listen(est, args) -> None:
     sock = bind()
     if not args.quiet:
         print(f"estimate: listening on udp:{host}:{sock.getsockname()[1]}", file=sys.stderr, flush=True)
+    _note_builtin_model(args)
     sender = new_sender()
     if est.opt.signing_key is not None:
         sender.signing.secret_key = est.opt.signing_key

@@ -217,6 +217,13 @@ def test_estimate_options_parse_and_refuse_bad_values(tmp_path, capsys):
     with pytest.raises(UserError, match="--config .*no such file"):
         _sensor_spec(str(tmp_path / "missing.toml"), quiet=True)
     assert _sensor_spec(None, quiet=False) == (None, None)
+    from types import SimpleNamespace
+
+    from estimator.cli import _note_builtin_model
+
+    _note_builtin_model(SimpleNamespace(config=None, quiet=False))
     assert "built-in sensor model" in capsys.readouterr().err
+    _note_builtin_model(SimpleNamespace(config="run.toml", quiet=False))
+    assert capsys.readouterr().err == ""
     spec, source = _sensor_spec(_write(tmp_path, '[[sensors.imu]]\npreset = "adis16470"\n'), quiet=True)
     assert spec.imu[0].preset == "adis16470" and source.startswith("configuration ")
