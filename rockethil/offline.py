@@ -33,22 +33,72 @@ def launch_site(raw: RawConfig) -> tuple[Site, Site | None]:
     as surveyed."""
     from sim.config import load_sim_config
 
-    launch = load_sim_config(raw).launch
+    cfg = load_sim_config(raw)
+    launch = cfg.launch
     pad = (float(launch.lat_deg), float(launch.lon_deg), float(launch.alt_m))
     if launch.free_flight:
         return pad, None
-    return pad, (float(launch.elevation_deg), float(launch.azimuth_deg), float(launch.roll_deg))
+    launcher = (float(launch.elevation_deg), float(launch.azimuth_deg), float(launch.roll_deg))
+    return nav_point_on_rail(raw, cfg, pad, launcher), launcher
 
 
-def make_estimator(raw: RawConfig, pad: Site | None, launcher: Site | None = None):
+def nav_point_on_rail(raw: RawConfig, cfg, pad: Site, launcher: Site) -> Site:
+    """The surveyed pad as the estimator takes it: the position of its navigation point, the primary IMU,
+    at rest on the rail. The simulator's launch point is the centre of mass at ignition; the IMU sits at
+    r = [x_cg - x_imu, y, z] from it (body FRD, positions aft of the nose), so p_imu = p_cg + C r with C the
+    launcher's attitude (ZYX: azimuth, elevation, roll)."""
+    from emulator.sensors.config import load_sensor_config
+
+    imus = sorted(load_sensor_config(raw).imu, key=lambda c: c.instance)
+    if not imus:
+        return pad
+    v = cfg.vehicle
+    m_p = v.mass_initial_kg - v.mass_final_kg
+    x_p = cfg.motor.propellant_cg_from_nose_m if cfg.motor.kind != "none" else v.cg_final_from_nose_m
+    x_cg = (v.mass_final_kg * v.cg_final_from_nose_m + m_p * x_p) / v.mass_initial_kg  # sim.kernel.mass_properties
+    x, y, z = imus[0].position_m
+    r = (x_cg - x, y, z)
+    el, az, roll = (math.radians(a) for a in launcher)
+    ce, se, ca, sa, cr, sr = math.cos(el), math.sin(el), math.cos(az), math.sin(az), math.cos(roll), math.sin(roll)
+    c = ((ca * ce, ca * se * sr - sa * cr, ca * se * cr + sa * sr),
+         (sa * ce, sa * se * sr + ca * cr, sa * se * cr - ca * sr),
+         (-se, ce * sr, ce * cr))
+    d = [sum(c[i][k] * r[k] for k in range(3)) for i in range(3)]
+    lat = math.radians(pad[0])
+    a_m, e2 = 6378137.0, 6.69437999014e-3
+    w = 1.0 - e2 * math.sin(lat) ** 2
+    n_m, m_m = a_m / math.sqrt(w), a_m * (1.0 - e2) / w**1.5
+    return (pad[0] + math.degrees(d[0] / (m_m + pad[2])),
+            pad[1] + math.degrees(d[1] / ((n_m + pad[2]) * math.cos(lat))), pad[2] - d[2])
+
+
+def make_estimator(raw: RawConfig, pad: Site | None, launcher: Site | None = None, *,
+                   pad_sigma_ned_m: Site | None = None, launcher_sigma_deg: Site | None = None):
     """The estimator pipeline as `rockethil estimate` builds it, without output sinks (no Rerun, no CSV).
 
     `pad`: the surveyed launch pad (lat deg, lon deg, ellipsoidal alt m) and `launcher` the surveyed
-    launcher attitude (elevation, azimuth, roll deg), as `rockethil run` passes them.
+    launcher attitude (elevation, azimuth, roll deg), with their survey 1-sigmas (NED m; deg), as
+    `rockethil run` passes them. The sensor specification comes from the configuration's `[sensors]`
+    table, as `rockethil estimate --config` reads it. Options this build's estimator does not have are
+    not passed.
     """
+    import dataclasses
+
     from estimator.pipeline import Estimator, EstimatorOptions
 
-    return Estimator(EstimatorOptions(pad=pad, launcher_deg=launcher))
+    have = {f.name for f in dataclasses.fields(EstimatorOptions)}
+    kw: dict[str, Any] = {"pad": pad, "launcher_deg": launcher}
+    if "pad_sigma_ned_m" in have and pad is not None:
+        kw["pad_sigma_ned_m"] = pad_sigma_ned_m
+    if "launcher_sigma_deg" in have and launcher is not None:
+        kw["launcher_sigma_deg"] = launcher_sigma_deg
+    if "sensor_spec" in have:
+        from emulator.sensors.config import load_sensor_config
+
+        kw["sensor_spec"] = load_sensor_config(raw)  # what `estimator.spec.load_sensor_spec` reads from a file
+        if "sensor_spec_source" in have:
+            kw["sensor_spec_source"] = f"configuration {raw.path if raw.path else '(built-in thesis)'}"
+    return Estimator(EstimatorOptions(**kw))
 
 
 def make_emulator(raw: RawConfig, seed: int, sink, truth_sink=None):
@@ -131,16 +181,23 @@ class TruthFigures:
 SUMMARY_KEYS = ("position_rms_m", "position_max_m", "velocity_rms_mps", "tilt_rms_deg", "heading_rms_deg",
                 "nees_mean", "nees_dof", "position_n_rms_m", "position_e_rms_m", "position_d_rms_m",
                 "velocity_max_mps", "tilt_max_deg", "heading_max_deg", "flight_position_rms_m",
-                "flight_position_max_m", "flight_nees_mean", "samples")
+                "flight_position_max_m", "flight_nees_mean", "samples",
+                *(f"outside3_{q}_{ax}" for q in ("pos", "vel", "att") for ax in "ned"), "outside3_max")
 
 
-def run_flight(raw: RawConfig, seed: int) -> tuple[dict[str, Any], dict[str, float]]:
+def run_flight(raw: RawConfig, seed: int, surveyed=None) -> tuple[dict[str, Any], dict[str, float]]:
     """Fly `raw` once through emulator and estimator in this process.
 
-    Returns (estimator summary with ``datagrams``/``bytes`` counts added, truth figures of
-    `TruthFigures`).
+    The estimator is given the surveyed pad and launcher of run seed `seed` (`rockethil.survey`; or
+    `surveyed`, a `Surveyed`, when given). Returns (estimator summary with ``datagrams``/``bytes``
+    counts, the ``survey`` block (`Surveyed.as_dict`) and the consistency figures of
+    `consistency_figures` added; truth figures of `TruthFigures`).
     """
-    est = make_estimator(raw, *launch_site(raw))
+    from rockethil.survey import surveyed_site
+
+    site = surveyed if surveyed is not None else surveyed_site(raw, seed)
+    est = make_estimator(raw, site.pad, site.launcher, pad_sigma_ned_m=site.pad_sigma_ned_m,
+                         launcher_sigma_deg=site.launcher_sigma_deg)
     counts = {"datagrams": 0, "bytes": 0}
     pending: list[bytes] = []  # the estimator takes the stream in batches (Estimator.feed_many)
 
@@ -158,7 +215,40 @@ def run_flight(raw: RawConfig, seed: int) -> tuple[dict[str, Any], dict[str, flo
     est.feed_many(pending)
     summary = dict(est.finish() or {})
     summary.update(counts)
+    summary["survey"] = site.as_dict()
+    summary.update(consistency_figures(est.summary.table()))
     return summary, figures.result(getattr(emu.sim, "events", ()))
+
+
+#: axes of the consistency figures: (name, error column, sigma column) of `SummaryAccumulator.table`
+_AXES = tuple((f"{q}_{ax}", e0 + k, s0 + k) for q, e0, s0 in (("pos", 2, 12), ("vel", 5, 15), ("att", 8, 18))
+              for k, ax in enumerate("ned"))
+
+
+def consistency_figures(table) -> dict[str, float]:
+    """Share of truth comparisons whose error lies outside +-3 sigma of the filter's covariance, per
+    local NED axis of position, velocity and attitude (``outside3_pos_n`` ...), and the worst of them
+    (``outside3_max``), over the whole run; ``outside3_samples`` counts the comparisons (those with a
+    finite error and sigma). A consistent Gaussian filter has 0.27 % per axis."""
+    import numpy as np
+
+    a = np.asarray(table, dtype=float)
+    out: dict[str, float] = {}
+    if a.ndim != 2 or a.shape[0] == 0 or a.shape[1] < 21:
+        return out
+    worst = 0.0
+    n_min = a.shape[0]
+    for name, ei, si in _AXES:
+        e, s = a[:, ei], a[:, si]
+        ok = np.isfinite(e) & np.isfinite(s)
+        n_min = min(n_min, int(ok.sum()))
+        share = float(np.mean(np.abs(e[ok]) > 3.0 * s[ok])) if ok.any() else float("nan")
+        out[f"outside3_{name}"] = share
+        if share == share:
+            worst = max(worst, share)
+    out["outside3_max"] = worst
+    out["outside3_samples"] = float(n_min)
+    return out
 
 
 def _flat_numbers(summary: dict[str, Any]) -> dict[str, float]:
@@ -182,13 +272,17 @@ def run_dispersed(data: dict[str, Any], directory: str, base_seed: int, index: i
     c0 = time.process_time()
     row: dict[str, Any] = {"run": int(index), "worker": f"{socket.gethostname()}:{os.getpid()}"}
     try:
+        from rockethil.survey import surveyed_site
+
         row["seed"] = dispersion.run_seed(base_seed, index)
         nominal = RawConfig(data=data, path=None, directory=Path(directory))
         mc = dispersion.load_montecarlo_config(nominal)
         values = dispersion.sample_run(mc.dispersions, base_seed, index)
         row.update(dispersion.flat_inputs(mc.dispersions, values))
         raw = RawConfig(data=dispersion.apply_values(data, mc.dispersions, values), path=None, directory=Path(directory))
-        summary, figures = run_flight(raw, row["seed"])
+        site = surveyed_site(raw, row["seed"])  # about the dispersed launch site and rail
+        row.update(site.record())
+        summary, figures = run_flight(raw, row["seed"], surveyed=site)
         row.update(figures)
         row.update(_flat_numbers(summary))
         row["status"] = "ok"

@@ -527,17 +527,20 @@ def build_emulate_argv(args, out: Path, port: int, sysid: int, emu_opts: set[str
     return emu
 
 
-def build_estimate_argv(args, out: Path, est_opts: set[str], pad, launcher) -> list[str]:
-    """argv of ``rockethil estimate --replay flight.tlog`` (our estimator on the stream PX4 flew)."""
+def build_estimate_argv(args, out: Path, est_opts: set[str], site) -> list[str]:
+    """argv of ``rockethil estimate --replay flight.tlog`` (our estimator on the stream PX4 flew), given the
+    surveyed site (`rockethil.survey.Surveyed`) as `rockethil run` gives it."""
+    from rockethil.config import builtin_config_path
     from rockethil.run import site_args
 
     est = [sys.executable, "-m", "rockethil.cli", "estimate", "--replay", str(out / "flight.tlog"),
            "--rrd", str(out / "flight.rrd"), "--summary", str(out / "summary.json")]
     if "--estimates" in est_opts:
         est += ["--estimates", str(out / "estimates.csv")]
-    est += site_args(pad, launcher, est_opts)
-    if args.config and "--config" in est_opts:
-        est += ["--config", str(args.config)]
+    est += site_args(site.pad, site.launcher, est_opts, pad_sigma=site.pad_sigma_ned_m,
+                     launcher_sigma=site.launcher_sigma_deg)
+    if "--config" in est_opts:  # the sensor specification (the built-in thesis file without --config)
+        est += [f"--config={args.config or builtin_config_path('thesis')}"]
     return est
 
 
@@ -554,8 +557,8 @@ def main(args) -> int:
     """`rockethil run --px4 BUILD_DIR` (the options of `rockethil run`)."""
     from rockethil import px4 as setup
     from rockethil.run import (
-        EMULATE_MODULE, ESTIMATE_MODULE, Child, Progress, _fmt_summary, _site_of, cli_options, default_out_dir,
-        prepare_out_dir,
+        EMULATE_MODULE, ESTIMATE_MODULE, Child, Progress, _fmt_summary, _site_of, cli_default, cli_options,
+        default_out_dir, prepare_out_dir,
     )
 
     if args.speed is not None and not args.speed > 0:
@@ -568,7 +571,8 @@ def main(args) -> int:
         raise UserError(f"--config {args.config}: no such file")
     build = setup.check_build(args.px4)
     extra = dict(setup.parse_param(x) for x in (getattr(args, "px4_param", None) or []))
-    pad, launcher = _site_of(args.config)
+    seed = args.seed if args.seed is not None else int(cli_default(EMULATE_MODULE, "seed") or 0)
+    site = _site_of(args.config, seed)  # the survey error is drawn from the run's (the sensors') seed
     emu_opts = cli_options(EMULATE_MODULE)
     est_opts = cli_options(ESTIMATE_MODULE)
     try:
@@ -646,7 +650,7 @@ def main(args) -> int:
     # our estimator on the recorded stream
     est_rc = None
     if (out / "flight.tlog").is_file() and not interrupted:
-        est = Child("estimate", build_estimate_argv(args, out, est_opts, pad, launcher), out / "estimate.log",
+        est = Child("estimate", build_estimate_argv(args, out, est_opts, site), out / "estimate.log",
                     lambda name, line: None)
         est_rc = est.proc.wait()
         est.close()
