@@ -140,7 +140,7 @@ def default_out_dir() -> Path:
 
 #: the files a run writes into its folder (what --force deletes before a run)
 RUN_FILES = ("flight.rrd", "flight.tlog", "summary.json", "estimates.csv", "truth.csv", "emulate.json",
-             "commands.txt", "estimate.log", "emulate.log", "px4.ulg", "px4.log")
+             "commands.txt", "estimate.log", "emulate.log", "survey.json", "px4.ulg", "px4.log")
 
 
 def prepare_out_dir(out: Path, force: bool) -> None:
