@@ -80,6 +80,6 @@ def test_emulator_and_estimator_over_udp(tmp_path):
     assert len(common) > 200
     err = np.linalg.norm(p_est[i_e] - p_true[i_t], axis=1)
     assert err.max() < 1.0
-    t_err, e = read_scalars(rrd, "/error/position")
-    _, s3 = read_scalars(rrd, "/error/position_3sigma")
-    assert e.shape == s3.shape and e.shape[1] == 3
+    t_err, e = read_scalars(rrd, "/error/position/estimate")
+    _, s3 = read_scalars(rrd, "/error/position/estimate/3sigma")  # +3 sigma, -3 sigma per axis
+    assert e.shape[1] == 3 and s3.shape == (len(e), 6) and np.all(s3[:, 0::2] > 0) and np.all(s3[:, 1::2] == -s3[:, 0::2])

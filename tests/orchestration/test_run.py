@@ -90,7 +90,8 @@ def check_run_folder(out: Path, *, complete: float | None, lossless: bool) -> tu
     assert any(e.startswith("/position/estimate") for e in entities), sorted(entities)
     assert entities[next(e for e in entities if e.startswith("/position/estimate"))] > 100
     # one error row per truth comparison, as counted in the summary
-    assert entities.get("/error/position") == summary["samples"], (entities.get("/error/position"), summary["samples"])
+    n_err = entities.get("/error/position/estimate")
+    assert n_err == summary["samples"], (n_err, summary["samples"])
 
     # the summary's figures are those of the estimates CSV (one row per truth sample)
     for key in ("position_rms_m", "position_max_m", "velocity_rms_mps", "tilt_rms_deg", "heading_rms_deg", "nees_mean"):
