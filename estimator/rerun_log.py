@@ -361,10 +361,10 @@ def _span(t0_s: float, t1_s: float) -> rrb.TimeAxis:
                                                  end=rrb.TimeRangeBoundary.absolute(seconds=float(t1_s))))
 
 
-def _plot(name: str, contents, axis_x: rrb.TimeAxis, y_range=None) -> rrb.TimeSeriesView:
+def _plot(name: str, contents, axis_x: rrb.TimeAxis, y_range=None, corner: str = "LeftTop") -> rrb.TimeSeriesView:
     return rrb.TimeSeriesView(name=name, origin="/", contents=contents, axis_x=axis_x,
                               axis_y=rrb.ScalarAxis(range=y_range) if y_range else None,
-                              plot_legend=rrb.PlotLegend(corner="LeftTop"))
+                              plot_legend=rrb.PlotLegend(corner=corner))
 
 
 def _state_plots(axis_x) -> list[rrb.TimeSeriesView]:
@@ -382,7 +382,9 @@ def _error_plots(axis_x) -> list[rrb.TimeSeriesView]:
 
 def _ratio_plots(axis_x) -> list[rrb.TimeSeriesView]:
     lo, hi = NEES_BAND
-    return [_plot(f"NEES (expected {NEES_DOF}, 95 % band {lo:.1f} - {hi:.1f})", "/nees/**", axis_x),
+    # the y range shows the band (a spike goes off the top; Ctrl + wheel zooms the value axis out)
+    return [_plot(f"NEES (expected {NEES_DOF}, 95 % band {lo:.1f} - {hi:.1f}; y to {2 * hi:.0f})", "/nees/**",
+                  axis_x, y_range=(0.0, 2.0 * hi)),
             _plot("test ratio NIS / gate (rejected above the gate at 1)", "/test_ratio/**", axis_x)]
 
 
@@ -403,7 +405,9 @@ def blueprint(phases: dict[str, tuple[float, float]] | None = None,
         rrb.Horizontal(rrb.Vertical(*_error_plots(whole)), rrb.Vertical(*_ratio_plots(whole)), name="errors"),
         rrb.Grid(*[_plot(title, f"/{ent}", whole) for ent, (title, _) in RAW.items()], grid_columns=2,
                  name="sensors"),
-        rrb.Grid(*[_plot(f"{s} innovation with ±3σ ({u})", f"/innovation/{s}/**", whole)
+        # rail and pad constraints end at lift-off: their legend on the right, off their data
+        rrb.Grid(*[_plot(f"{s} innovation with ±3σ ({u})", f"/innovation/{s}/**", whole,
+                         corner="RightTop" if s in ("rail_vel", "pad_pos") else "LeftTop")
                    for s, (u, _) in INNOVATION_UNITS.items()], grid_columns=2, name="innovations"),
     ]
     for name, (t0, t1) in (phases or {}).items():

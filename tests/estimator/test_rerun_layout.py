@@ -301,3 +301,37 @@ def test_render_tool_refuses_bad_arguments(tmp_path, recording):
     r = subprocess.run(tool + [str(recording), "--out", str(tmp_path), "--tabs", "nope"], capture_output=True,
                        text=True)
     assert r.returncode == 2 and "no tab 'nope'" in r.stderr and "lift-off" in r.stderr
+
+
+def test_render_tool_skips_with_a_reason_when_the_display_tools_are_missing(tmp_path, recording):
+    import os
+
+    env = {k: v for k, v in os.environ.items() if k != "DISPLAY"}
+    env["PATH"] = str(Path(sys.executable).parent)  # no Xvfb, ImageMagick or xdotool on this PATH
+    r = subprocess.run([sys.executable, str(ROOT / "tools" / "render_rrd.py"), str(recording), "--out",
+                        str(tmp_path / "png")], capture_output=True, text=True, env=env)
+    assert r.returncode == 77 and "render_rrd: skipped:" in r.stderr and "apt-get install" in r.stderr, r.stderr
+    assert not (tmp_path / "png").exists() or not list((tmp_path / "png").iterdir())
+
+
+def _can_render() -> bool:
+    import glob
+    import shutil
+
+    return all(shutil.which(t) for t in ("Xvfb", "import", "compare", "convert")) and bool(
+        glob.glob("/usr/share/vulkan/icd.d/*.json"))
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not _can_render(), reason="needs Xvfb, ImageMagick and a Vulkan driver")
+def test_render_tool_draws_a_tab_in_the_real_viewer(tmp_path, recording):
+    import os
+
+    env = {k: v for k, v in os.environ.items() if k != "DISPLAY"}  # its own Xvfb
+    r = subprocess.run([sys.executable, str(ROOT / "tools" / "render_rrd.py"), str(recording), "--out",
+                        str(tmp_path), "--tabs", "errors", "--size", "1200x800"], capture_output=True, text=True,
+                       env=env, timeout=1200)
+    assert r.returncode == 0, r.stderr
+    png = tmp_path / "errors.png"
+    out = subprocess.run(["identify", "-format", "%w %h %k", str(png)], capture_output=True, text=True).stdout.split()
+    assert out[:2] == ["1200", "800"] and int(out[2]) > 50  # the viewer's picture, not a blank frame
