@@ -40,8 +40,10 @@ Entities (3-D in the launch-site NED frame n0, metres, float32; never ECEF; S = 
 Layout (`blueprint`): tabs "flight" (3-D view, position, velocity, attitude), "errors" (the errors with their
 bands, NEES, test ratios), "sensors" (one plot per sensor and unit), "innovations" (one per sensor), then one
 tab per flight phase ("lift-off", "ascent", "apogee", "descent", in the final layout once the recording knows
-its lift-off and apogee). The plots of the first four tabs show the whole recording; zoom one with the mouse
-wheel (Ctrl + wheel for the value axis), drag to pan, double-click to reset; the phase tabs show their span.
+its lift-off and apogee). The plots of the first four tabs show the whole recording and keep it while the time
+cursor moves; the phase tabs show their span. In a plot (the viewer's controls, its "?" button): Ctrl + wheel
+zooms, Ctrl + Shift + wheel the time axis only, Ctrl + Alt + wheel the value axis only, a drag pans, a
+double-click resets; a click on a legend entry hides or shows that line.
 The px4 entities appear in the same views as soon as they are in the recording.
 """
 
@@ -382,7 +384,7 @@ def _error_plots(axis_x) -> list[rrb.TimeSeriesView]:
 
 def _ratio_plots(axis_x) -> list[rrb.TimeSeriesView]:
     lo, hi = NEES_BAND
-    # the y range shows the band (a spike goes off the top; Ctrl + wheel zooms the value axis out)
+    # the y range shows the band (a spike goes off the top; Ctrl + Alt + wheel zooms the value axis out)
     return [_plot(f"NEES (expected {NEES_DOF}, 95 % band {lo:.1f} - {hi:.1f}; y to {2 * hi:.0f})", "/nees/**",
                   axis_x, y_range=(0.0, 2.0 * hi)),
             _plot("test ratio NIS / gate (rejected above the gate at 1)", "/test_ratio/**", axis_x)]
