@@ -24,7 +24,7 @@ Entities (3-D in the launch-site NED frame n0, metres, float32; never ECEF; S = 
   world/S/rocket                     Transform3D of the pose; children body (Boxes3D) and marker (Points3D)
   position/S, velocity/S             Scalars N, E, D (m, m/s; n0 axes), series "S N", "S E", "S D"
   attitude/S                         Scalars roll, pitch, yaw (deg, ZYX Euler of body to NED)
-  error/position/S, error/velocity/S   estimate - truth, N E D (m, m/s), series "S error N" ... (S != truth)
+  error/position/S, error/velocity/S   truth - estimate, N E D (m, m/s), series "S error N" ... (S != truth)
   error/attitude/S                   attitude error as the rotation (deg) about N, E, D: the N and E terms
                                      are tilt, the D term heading (series "S error about N" ...), not Euler
                                      differences (those are singular on a near-vertical rocket)
@@ -125,7 +125,7 @@ def state_path(quantity: str, source: str) -> str:
 
 
 def error_path(quantity: str, source: str) -> str:
-    """'error/position/estimate': source - truth."""
+    """'error/position/estimate': truth - source (the error-state sign, as the summary)."""
     return f"error/{quantity}/{source}"
 
 
@@ -225,9 +225,9 @@ def log_source(rec: rr.RecordingStream, source: str, t_us: np.ndarray, *, p_n0_m
     and styles. Every array has one row per time; any of them may be None (not logged).
 
     t_us (n,) int microseconds of simulation time; p_n0_m (n, 3) m in the launch frame n0; v_ned_mps (n, 3);
-    q_body_to_ned (n, 4) Hamilton [w, x, y, z]; err_* (n, 3) source - truth (position, velocity in NED;
-    attitude as the rotation vector of the error in NED, rad); sig_* (n, 3) 1-sigma of those errors from
-    the source's covariance (logged as +-3 sigma); nees (n,). pose: also log the 3-D pose (Transform3D) when
+    q_body_to_ned (n, 4) Hamilton [w, x, y, z]; err_* (n, 3) truth - source, the sign of `estimator.summary`
+    (position, velocity in NED; attitude as the rotation vector of the error in NED, rad); sig_* (n, 3) 1-sigma
+    of those errors from the source's covariance (logged as +-3 sigma); nees (n,). pose: also log the 3-D pose (Transform3D) when
     p_n0_m and q_body_to_ned are given. The 3-D path is not logged here (`path_columns`)."""
     t_ns = _ns(t_us)
     cols, widths = source_style(source)
@@ -376,7 +376,7 @@ def _state_plots(axis_x) -> list[rrb.TimeSeriesView]:
 
 
 def _error_plots(axis_x) -> list[rrb.TimeSeriesView]:
-    return [_plot("position error, estimate - truth, with ±3σ (m, N E D)", "/error/position/**", axis_x),
+    return [_plot("position error, truth - estimate, with ±3σ (m, N E D)", "/error/position/**", axis_x),
             _plot("velocity error with ±3σ (m/s, N E D)", "/error/velocity/**", axis_x),
             _plot("attitude error with ±3σ (deg, rotation about N E D: tilt N E, heading D)", "/error/attitude/**",
                   axis_x)]

@@ -106,6 +106,22 @@ def _series(path: Path) -> dict[str, dict]:
     return out
 
 
+def _scalars(path: Path, entity: str) -> tuple[np.ndarray, np.ndarray]:
+    """(sim_time ns (n,), values (n, k)) of a Scalars entity, in time order."""
+    from rerun.chunk import RrdReader
+
+    ts, vs = [], []
+    for ch in RrdReader(str(path)).stream().filter(is_static=False).to_chunks():
+        if ch.entity_path != entity:
+            continue
+        rb = ch.to_record_batch()
+        ts.append(rb.column("sim_time").cast("int64").to_numpy())
+        vs += rb.column([n for n in rb.schema.names if n.endswith("scalars")][0]).to_pylist()
+    t = np.concatenate(ts)
+    order = np.argsort(t, kind="stable")
+    return t[order], np.array(vs, dtype=float)[order]
+
+
 def _temporal(path: Path) -> dict[str, int]:
     from rerun.chunk import RrdReader
 
@@ -229,6 +245,15 @@ def test_entities_have_data_and_the_reference_lines_span_the_recording(recording
                 "/world/truth/rocket", "/world/estimate/path", "/world/truth/path"]:
         assert rows.get(ent, 0) > 0, ent
     assert rows["/error/position/estimate"] == 70 * 25
+    # the reference lines run from the first to the last row of their data, at their constant values
+    t_truth, _ = _scalars(recording, "/error/position/estimate")
+    t_ref, v_ref = _scalars(recording, "/nees/expected")
+    assert t_ref[0] == t_truth[0] and t_ref[-1] == t_truth[-1] and np.all(v_ref == 9.0)
+    t_band, v_band = _scalars(recording, "/nees/chi2_95")
+    assert np.allclose(v_band, [2.700, 19.023], atol=1e-3) and len(t_band) == len(t_ref)
+    t_tr, _ = _scalars(recording, "/test_ratio/baro")
+    t_gate, v_gate = _scalars(recording, "/test_ratio/gate")
+    assert t_gate[0] == t_tr[0] and t_gate[-1] == t_tr[-1] and np.all(v_gate == 1.0)
 
 
 def test_the_final_layout_shows_the_whole_flight_with_phase_tabs_and_px4(recording):
