@@ -24,7 +24,7 @@ Entities (3-D in the launch-site NED frame n0, metres, float32; never ECEF; S = 
   world/S/rocket                     Transform3D of the pose; children body (Boxes3D) and marker (Points3D)
   position/S, velocity/S             Scalars N, E, D (m, m/s; n0 axes), series "S N", "S E", "S D"
   attitude/S                         Scalars roll, pitch, yaw (deg, ZYX Euler of body to NED)
-  error/position/S, error/velocity/S   truth - estimate, N E D (m, m/s), series "S error N" ... (S != truth)
+  error/position/S, error/velocity/S   truth - S, N E D (m, m/s), series "S error N" ... (S != truth)
   error/attitude/S                   attitude error as the rotation (deg) about N, E, D: the N and E terms
                                      are tilt, the D term heading (series "S error about N" ...), not Euler
                                      differences (those are singular on a near-vertical rocket)
@@ -445,18 +445,6 @@ def read_layout_property(rrd_path: str | os.PathLike) -> dict | None:
     return None
 
 
-def flight_phases(t_s: np.ndarray, alt_m: np.ndarray, speed_mps: np.ndarray) -> dict[str, tuple[float, float]]:
-    """Phase spans (s of sim_time) from an estimated trajectory: times t_s (n,), altitude above the pad
-    alt_m (n,), speed (n,). Lift-off is the first time the speed exceeds 5 m/s, apogee the highest point.
-    {} before a lift-off; a phase that has not happened (or lasts under a second) is left out."""
-    t_s, alt_m = np.asarray(t_s, dtype=float), np.asarray(alt_m, dtype=float)
-    fly = np.flatnonzero(np.asarray(speed_mps) > _FLYING_MPS)
-    if not len(fly):
-        return {}
-    i_ap = fly[0] + int(np.nanargmax(alt_m[fly[0]:]))
-    return _phase_spans(float(t_s[0]), float(t_s[fly[0]]), float(t_s[i_ap]), float(t_s[-1]))
-
-
 def _phase_spans(t_first: float, t_liftoff: float, t_apogee: float, t_end: float) -> dict[str, tuple[float, float]]:
     """The phase tabs' spans (s) from the first time, lift-off, apogee and the last time."""
     out = {"lift-off": (max(t_first, t_liftoff - 2.0), min(t_end, t_liftoff + 8.0))}
@@ -802,7 +790,8 @@ class RerunSink(Sink):
                 self.apogee = (float(alt[i]), int(t[i0 + i]))
 
     def phases(self) -> dict[str, tuple[float, float]]:
-        """The phase spans of the recording so far (see `flight_phases`)."""
+        """The phase spans of the recording so far: lift-off is the first estimate faster than 5 m/s, apogee the
+    highest estimate after it (`_phase_spans`; {} before a lift-off)."""
         if self.t_flying_us is None or self.t_first_us is None:
             return {}
         return _phase_spans(self.t_first_us * 1e-6, self.t_flying_us * 1e-6, self.apogee[1] * 1e-6,
