@@ -17,7 +17,7 @@ One command, three programs:
    live estimator gives, without a third process competing with the lockstep for the CPU), writing
    ``flight.rrd``, ``summary.json`` and ``estimates.csv``;
 5. ``summary.json`` gets a ``px4`` section computed from the ULog against the truth (`px4_summary`), and
-   ``flight.rrd`` PX4's estimate under ``/px4`` (`add_px4_to_rerun`).
+   ``flight.rrd`` PX4's estimate as the recording's "px4" source (`add_px4_to_rerun`).
 
 Pacing as without PX4: real time by default, ``--speed N``, or ``--lockstep`` (= as fast as PX4 and the
 emulator go). Ctrl-C stops the emulator, then PX4; the files written so far stay.
@@ -762,66 +762,28 @@ def px4_track(ulg_path, truth_csv) -> dict:
 
 
 # ---------------------------------------------------------------------------- Rerun
-def _euler_deg(q: np.ndarray) -> np.ndarray:
-    """ZYX Euler angles (roll, pitch, yaw deg) of body-to-NED quaternions [w x y z] (N,4)."""
-    w, x, y, z = q.T
-    roll = np.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
-    pitch = np.arcsin(np.clip(2 * (w * y - z * x), -1.0, 1.0))
-    yaw = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-    return np.degrees(np.stack([roll, pitch, yaw], axis=1))
-
-
 def add_px4_to_rerun(rrd_path, ulg_path, truth_csv) -> list[str]:
-    """Add PX4's EKF2 estimate to the run's Rerun recording (same application and recording id, so it
-    is one recording): entities under /px4 mirroring the estimator's own paths:
+    """Add PX4's EKF2 estimate to the run's Rerun recording as the source "px4" of its layout
+    (`estimator.rerun_log.append_source`: the recording's own ids, merged into the file, so the views named
+    for PX4 show it beside the truth and our estimate): position in the launch frame, NED velocity,
+    attitude, the position error (truth minus PX4, the recording's sign) and the 3-D path. Returns the
+    entity paths written."""
+    from estimator.rerun_log import PX4, append_source, error_path, path3d, state_path
 
-      px4/position, px4/velocity (N, E, D; launch frame as position/truth), px4/attitude (roll, pitch, yaw deg),
-      px4/error/position (PX4 minus truth, N, E, D), px4/fins (PX4's roll, pitch, yaw servo commands, -1..1),
-      world/px4/path (LineStrips3D of PX4's track in the 3-D view).
-
-    Written into a side file and merged into `rrd_path` with ``rerun rrd merge``. Returns the entity paths."""
-    import rerun as rr
-    from rerun.chunk import RrdReader
-
-    rrd_path = Path(rrd_path)
-    entry = RrdReader(str(rrd_path)).recordings()[0]
     track = px4_track(ulg_path, truth_csv)
     px = read_px4_estimate(ulg_path)
-    side = rrd_path.with_name(rrd_path.stem + ".px4.part.rrd")
-    rec = rr.RecordingStream(entry.application_id, recording_id=entry.recording_id)
-    rec.save(str(side))
-    tl = "sim_time"
-    written = []
-
-    def scalars(entity, t, v, names):
-        rec.log(entity, rr.SeriesLines(names=names), static=True)
-        cols = rr.Scalars.columns(scalars=np.asarray(v, dtype=float).ravel()).partition(np.full(len(t), v.shape[1]))
-        rec.send_columns(entity, indexes=[rr.TimeColumn(tl, duration=np.asarray(t, dtype=float))], columns=cols)
-        written.append(entity)
-
-    ned = ["N", "E", "D"]
-    scalars("px4/position", track["t_s"], track["ned_m"], ned)
-    scalars("px4/error/position", track["t_s"], track["err_ned_m"], ned)
-    lp, att, sv = px.get("lpos"), px.get("att"), px.get("outputs")
-    if lp is not None:
-        scalars("px4/velocity", lp["t_s"], lp["v_ned_mps"], ned)
-    if att is not None:
-        scalars("px4/attitude", att["t_s"], _euler_deg(att["q"]), ["roll", "pitch", "yaw"])
-    if sv is not None:
-        ok = np.all(np.isfinite(sv["u"]), axis=1)
-        scalars("px4/fins", sv["t_s"][ok], sv["u"][ok], ["roll", "pitch", "yaw"])
-    path = track["ned_m"][:: max(1, len(track["t_s"]) // 2000)]
-    rec.send_columns("world/px4/path", indexes=[rr.TimeColumn(tl, duration=[float(track["t_s"][-1])])],
-                     columns=rr.LineStrips3D.columns(strips=[path.astype(np.float32)], colors=[[60, 160, 230]]))
-    written.append("world/px4/path")
-    rec.flush()
-    rec.disconnect()
-    merged = rrd_path.with_name(rrd_path.stem + ".merged.part.rrd")
-    r = subprocess.run([sys.executable, "-m", "rerun", "rrd", "merge", str(rrd_path), str(side), "-o", str(merged)],
-                       capture_output=True, text=True, timeout=600)
-    side.unlink(missing_ok=True)
-    if r.returncode != 0 or not merged.is_file():
-        merged.unlink(missing_ok=True)
-        raise OSError(f"rerun rrd merge failed: {(r.stderr or r.stdout).strip()[-300:]}")
-    merged.replace(rrd_path)
+    t_s = track["t_s"]
+    if len(t_s) == 0:
+        raise UserError(f"{ulg_path}: no PX4 position during the flight")
+    cols = {"p_n0_m": track["ned_m"], "err_pos_ned_m": -track["err_ned_m"]}
+    written = [state_path("position", PX4), error_path("position", PX4), path3d(PX4)]
+    lp, att = px.get("lpos"), px.get("att")
+    if lp is not None and len(lp["t_s"]):
+        cols["v_ned_mps"] = _interp(lp["t_s"], lp["v_ned_mps"], t_s)
+        written.append(state_path("velocity", PX4))
+    if att is not None and len(att["t_s"]):  # the attitude sample nearest each position time
+        k = np.clip(np.searchsorted(att["t_s"], t_s), 0, len(att["t_s"]) - 1)
+        cols["q_body_to_ned"] = att["q"][k]
+        written.append(state_path("attitude", PX4))
+    append_source(rrd_path, PX4, np.round(t_s * 1e6).astype(np.int64), **cols)
     return written

@@ -92,7 +92,7 @@ def test_positive_px4_torque_turns_the_rocket_positively(px4_build, tmp_path):
 
 
 def test_px4_estimate_in_the_rerun_recording(boost):
-    """One recording (the estimator's id) holding PX4's position under /px4, close to the truth's."""
+    """One recording (the estimator's id) holding PX4's position as the layout's "px4" source, close to the truth's."""
     from rerun.chunk import RrdReader
 
     out, _ = boost
@@ -101,7 +101,7 @@ def test_px4_estimate_in_the_rerun_recording(boost):
     ts, vs = [], []
     truth_t, truth_v = [], []
     for ch in reader.stream():
-        if ch.entity_path not in ("/px4/position", "/position/truth"):
+        if ch.entity_path not in ("/position/px4", "/position/truth"):
             continue
         rb = ch.to_record_batch()
         col = [n for n in rb.schema.names if n.endswith("scalars")]
@@ -109,8 +109,8 @@ def test_px4_estimate_in_the_rerun_recording(boost):
             continue
         t = rb.column("sim_time").cast("int64").to_numpy() * 1e-9
         v = np.array(rb.column(col[0]).to_pylist(), dtype=float)
-        (ts if ch.entity_path == "/px4/position" else truth_t).append(t)
-        (vs if ch.entity_path == "/px4/position" else truth_v).append(v)
+        (ts if ch.entity_path == "/position/px4" else truth_t).append(t)
+        (vs if ch.entity_path == "/position/px4" else truth_v).append(v)
     t, v = np.concatenate(ts), np.concatenate(vs)
     tt, tv = np.concatenate(truth_t), np.concatenate(truth_v)
     order = np.argsort(tt)
