@@ -85,9 +85,17 @@ class TruthFigures:
     (``impact_*``: NED north/east in m from the pad, geodetic position, time) is the first tick on
     the ground, present only when the flight landed (``landed`` = 1); ``end_*`` is the last tick
     simulated either way (a flight cut short by `simulation.t_end_s`).
+
+    With `accel_limit_mps2` (a receiver's dynamic-model limit) the intervals in which the kinematic
+    acceleration |C f + g| exceeds it are kept in `over_limit` (run time s, start and end), each end
+    extended by `reacquisition_s`: where that receiver has no fix.
     """
 
-    def __init__(self):
+    def __init__(self, accel_limit_mps2: float = math.inf, reacquisition_s: float = 0.0):
+        self.limit2 = accel_limit_mps2 ** 2 if math.isfinite(accel_limit_mps2) else math.inf
+        self.reacq_s = float(reacquisition_s)
+        self.over_limit: list[list[float]] = []
+        self.f2_max = 0.0
         self.h_max = -math.inf
         self.t_apogee = math.nan
         self.v2_max = 0.0
@@ -108,6 +116,21 @@ class TruthFigures:
             self.v2_max = v2
         if truth.mach > self.mach_max:
             self.mach_max = float(truth.mach)
+        f0, f1, f2 = truth.f_body_mps2.tolist()
+        if f0 * f0 + f1 * f1 + f2 * f2 > self.f2_max:
+            self.f2_max = f0 * f0 + f1 * f1 + f2 * f2
+        if self.limit2 != math.inf:
+            w, x, y, z = truth.q_body_to_ned.tolist()
+            g0, g1, g2 = truth.g_ned_mps2.tolist()
+            a0 = (w * w + x * x - y * y - z * z) * f0 + 2.0 * (x * y - w * z) * f1 + 2.0 * (x * z + w * y) * f2 + g0
+            a1 = 2.0 * (x * y + w * z) * f0 + (w * w - x * x + y * y - z * z) * f1 + 2.0 * (y * z - w * x) * f2 + g1
+            a2 = 2.0 * (x * z - w * y) * f0 + 2.0 * (y * z + w * x) * f1 + (w * w - x * x - y * y + z * z) * f2 + g2
+            if a0 * a0 + a1 * a1 + a2 * a2 > self.limit2:
+                t = truth.t_us * 1e-6
+                if self.over_limit and t <= self.over_limit[-1][1]:
+                    self.over_limit[-1][1] = t + self.reacq_s
+                else:
+                    self.over_limit.append([t, t + self.reacq_s])
         self.last = truth
         if self.at_impact is None and int(truth.phase) == 5:  # FlightPhase.LANDED
             self.at_impact = truth
@@ -118,7 +141,10 @@ class TruthFigures:
             "apogee_t_s": self.t_apogee,
             "max_speed_mps": math.sqrt(self.v2_max),
             "max_mach": self.mach_max,
+            "max_specific_force_g": math.sqrt(self.f2_max) / 9.80665,
         }
+        if self.limit2 != math.inf:
+            out["gps_accel_loss_s"] = float(sum(b - a for a, b in self.over_limit))
         end = self.last
         if end is not None:
             out.update({
@@ -150,7 +176,8 @@ SUMMARY_KEYS = ("position_rms_m", "position_max_m", "velocity_rms_mps", "tilt_rm
                 "nees_mean", "nees_dof", "position_n_rms_m", "position_e_rms_m", "position_d_rms_m",
                 "velocity_max_mps", "tilt_max_deg", "heading_max_deg", "flight_position_rms_m",
                 "flight_position_max_m", "flight_nees_mean", "samples",
-                *(f"outside3_{q}_{ax}" for q in ("pos", "vel", "att") for ax in "ned"), "outside3_max")
+                *(f"outside3_{q}_{ax}" for q in ("pos", "vel", "att") for ax in "ned"), "outside3_max",
+                "outside3_gpsloss_max")
 
 
 def run_flight(raw: RawConfig, seed: int, surveyed=None) -> tuple[dict[str, Any], dict[str, float]]:
@@ -177,14 +204,26 @@ def run_flight(raw: RawConfig, seed: int, surveyed=None) -> tuple[dict[str, Any]
             est.feed_many(pending)
             pending.clear()
 
-    figures = TruthFigures()
+    from emulator.sensors.config import load_sensor_config
+
+    gps = load_sensor_config(raw).gps
+    figures = TruthFigures(gps[0].max_accel_mps2, gps[0].reacquisition_s) if gps else TruthFigures()
     emu = make_emulator(raw, seed, sink, truth_sink=figures)
     emu.run()
     est.feed_many(pending)
     summary = dict(est.finish() or {})
     summary.update(counts)
     summary["survey"] = site.as_dict()
-    summary.update(consistency_figures(est.summary.table()))
+    table = est.summary.table()
+    summary.update(consistency_figures(table))
+    if figures.over_limit and len(table):  # the same figures inside the receiver's high-g fix loss
+        import numpy as np
+
+        inside = np.zeros(len(table), dtype=bool)
+        for a, b in figures.over_limit:
+            inside |= (table[:, 0] >= a) & (table[:, 0] <= b)
+        summary.update({k.replace("outside3_", "outside3_gpsloss_"): v
+                        for k, v in consistency_figures(table[inside]).items()})
     return summary, figures.result(getattr(emu.sim, "events", ()))
 
 

@@ -17,6 +17,8 @@ Printed per profile (over all truth comparisons from the filter's start, every r
   is the wider one);
 - the share of samples whose error is outside +-3 sigma of the filter's covariance, per local NED axis of
   position, velocity and attitude (0.27 % for a consistent Gaussian filter);
+- for a receiver that loses its fix under high g (|C f + g| above its dynamic model's limit, plus its
+  reacquisition time): the worst axis's share outside +-3 sigma inside those intervals;
 - pass/fail against the acceptance bars (`BARS`; `HIGHG_BARS` for profiles named ``highg*``; survey
   cases: the position RMS at most the survey error plus the receiver's 3-D 1-sigma).
 Exit status 0 when every case passes, 1 otherwise.
@@ -67,6 +69,10 @@ def _flight(job: tuple[str, str, dict | None, int]) -> dict:
     for ax in AXES:
         row[f"outside3_{ax}"] = float(summary.get(f"outside3_{ax}", math.nan))
     row["samples"] = float(summary.get("outside3_samples", summary.get("samples", 0)) or 0)
+    for k in ("outside3_gpsloss_max", "outside3_gpsloss_samples"):
+        row[k] = float(summary[k]) if k in summary else None
+    row["gps_accel_loss_s"] = truth.get("gps_accel_loss_s")
+    row["max_specific_force_g"] = truth.get("max_specific_force_g")
     sensors = summary.get("sensors") or {}
     for kind in ("gps_pos", "gps_vel", "baro", "mag"):
         c = sensors.get(kind) or {}
@@ -110,6 +116,13 @@ def aggregate(rows: list[dict]) -> dict:
         v = np.array([r[f"outside3_{ax}"] for r in ok])
         good = np.isfinite(v)
         out[f"outside3_{ax}"] = float(np.sum(v[good] * w[good]) / np.sum(w[good])) if good.any() else math.nan
+    loss = [(r["outside3_gpsloss_max"], r["outside3_gpsloss_samples"]) for r in ok
+            if r.get("outside3_gpsloss_max") is not None and r.get("outside3_gpsloss_samples")]
+    if loss:  # each run's worst axis during its high-g fix loss, sample-weighted over the runs
+        out["outside3_gpsloss_max"] = float(sum(v * n for v, n in loss) / sum(n for _, n in loss))
+        out["gps_accel_loss_s"] = float(np.mean([r["gps_accel_loss_s"] for r in ok if r.get("gps_accel_loss_s")]))
+    out["max_specific_force_g"] = float(np.nanmax([r.get("max_specific_force_g") or math.nan for r in ok]))
+    out["max_mach"] = float(np.nanmax([r.get("max_mach") or math.nan for r in ok]))
     for kind in ("gps_pos", "gps_vel", "baro", "mag"):
         nis = [r[f"{kind}_nis"] for r in ok if r.get(f"{kind}_nis") is not None]
         rej = [r[f"{kind}_rejected"] for r in ok if r.get(f"{kind}_rejected") is not None]
@@ -133,6 +146,9 @@ def verdict(case: str, agg: dict, bars: dict) -> list[str]:
     if not agg[f"outside3_{worst}"] <= bars["outside3"]:
         bad = [ax for ax in AXES if agg[f"outside3_{ax}"] > bars["outside3"]]
         miss.append("outside 3 sigma > 1 %: " + ", ".join(f"{ax} {100 * agg[f'outside3_{ax}']:.1f} %" for ax in bad))
+    if "outside3_gpsloss_max" in agg and not agg["outside3_gpsloss_max"] <= bars["outside3"]:
+        miss.append(f"outside 3 sigma during the high-g GPS loss ({agg['gps_accel_loss_s']:.1f} s): worst axis "
+                    f"{100 * agg['outside3_gpsloss_max']:.1f} %")
     if agg["failed"]:
         miss.append(f"{agg['failed']} flights failed")
     return miss
@@ -160,7 +176,11 @@ def format_table(results: dict, seeds: int) -> str:
         a = res["agg"]
         nis = ", ".join(f"{k} {a[f'{k}_nis']:.2f} ({a[f'{k}_rejected_per_run']:.0f} rej)" for k in ("gps_pos", "gps_vel", "baro", "mag")
                         if a.get(f"{k}_nis") is not None and a.get(f"{k}_rejected_per_run") is not None)
-        lines.append(f"  {case}: {'; '.join(res['miss']) or 'all bars met'}")
+        flight = f"peak {a['max_specific_force_g']:.1f} g, Mach {a['max_mach']:.2f}" if a.get("runs") else ""
+        if "outside3_gpsloss_max" in a:
+            flight += (f", high-g GPS loss {a['gps_accel_loss_s']:.1f} s: worst axis outside 3 sigma "
+                       f"{100 * a['outside3_gpsloss_max']:.1f} %")
+        lines.append(f"  {case} ({flight}): {'; '.join(res['miss']) or 'all bars met'}")
         if nis:
             lines.append(f"    NIS: {nis}")
     return "\n".join(lines)
