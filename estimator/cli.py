@@ -12,7 +12,7 @@ import signal
 import sys
 import time
 
-DEFAULT_LISTEN = "udp:0.0.0.0:14560"
+DEFAULT_LISTEN = "udp:127.0.0.1:14560"  # loopback unless told otherwise (--listen udp:0.0.0.0:PORT)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
