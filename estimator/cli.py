@@ -206,7 +206,7 @@ def validate(args) -> None:
                             "then a MAVLink packet, repeated)")
     _parse_pad(args.pad)
     _parse_launcher(args.launcher)
-    if args.listen is not None:
+    if args.listen is not None and not args.listen.startswith("serial:"):  # serial lines: check_device in main
         _parse_udp(args.listen)
     _parse_sender(args)
 
