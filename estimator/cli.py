@@ -118,8 +118,8 @@ def _sensor_spec(path: str | None, quiet: bool):
 
 
 def _note_builtin_model(args) -> None:
-    """The line on stderr saying that without --config the built-in sensor model is used (printed once the
-    command is under way, so that a user error stays the only line)."""
+    """The line on stderr saying that without --config the built-in sensor model is used (printed once every
+    output is written, so that an error stays the only line; the summary says it too)."""
     if args.config is None and not args.quiet:
         print("estimate: no --config: the filter uses its built-in sensor model (the default suite: BMI088, "
               "RM3100, MS5611, u-blox M9 class)", file=sys.stderr, flush=True)
@@ -310,6 +310,7 @@ def main(args) -> int:
     _print_summary(summary)
     if args.summary:
         _write_summary(args.summary, summary)
+    _note_builtin_model(args)
     if (summary.get("link") or {}).get("sensor_received", 0) == 0:
         print("estimate: no IMU sample (HIL_SENSOR) was taken from the stream", file=sys.stderr)
         return 1
@@ -373,7 +374,6 @@ def _replay(est, args) -> None:
 
     batch: list[bytes] = []
     if est.opt.signing_key is not None:  # signed: datagram by datagram, the local clock the recording's
-        _note_builtin_model(args)
         for t_us, d in tlog.timed_datagrams(args.replay, est.opt.imu_instance):
             if _STOP[0]:
                 break
@@ -382,11 +382,7 @@ def _replay(est, args) -> None:
             if _over(est, args):
                 break
         return
-    noted = False
     for d in tlog.datagrams(args.replay, est.opt.imu_instance):
-        if not noted:  # the recording opened and reads: the command is under way
-            _note_builtin_model(args)
-            noted = True
         if _STOP[0]:
             break
         if args.duration is not None:
@@ -436,7 +432,6 @@ def _listen(est, args) -> None:
     sock = bind()
     if not args.quiet:
         print(f"estimate: listening on udp:{host}:{sock.getsockname()[1]}", file=sys.stderr, flush=True)
-    _note_builtin_model(args)
     sender = new_sender()
     if est.opt.signing_key is not None:
         sender.signing.secret_key = est.opt.signing_key
