@@ -64,7 +64,7 @@ from sim.layout import (
 # function that passes arrays, and each slice, made atomic increments and decrements of the arrays'
 # reference counts: four derivative evaluations per tick with six arrays each. perf put 14 % of the
 # offline flight in numba's NRT_incref/NRT_decref; without them the flight ran about 20 % faster in
-# paired runs (sixth session), with a bit-identical trajectory. A function that allocates fails to
+# paired runs, with a bit-identical trajectory. A function that allocates fails to
 # compile under this flag (a typing error), it does not misbehave.
 _kernel = partial(njit, cache=True, error_model="numpy", _nrt=False)
 
