@@ -554,22 +554,14 @@ def _servo_max_deg(config_path) -> float:
 
 
 def main(args) -> int:
-    """`rockethil run --px4 BUILD_DIR` (the options of `rockethil run`)."""
+    """`rockethil run --px4 BUILD_DIR` (the options of `rockethil run`, which has checked the common ones)."""
     from rockethil import px4 as setup
     from rockethil.run import (
         EMULATE_MODULE, ESTIMATE_MODULE, Child, Progress, _fmt_summary, _site_of, cli_default, cli_options,
         default_out_dir, prepare_out_dir,
     )
 
-    if args.speed is not None and not args.speed > 0:
-        raise UserError(f"--speed {args.speed:g}: expected a number > 0")
-    if args.duration is not None and not args.duration > 0:
-        raise UserError(f"--duration {args.duration:g}: expected a number > 0")
-    if args.seed is not None and args.seed < 0:
-        raise UserError(f"--seed {args.seed}: expected an integer >= 0")
-    if args.config is not None and not Path(args.config).is_file():
-        raise UserError(f"--config {args.config}: no such file")
-    build = setup.check_build(args.px4)
+    build = setup.check_build(args.px4)  # (the options common with `rockethil run` are checked there)
     extra = dict(setup.parse_param(x) for x in (getattr(args, "px4_param", None) or []))
     seed = args.seed if args.seed is not None else int(cli_default(EMULATE_MODULE, "seed") or 0)
     site = _site_of(args.config, seed)  # the survey error is drawn from the run's (the sensors') seed

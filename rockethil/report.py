@@ -375,26 +375,14 @@ def make_figures(truth: dict, est: dict, out: Path, px4: dict | None = None) -> 
     return written
 
 
-def _check_out(out: Path) -> None:
-    """Create the figures' folder now, before any figure is drawn; a one-line error if it cannot be written."""
-    import os
-
-    if out.exists() and not out.is_dir():
-        raise UserError(f"--out {out}: exists and is not a folder")
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise UserError(f"--out {out}: cannot create the folder ({exc.strerror})") from None
-    if not os.access(out, os.W_OK | os.X_OK):
-        raise UserError(f"--out {out}: cannot write (permission denied)")
-
-
 def main(args) -> int:
     folder = Path(args.dir)
     out = Path(args.out) if args.out else folder / "figures"
     if not folder.is_dir():
         raise UserError(f"{folder}: no such run folder")
-    _check_out(out)
+    from rockethil.run import writable_dir
+
+    writable_dir(out)  # created now, before any figure is drawn
     truth, est = load_run(folder)
     px4 = None
     if (folder / "px4.ulg").is_file() and (folder / TRUTH_CSV).is_file():  # a `rockethil run --px4` folder

@@ -162,12 +162,20 @@ def prepare_out_dir(out: Path, force: bool) -> None:
                 (out / name).unlink(missing_ok=True)
             except OSError as exc:
                 raise UserError(f"--out {out}: cannot delete the earlier {name} ({exc.strerror})") from None
+    writable_dir(out)
+
+
+def writable_dir(out: Path, option: str = "--out") -> None:
+    """Create folder `out` (with its parents) if needed; a one-line error naming `option` if it is not a
+    folder or cannot be written."""
+    if out.exists() and not out.is_dir():
+        raise UserError(f"{option} {out}: exists and is not a folder")
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        raise UserError(f"--out {out}: cannot create the folder ({exc.strerror})") from None
+        raise UserError(f"{option} {out}: cannot create the folder ({exc.strerror})") from None
     if not os.access(out, os.W_OK | os.X_OK):
-        raise UserError(f"--out {out}: cannot write (permission denied)")
+        raise UserError(f"{option} {out}: cannot write (permission denied)")
 
 
 def _site_of(config_path: str | None, seed: int = 0):
@@ -538,10 +546,6 @@ def stream_verdict(summary: dict, emu_summary: dict | None) -> str | None:
 
 
 def main(args) -> int:
-    if getattr(args, "px4", None):
-        from rockethil.px4run import main as px4_main
-
-        return px4_main(args)
     if args.speed is not None and not args.speed > 0:
         raise UserError(f"--speed {args.speed:g}: expected a number > 0")
     if args.duration is not None and not args.duration > 0:
@@ -550,6 +554,10 @@ def main(args) -> int:
         raise UserError(f"--seed {args.seed}: expected an integer >= 0")
     if args.config is not None and not Path(args.config).is_file():
         raise UserError(f"--config {args.config}: no such file")
+    if getattr(args, "px4", None):
+        from rockethil.px4run import main as px4_main
+
+        return px4_main(args)
     sender = sender_ids_of(args.config)
     emu_opts = cli_options(EMULATE_MODULE)
     est_opts = cli_options(ESTIMATE_MODULE)
