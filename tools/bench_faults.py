@@ -235,7 +235,7 @@ class Bench:
 
         _e, s = self.h.feed([H.sensor_frame(5_000_000)] + self.d)
         link, link0 = s["link"], self.s0["link"]
-        ok = (link["sender"] == [1, 51] and link["sensor_received"] == link0["sensor_received"]
+        ok = (link["sender"] == list(self.h.EMULATOR_ID) and link["sensor_received"] == link0["sensor_received"]
               and link["foreign_sender"] == 1 and s["position_rms_m"] == self.s0["position_rms_m"])
         self.row("one system-99 HIL_SENSOR before the stream", 1, link["foreign_sender"], link["sensor_lost"], 0,
                  s["position_rms_m"], ok, f"sender {link['sender']}, {link['sensor_received']} samples taken")
