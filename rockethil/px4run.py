@@ -530,8 +530,7 @@ def build_emulate_argv(args, out: Path, port: int, sysid: int, emu_opts: set[str
 def build_estimate_argv(args, out: Path, est_opts: set[str], site) -> list[str]:
     """argv of ``rockethil estimate --replay flight.tlog`` (our estimator on the stream PX4 flew), given the
     surveyed site (`rockethil.survey.Surveyed`) as `rockethil run` gives it."""
-    from rockethil.config import builtin_config_path
-    from rockethil.run import site_args
+    from rockethil.run import site_args, spec_args
 
     est = [sys.executable, "-m", "rockethil.cli", "estimate", "--replay", str(out / "flight.tlog"),
            "--rrd", str(out / "flight.rrd"), "--summary", str(out / "summary.json")]
@@ -539,9 +538,7 @@ def build_estimate_argv(args, out: Path, est_opts: set[str], site) -> list[str]:
         est += ["--estimates", str(out / "estimates.csv")]
     est += site_args(site.pad, site.launcher, est_opts, pad_sigma=site.pad_sigma_ned_m,
                      launcher_sigma=site.launcher_sigma_deg)
-    if "--config" in est_opts:  # the sensor specification (the built-in thesis file without --config)
-        est += [f"--config={args.config or builtin_config_path('thesis')}"]
-    return est
+    return est + spec_args(args, est_opts)
 
 
 def _servo_max_deg(config_path) -> float:

@@ -204,6 +204,16 @@ def _csv(values, fmt: str) -> str:
     return ",".join(format(float(v), fmt) for v in values)
 
 
+def spec_args(args, est_opts: set[str]) -> list[str]:
+    """The estimator's --config argument: the run's configuration, whose `[sensors]` datasheet figures are
+    the filter's sensor specification (the built-in thesis file without --config)."""
+    if "--config" not in est_opts:
+        return []
+    from rockethil.config import builtin_config_path
+
+    return [f"--config={args.config or builtin_config_path('thesis')}"]
+
+
 def sender_ids_of(config_path: str | None) -> tuple[int, int] | None:
     """The emulator's MAVLink (system id, component id) of the configuration (`[link] system_id`,
     `component_id`), which `rockethil run` pins the estimator to; None when the link package is absent."""
@@ -487,10 +497,7 @@ def build_commands(args, out: Path, port: int, emu_opts: set[str], est_opts: set
     est += site_args(pad, launcher, est_opts, pad_sigma=pad_sigma, launcher_sigma=launcher_sigma)
     if sender is not None and "--sysid" in est_opts:
         est += ["--sysid", str(sender[0]), "--compid", str(sender[1])]
-    if "--config" in est_opts:  # the sensor specification (the built-in thesis file without --config)
-        from rockethil.config import builtin_config_path
-
-        est += [f"--config={args.config or builtin_config_path('thesis')}"]
+    est += spec_args(args, est_opts)
     emu = py + ["emulate", "--target", f"udp:127.0.0.1:{port}", "--tlog", str(out / "flight.tlog")]
     if args.config:
         emu += ["--config", str(args.config)]
