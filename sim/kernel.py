@@ -50,7 +50,7 @@ from sim.layout import (
     E_T_APOGEE, E_T_CHUTE, E_T_IMPACT, E_T_RAIL_EXIT, E_V_RAIL_EXIT, EARTH_FLAT, EV_APOGEE,
     EV_BURNOUT, EV_END, EV_IGNITION, EV_IMPACT, EV_PARACHUTE, EV_RAIL_EXIT, MODE_FREE, MODE_LANDED, MODE_RAIL,
     N_EV, N_OUT, N_X, O_ALPHA, O_ALT, O_BETA, O_CG, O_EULER, O_F, O_FIN, O_G, O_GRAVITATION, O_LAT, O_LON,
-    O_MACH, O_MASS, O_NED, O_PHASE, O_PS, O_Q, O_QBAR, O_RE, O_RHO, O_RI, O_SOUND, O_THRUST, O_TS, O_VAIR,
+    O_CGDOT, O_MACH, O_MASS, O_NED, O_PHASE, O_PS, O_Q, O_QBAR, O_RE, O_RHO, O_RI, O_SOUND, O_THRUST, O_TS, O_VAIR,
     O_VI, O_VNED, O_W, O_WDOT, P_A, P_AERO_MODEL, P_AERO_N, P_AERO_OFF, P_ALT0, P_ATM_DH, P_ATM_H0, P_ATM_N, P_ATM_OFF,
     P_CG_DRY, P_CG_PROP, P_CHUTE_CDA, P_CHUTE_DELAY, P_CHUTE_INFL, P_CHUTE_ON, P_DT, P_ATM_EXP, P_EARTH, P_F, P_FIN_N, P_FIN_OFF, P_G0,
     P_DAMP_CG, P_GM, P_GRAIN_L, P_GRAIN_R, P_GROUND_ALT, P_JET, P_NOZZLE_R, P_NOZZLE_X, P_I_DRY, P_I_TOTAL, P_J2, P_LREF_B, P_LREF_C,
@@ -77,6 +77,7 @@ A_MB = 3  # (3) moment about the CG, body, N m
 A_GI = 6  # (3) gravitation, inertial frame, m/s^2
 A_M = 9  # mass, kg
 A_CG = 10
+A_CGDOT = 21  # rate of the CG position, m/s aft of the nose (see `forces`)
 A_I = 11  # (3) principal inertia, kg m^2
 A_MACH = 14
 A_ALPHA = 15
@@ -85,7 +86,7 @@ A_QBAR = 17
 A_PS = 18
 A_TS = 19
 A_RHO = 20
-A_ALT = 23  # geodetic height (21, 22 unused)
+A_ALT = 23  # geodetic height (22 unused)
 A_VNED = 24  # (3) velocity relative to Earth, NED
 A_THRUST = 27
 A_VAIR = 28
@@ -837,6 +838,11 @@ def forces(t, ts, X, fin, P, TB, t_chute, aux, lin):
     aux[A_MB + 2] = N_m
     aux[A_M] = m
     aux[A_CG] = cg
+    # CG motion in the body: from m x_cg = m_d x_d + m_p x_p with the grain's CG fixed, d(x_cg)/dt =
+    # mdot_p (x_p - x_cg) / m, and mdot_p = -m_p0 thrust / I_total (mass flow proportional to thrust,
+    # `motor`). A point of the structure at r = (x_cg - x, y, z) from the CG (body x forward, x aft of
+    # the nose) moves at dr/dt = (d(x_cg)/dt, 0, 0): the IMU and GPS models add that motion (emulator.sensors).
+    aux[A_CGDOT] = -P[P_M_PROP] * thrust / P[P_I_TOTAL] * (P[P_CG_PROP] - cg) / m if P[P_I_TOTAL] > 0.0 else 0.0
     aux[A_I] = ixx
     aux[A_I + 1] = iyy
     aux[A_I + 2] = izz
@@ -1322,6 +1328,7 @@ def output(t, X, EV, fin, P, aux, OUT):
     OUT[O_G + 1] = g_e
     OUT[O_G + 2] = g_d
     OUT[O_CG] = aux[A_CG]
+    OUT[O_CGDOT] = aux[A_CGDOT]
     OUT[O_MASS] = aux[A_M]
     OUT[O_MACH] = aux[A_MACH]
     OUT[O_ALPHA] = aux[A_ALPHA]

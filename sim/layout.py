@@ -202,5 +202,6 @@ O_GRAVITATION = next(_i)  # magnitude of gravitation (no centrifugal), m/s^2
 O_RI = next(_i); next(_i); next(_i)  # noqa: E702  inertial position
 O_VI = next(_i); next(_i); next(_i)  # noqa: E702  inertial velocity
 O_SOUND = next(_i)  # speed of sound, m/s
+O_CGDOT = next(_i)  # rate of the CG position, m/s aft of the nose (Truth.cg_rate_mps)
 N_OUT = next(_i)
 del _i

@@ -289,7 +289,7 @@ _SLICES = (
 _SCALARS = (
     ("lat_rad", L.O_LAT), ("lon_rad", L.O_LON), ("alt_m", L.O_ALT), ("cg_from_nose_m", L.O_CG), ("mass_kg", L.O_MASS),
     ("mach", L.O_MACH), ("alpha_rad", L.O_ALPHA), ("beta_rad", L.O_BETA), ("qbar_pa", L.O_QBAR),
-    ("p_static_pa", L.O_PS), ("t_static_k", L.O_TS), ("rho_kgpm3", L.O_RHO),
+    ("p_static_pa", L.O_PS), ("t_static_k", L.O_TS), ("rho_kgpm3", L.O_RHO), ("cg_rate_mps", L.O_CGDOT),
 )
 EXTRA_COLUMNS = {
     # name: (first OUT index, width)  -- columns beyond Truth, in Trajectory.extra
@@ -312,7 +312,7 @@ def truth_from_row(t_us: int, row: np.ndarray) -> Truth:
         r[L.O_RE:L.O_RE + 3], r[L.O_NED:L.O_NED + 3], r[L.O_VNED:L.O_VNED + 3], r[L.O_Q:L.O_Q + 4],
         r[L.O_W:L.O_W + 3], r[L.O_WDOT:L.O_WDOT + 3], r[L.O_F:L.O_F + 3], r[L.O_G:L.O_G + 3],
         v[L.O_CG], v[L.O_MASS], v[L.O_MACH], v[L.O_ALPHA], v[L.O_BETA], v[L.O_QBAR], v[L.O_PS], v[L.O_TS],
-        v[L.O_RHO], r[L.O_FIN:L.O_FIN + 3],
+        v[L.O_RHO], r[L.O_FIN:L.O_FIN + 3], v[L.O_CGDOT],
     )
 
 
@@ -429,7 +429,7 @@ class Simulation:
             t_us, int(v[L.O_PHASE]), v[L.O_LAT], v[L.O_LON], v[L.O_ALT],
             re[j], ned[j], vned[j], q[j], w[j], wdot[j], f[j], g[j],
             v[L.O_CG], v[L.O_MASS], v[L.O_MACH], v[L.O_ALPHA], v[L.O_BETA], v[L.O_QBAR], v[L.O_PS], v[L.O_TS],
-            v[L.O_RHO], fin[j],
+            v[L.O_RHO], fin[j], v[L.O_CGDOT],
         )
 
     def step(self, fin_cmd_rad: np.ndarray | None = None) -> Truth:

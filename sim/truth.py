@@ -63,6 +63,9 @@ class Truth:
     t_static_k: float  # ambient temperature at the vehicle
     rho_kgpm3: float  # ambient density
     fin_rad: np.ndarray  # (3,) fin deflection actually applied: roll, pitch, yaw
+    #: rate of `cg_from_nose_m`, m/s (negative while the CG moves forward as the propellant burns): a
+    #: point of the structure, at r = [cg - x, y, z] from the centre of mass, moves at dr/dt = [cg_rate_mps, 0, 0]
+    cg_rate_mps: float = 0.0
 
     @property
     def t_s(self) -> float:
@@ -118,11 +121,16 @@ class Trajectory:
     t_static_k: np.ndarray
     rho_kgpm3: np.ndarray
     fin_rad: np.ndarray
+    cg_rate_mps: np.ndarray | None = None  # (N,) see `Truth.cg_rate_mps`; None: zeros (a fixed CG)
     events: list[Event] = field(default_factory=list)
     meta: dict = field(default_factory=dict)
     #: optional columns beyond `Truth` (leading axis N), e.g. ``euler_rad`` (N, 3) roll/pitch/yaw 3-2-1
     #: from local NED, ``thrust_n``, ``airspeed_mps``, ``speed_of_sound_mps``, ``gravitation_mps2``
     extra: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.cg_rate_mps is None:
+            self.cg_rate_mps = np.zeros(len(self.t_us))
 
     def __len__(self) -> int:
         return len(self.t_us)

@@ -70,23 +70,27 @@ def truth_at_point(truth, position_m):
     HIL_STATE_QUATERNION: the link's truth is that of the navigation reference point, the primary IMU, so
     that an estimator navigating there (it cannot know the moving centre of mass) is scored where it
     navigates. `position_m` = [m aft of the nose tip, right, down]; the lever from the centre of mass is
-    r = [cg - x, y, z] (body, FRD). p = p_cg + C r; v = v_cg + C ((omega_ib - C^T omega_ie) x r), Earth rate
-    neglected (7e-5 rad/s: under 0.1 mm/s per metre). Geodetic increments by the WGS-84 radii of curvature.
-    Returns `truth` itself when the lever is zero."""
+    r = [cg - x, y, z] (body, FRD). p = p_cg + C r; v = v_cg + C ((omega_ib - C^T omega_ie) x r + r'), Earth
+    rate neglected (7e-5 rad/s: under 0.1 mm/s per metre), r' = [cg', 0, 0] the structure's motion relative
+    to the burning vehicle's centre of mass (`Truth.cg_rate_mps`). Geodetic increments by the WGS-84 radii
+    of curvature.
+    Returns `truth` itself when the lever and its rate are zero."""
     import dataclasses
     import math
 
     if position_m is None:
         return truth
     r = np.array([truth.cg_from_nose_m - position_m[0], position_m[1], position_m[2]], dtype=np.float64)
-    if not r.any():
+    if not r.any() and not truth.cg_rate_mps:
         return truth
     w, x, y, z = (float(v) for v in truth.q_body_to_ned)
     c = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
                   [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
                   [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
     d = c @ r
-    dv = c @ np.cross(truth.omega_body_radps, r)
+    wxr = np.cross(truth.omega_body_radps, r)
+    wxr[0] += truth.cg_rate_mps
+    dv = c @ wxr
     lat = float(truth.lat_rad)
     a, e2 = 6378137.0, 6.69437999014e-3
     s2 = math.sin(lat) ** 2

@@ -12,9 +12,10 @@ Velocity error: white, `velocity_accuracy_mps` per NED axis.
 Antenna lever arm: the receiver reports the antenna's position and velocity. With the antenna at
 `position_m` = [metres aft of the nose tip, right, down] and the centre of mass at `cg_from_nose_m`
 (truth), the lever arm in body axes is r = [cg - x, y, z] and (rigid body, Titterton & Weston sec. 11.2.2)
-    p_ant = p_cg + C r,    v_ant = v_cg + C (omega x r)            (C = C_body_to_ned)
+    p_ant = p_cg + C r,    v_ant = v_cg + C (omega x r + r')       (C = C_body_to_ned)
 with omega the truth's body rate (`omega_body_radps`, inertial; the Earth-rate part of omega x r is
-below 0.1 mm/s for a lever arm of 1 m and is kept). `position_m` None: at the centre of mass (no lever
+below 0.1 mm/s for a lever arm of 1 m and is kept) and r' = [cg', 0, 0] the motion of the structure
+relative to the burning vehicle's centre of mass (the truth's `cg_rate_mps`). `position_m` None: at the centre of mass (no lever
 arm); the `[sensors]` reader puts a receiver without a position at the primary IMU (`config`).
 The fix logic below uses the centre of mass's acceleration.
 
@@ -128,7 +129,7 @@ class GpsModel:
             r0 = float(truth.cg_from_nose_m) - float(cfg.position_m[0])
             r1, r2 = float(cfg.position_m[1]), float(cfg.position_m[2])
             p, q, rr = truth.omega_body_radps.tolist()
-            c0, c1, c2 = q * r2 - rr * r1, rr * r0 - p * r2, p * r1 - q * r0
+            c0, c1, c2 = q * r2 - rr * r1 + float(truth.cg_rate_mps), rr * r0 - p * r2, p * r1 - q * r0
             o0 = (w * w + x * x - y * y - z * z) * r0 + 2.0 * (x * y - w * z) * r1 + 2.0 * (x * z + w * y) * r2
             o1 = 2.0 * (x * y + w * z) * r0 + (w * w - x * x + y * y - z * z) * r1 + 2.0 * (y * z - w * x) * r2
             o2 = 2.0 * (x * z - w * y) * r0 + 2.0 * (y * z + w * x) * r1 + (w * w - x * x - y * y + z * z) * r2
@@ -171,8 +172,8 @@ class GpsModel:
             satellites=cfg.satellites if fixed else 0)
 
     def _lever(self, cols: dict, n: int) -> tuple[np.ndarray, np.ndarray]:
-        """(C r, C (omega x r)) per row (N, 3) in NED: the antenna's offset from the centre of mass and
-        its velocity relative to it (zeros without an antenna position)."""
+        """(C r, C (omega x r + r')) per row (N, 3) in NED: the antenna's offset from the centre of mass
+        and its velocity relative to it (zeros without an antenna position)."""
         pos = self.cfg.position_m
         if pos is None:
             return np.zeros((n, 3)), np.zeros((n, 3))
@@ -181,7 +182,8 @@ class GpsModel:
         r[:, 1] = float(pos[1])
         r[:, 2] = float(pos[2])
         w = np.asarray(cols["omega_body_radps"], float)
-        wxr = np.stack([w[:, 1] * r[:, 2] - w[:, 2] * r[:, 1], w[:, 2] * r[:, 0] - w[:, 0] * r[:, 2],
+        cgr = np.asarray(cols["cg_rate_mps"], float) if "cg_rate_mps" in cols else 0.0
+        wxr = np.stack([w[:, 1] * r[:, 2] - w[:, 2] * r[:, 1] + cgr, w[:, 2] * r[:, 0] - w[:, 0] * r[:, 2],
                         w[:, 0] * r[:, 1] - w[:, 1] * r[:, 0]], axis=1)
         q = np.asarray(cols["q_body_to_ned"], float)
         return rotate_body_to_ned(q, r), rotate_body_to_ned(q, wxr)

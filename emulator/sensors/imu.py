@@ -3,12 +3,17 @@
 Physics (what an ideal sensor at the mounting point measures, Titterton & Weston, Strapdown Inertial
 Navigation Technology, 2nd ed., sec. 3.3 and 12.2):
 
-    f_p = f_cg + omega_dot x r + omega x (omega x r)        (specific force at point p, body axes)
+    f_p = f_cg + omega_dot x r + omega x (omega x r) + 2 omega x r' + r''   (specific force at p, body axes)
     omega_p = omega                                         (a rigid body has one angular rate)
 
 with `r` the IMU position relative to the centre of mass in body axes (x forward, y right, z down)
 and omega the body rate relative to the inertial frame (the truth's `omega_body_radps`, which already
-contains Earth rotation), then v_sensor = C_sensor_from_body v_body (mounting orientation).
+contains Earth rotation), then v_sensor = C_sensor_from_body v_body (mounting orientation). The centre
+of mass moves in the structure as the propellant burns, so r = [cg - x, y, z] changes: r' = [cg', 0, 0]
+with cg' the truth's `cg_rate_mps`, and r'' = [cg'', 0, 0] is its backward difference over the IMU's
+own samples (cg'_k - cg'_{k-1}) / dt, so that the accelerations summed over the samples give back the
+truth's cg' exactly, including across a thrust step (the Coriolis and relative-acceleration terms of a
+point moving in a rotating frame, Titterton & Weston eq. 3.8 with the point's motion relative to the CG).
 
 Error model (MATLAB accelparams/gyroparams semantics, SI units), applied in this fixed order
 (MATLAB imuSensor / JSBSim FGSensor order, see reference/sensors.md):
@@ -154,16 +159,19 @@ def _make_triad(p: InertialParams, dt_s: float, rng_on: np.random.Generator) -> 
 
 
 @njit(cache=True)
-def _imu_kernel(f, w, wd, cg, amb, noise, knots, k0, div, pos, c_sb, m, bias0, sig, tsf, tb, rng_, res, gsens, a_th,
-                has_gyro, b_gm, b_rw, temp0, acc, gyr, temp_out, clip):
+def _imu_kernel(f, w, wd, cg, cgr, amb, noise, knots, k0, div, pos, c_sb, m, bias0, sig, tsf, tb, rng_, res, gsens, a_th,
+                has_gyro, b_gm, b_rw, temp0, cgr0, inv_dt, acc, gyr, temp_out, clip):
     """Per-sample IMU kernel (the one implementation used by tick and batch mode; see module docstring).
 
-    Inputs (N rows): f, w, wd (N, 3) truth at the CG, body axes; cg (N,) m aft of nose; amb (N,) ambient
+    Inputs (N rows): f, w, wd (N, 3) truth at the CG, body axes; cg (N,) m aft of nose, cgr (N,) its rate,
+    m/s; amb (N,) ambient
     + self-heating, degC; noise (N, 3 or 6) white normals [accel, gyro]; knots (K, 6 or 12) bias-process
     normals [accel GM, accel RW, gyro GM, gyro RW], one row per sample whose index k0 + i is a multiple of div. Parameters: pos (3,) mounting [aft of nose, y, z];
     c_sb (3, 3) body -> sensor; per triad k (0 accel, 1 gyro): m[k] (3, 3), bias0[k] (3,),
     sig[k] = [sigma_white, a_gm, s_gm, s_rw], tsf[k], tb[k] (3,), rng_[k], res[k]; gsens (3,).
-    State (updated in place): b_gm, b_rw (2, 3), temp0 (1,) (NaN before the first sample).
+    State (updated in place): b_gm, b_rw (2, 3), temp0 (1,) (NaN before the first sample), cgr0 (1,) the
+    previous sample's cg rate (0 before the first: the CG is at rest before ignition); inv_dt = 1 / sample
+    interval.
     Outputs (N, 3) acc, gyr; temp_out (N,); clip (N, 2) bool.
     """
     n = f.shape[0]
@@ -188,10 +196,13 @@ def _imu_kernel(f, w, wd, cg, amb, noise, knots, k0, div, pos, c_sb, m, bias0, s
         wxr0 = w[i, 1] * r[2] - w[i, 2] * r[1]
         wxr1 = w[i, 2] * r[0] - w[i, 0] * r[2]
         wxr2 = w[i, 0] * r[1] - w[i, 1] * r[0]
-        # f_p = f + omega_dot x r + omega x (omega x r)
-        fp[0] = f[i, 0] + (wd[i, 1] * r[2] - wd[i, 2] * r[1]) + (w[i, 1] * wxr2 - w[i, 2] * wxr1)
-        fp[1] = f[i, 1] + (wd[i, 2] * r[0] - wd[i, 0] * r[2]) + (w[i, 2] * wxr0 - w[i, 0] * wxr2)
-        fp[2] = f[i, 2] + (wd[i, 0] * r[1] - wd[i, 1] * r[0]) + (w[i, 0] * wxr1 - w[i, 1] * wxr0)
+        # f_p = f + omega_dot x r + omega x (omega x r) + 2 omega x r' + r'', r' = [cg', 0, 0]
+        rd = cgr[i]
+        rdd = (rd - cgr0[0]) * inv_dt
+        cgr0[0] = rd
+        fp[0] = f[i, 0] + (wd[i, 1] * r[2] - wd[i, 2] * r[1]) + (w[i, 1] * wxr2 - w[i, 2] * wxr1) + rdd
+        fp[1] = f[i, 1] + (wd[i, 2] * r[0] - wd[i, 0] * r[2]) + (w[i, 2] * wxr0 - w[i, 0] * wxr2) + 2.0 * w[i, 2] * rd
+        fp[2] = f[i, 2] + (wd[i, 0] * r[1] - wd[i, 1] * r[0]) + (w[i, 0] * wxr1 - w[i, 1] * wxr0) - 2.0 * w[i, 1] * rd
         for j in range(3):
             x[0, j] = c_sb[j, 0] * fp[0] + c_sb[j, 1] * fp[1] + c_sb[j, 2] * fp[2]
             x[1, j] = c_sb[j, 0] * w[i, 0] + c_sb[j, 1] * w[i, 1] + c_sb[j, 2] * w[i, 2]
@@ -276,12 +287,15 @@ class ImuModel:
         self._b_gm = np.stack([t.b_gm for t in tri])
         self._b_rw = np.stack([t.b_rw for t in tri])
         self._temp = np.array([np.nan])
+        self._cgr0 = np.zeros(1)
+        self._inv_dt = 1.0 / dt_s
         self._tick_setup()
 
     def _tick_setup(self) -> None:
         """Buffers of the one-row tick path (`tick`), allocated once."""
         f64 = np.float64
         self._t_cg = np.empty(1, f64)
+        self._t_cgr = np.empty(1, f64)
         self._t_amb = np.empty(1, f64)
         self._t_temp = np.empty(1, f64)
         self._t_clip = np.zeros((1, 2), np.bool_)
@@ -296,6 +310,7 @@ class ImuModel:
         bit for bit the row `measure` gives for the same tick (same kernel, same draws, no per-call dicts)."""
         f64 = np.float64
         self._t_cg[0] = truth.cg_from_nose_m
+        self._t_cgr[0] = truth.cg_rate_mps
         self._t_amb[0] = (float(truth.t_static_k) - 273.15) + self._t_heat
         noise = self.noise.take(1)
         k0 = self.count
@@ -309,9 +324,9 @@ class ImuModel:
         clip = self._t_clip
         _imu_kernel(
             np.asarray(truth.f_body_mps2, f64)[None], np.asarray(truth.omega_body_radps, f64)[None],
-            np.asarray(truth.omega_dot_body_radps2, f64)[None], self._t_cg,
+            np.asarray(truth.omega_dot_body_radps2, f64)[None], self._t_cg, self._t_cgr,
             self._t_amb, noise, knots, k0, self.div, *self._par, self._t_has_gyro, self._b_gm, self._b_rw, self._temp,
-            acc, gyr, self._t_temp, clip)
+            self._cgr0, self._inv_dt, acc, gyr, self._t_temp, clip)
         temp = float(self._t_temp[0])
         res = self._t_res
         if res > 0:
@@ -324,7 +339,8 @@ class ImuModel:
         """Readings for N truth rows.
 
         cols: ``f_body_mps2`` (N, 3), ``omega_body_radps`` (N, 3), ``omega_dot_body_radps2`` (N, 3),
-        ``cg_from_nose_m`` (N,), ``t_static_k`` (N,), ``t_us`` (N,).
+        ``cg_from_nose_m`` (N,), ``cg_rate_mps`` (N,; optional, zeros: a fixed CG), ``t_static_k`` (N,),
+        ``t_us`` (N,).
         Returns columns ``t_us`` (N,), ``accel_mps2`` (N, 3) and ``gyro_radps`` (N, 3) in the sensor
         frame (NaN gyro for accel-only parts), ``temperature_degc`` (N,), ``accel_clipped``,
         ``gyro_clipped`` (N,) bool.
@@ -345,7 +361,9 @@ class ImuModel:
         _imu_kernel(
             np.asarray(cols["f_body_mps2"], f64), np.asarray(cols["omega_body_radps"], f64),
             np.asarray(cols["omega_dot_body_radps2"], f64), np.asarray(cols["cg_from_nose_m"], f64),
-            amb, noise, knots, k0, self.div, *self._par, self.gyro is not None, self._b_gm, self._b_rw, self._temp, acc, gyr, temp, clip)
+            np.ascontiguousarray(cols["cg_rate_mps"], f64) if "cg_rate_mps" in cols else np.zeros(n),
+            amb, noise, knots, k0, self.div, *self._par, self.gyro is not None, self._b_gm, self._b_rw, self._temp,
+            self._cgr0, self._inv_dt, acc, gyr, temp, clip)
         res = cfg.temperature_resolution_degc
         temp_out = np.floor(temp / res + 0.5) * res if res > 0 else temp
         return {

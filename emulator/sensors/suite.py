@@ -28,11 +28,12 @@ from rockethil.errors import UserError
 
 #: truth columns each kind of model reads
 NEEDS = {
-    "imu": ("t_us", "f_body_mps2", "omega_body_radps", "omega_dot_body_radps2", "cg_from_nose_m", "t_static_k"),
+    "imu": ("t_us", "f_body_mps2", "omega_body_radps", "omega_dot_body_radps2", "cg_from_nose_m", "cg_rate_mps",
+            "t_static_k"),
     "mag": ("t_us", "lat_rad", "lon_rad", "alt_m", "q_body_to_ned"),
     "baro": ("t_us", "p_static_pa", "t_static_k", "rho_kgpm3", "cg_from_nose_m", "q_body_to_ned"),
     "gps": ("t_us", "lat_rad", "lon_rad", "alt_m", "v_ned_mps", "f_body_mps2", "g_ned_mps2", "q_body_to_ned",
-            "cg_from_nose_m", "omega_body_radps"),
+            "cg_from_nose_m", "cg_rate_mps", "omega_body_radps"),
 }
 
 BATCH_CHUNK_ROWS = 1 << 18  # truth rows per batch chunk (bounds memory for hours-long static records)

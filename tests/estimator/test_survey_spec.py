@@ -146,7 +146,7 @@ def test_truth_at_the_imu_is_the_rigid_body_point_hand_computed():
     fields.update(t_us=0, phase=0, lat_rad=math.radians(38.6), lon_rad=math.radians(33.6), alt_m=930.0,
                   r_ecef_m=np.zeros(3), ned_m=np.zeros(3), v_ned_mps=np.zeros(3),
                   q_body_to_ned=np.array([c, 0.0, c, 0.0]), omega_body_radps=np.array([0.0, 0.2, 0.0]),
-                  cg_from_nose_m=2.0)
+                  cg_from_nose_m=2.0, cg_rate_mps=0.0)
     tr = Truth(**fields)
     out = truth_at_point(tr, (1.2, 0.0, 0.0))
     assert out.alt_m == pytest.approx(930.8, abs=1e-9)
