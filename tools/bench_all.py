@@ -106,6 +106,27 @@ def _parse_ekf_nees(out: str, _) -> list[Figure]:
                    f"inside [{lo:.2f}, {hi:.2f}]", bool(r["consistent"]))]
 
 
+def _parse_profiles(_: str, path: Path | None) -> list[Figure]:
+    """One row per case of `tools/bench_profiles.py`: accuracy, NEES and the worst axis outside 3 sigma."""
+    res = json.loads(path.read_text())["results"]
+    figs = []
+    for name, r in res.items():
+        a, bars = r["agg"], r["bars"]
+        if not a.get("runs"):
+            figs.append(Figure(f"profile {name}", "no run succeeded", "", False))
+            continue
+        lo, hi = a["nees_band"]
+        axes = [k for k in a if k.startswith("outside3_") and k.count("_") == 2 and "gpsloss" not in k]
+        worst = max(axes, key=lambda k: a[k] if a[k] == a[k] else -1.0)
+        value = (f"pos {a['position_rms_m']:.2f} m RMS / {a['position_max_m']:.1f} m max, vel {a['velocity_rms_mps']:.3f} m/s, "
+                 f"tilt {a['tilt_rms_deg']:.2f} / heading {a['heading_rms_deg']:.2f} deg, NEES {a['nees_mean']:.2f} "
+                 f"[{lo:.2f}, {hi:.2f}], worst axis outside 3 sigma {100 * a[worst]:.1f} % ({worst[9:]})")
+        target = (f"pos <= {bars['position_rms_m']:.3g} m" + (f" / {bars['position_max_m']:g} m" if "position_max_m" in bars else "")
+                  + f", vel <= {bars.get('velocity_rms_mps', 0.15):g} m/s, NEES in band, <= 1 % outside")
+        figs.append(Figure(f"estimator, profile `{name}`, {a['runs']} seeds", value, target, not r["miss"]))
+    return figs
+
+
 def _parse_montecarlo(_: str, path: Path | None) -> list[Figure]:
     rows = json.loads(path.read_text())
     one = next(r for r in rows if r["workers"] == 1)
@@ -142,6 +163,8 @@ BENCHES = [
     Bench("link", ["tools/bench.py", "link", "--duration", "60"], _parse_link),
     Bench("ekf", ["tools/bench.py", "ekf", "--json"], _parse_ekf_replay),
     Bench("ekf-nees", ["tools/bench.py", "ekf", "--nees-runs", "30", "--jobs", "2", "--json"], _parse_ekf_nees),
+    Bench("profiles", ["tools/bench.py", "ekf", "--profiles", "--seeds", "30", "--jobs", "2"], _parse_profiles,
+          json_file=True, timeout_s=5400.0),
     Bench("montecarlo", ["tools/bench.py", "montecarlo"], _parse_montecarlo, json_file=True),
     Bench("faults", ["tools/bench.py", "faults"], _parse_faults),
 ]
