@@ -205,7 +205,7 @@ def apply_sensor_model(opt: EstimatorOptions) -> tuple[EstimatorOptions, FilterM
                    gyro_misalign=m.gyro_misalign, gyro_gsens=m.gyro_gsens)
     out = replace(opt, noise=noise, init=init, accel_range_mps2=m.accel_range_mps2,
                   mag=replace(opt.mag, noise_uT=m.mag_noise_uT), baro=replace(opt.baro, noise_m=m.baro_noise_m),
-                  gps=replace(opt.gps, vel_noise_mps=m.gps_vel_sigma_mps),
+                  gps=replace(opt.gps, vel_noise_mps=m.gps_vel_sigma_mps, pos_white_m=m.gps_pos_white_m),
                   mag_rate_hz=min(opt.mag_rate_hz, m.mag_rate_hz), baro_rate_hz=min(opt.baro_rate_hz, m.baro_rate_hz))
     return out, m
 

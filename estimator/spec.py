@@ -29,7 +29,8 @@ quadrature; the model-error terms are the same for every part, so a better part 
 * barometer: noise_rms and resolution converted to metres at the pad (dp/dh = rho g), plus `BARO_MODEL_M`
   (the US 1976 model against the day's atmosphere); bias random walk from the drift;
 * GNSS: the stationary 1-sigma position error (horizontal, vertical) and its correlation time (or the
-  MATLAB decay factor turned into one) for the Gauss-Markov state; velocity accuracy; latency; rate.
+  MATLAB decay factor turned into one) for the Gauss-Markov state; velocity accuracy; latency; rate; a white
+  position part `GPS_POS_WHITE_M` about the correlated error.
 """
 
 from __future__ import annotations
@@ -47,8 +48,14 @@ ACCEL_MODEL_ND = 4.7e-3  # m/s^2/sqrt(Hz): sqrt(5.0e-3^2 - BMI088's 1.72e-3^2)
 THERMAL_RATE_K_RTS = 0.077
 GYRO_BIAS_RW_FLOOR = 1.0e-6  # rad/s/sqrt(s)
 ACCEL_BIAS_RW_FLOOR = 1.0e-3  # m/s^2/sqrt(s): what a fixed-body model leaves to the accelerometer bias
-MAG_MODEL_UT = 0.2  # uT
+#: what the magnetometer state does not carry: the field's change along the trajectory between the field
+#: state's random-walk steps and the soft-iron residual of a calibrated installation (0.06 % of 50 uT)
+MAG_MODEL_UT = 0.03  # uT
 BARO_MODEL_M = 1.0  # m
+#: white part of the GNSS position error (1 sigma per axis): the fix's noise about its slowly varying error,
+#: which the Gauss-Markov state carries (carrier-smoothed code: centimetres; the report's 1e-7 deg
+#: resolution is 1 cm); not a datasheet figure
+GPS_POS_WHITE_M = 0.05
 #: air density times gravity at the pad, Pa/m (sea level, US 1976): converts pressure noise to metres
 RHO_G_PA_PER_M = 1.225 * G0
 
@@ -80,7 +87,7 @@ class FilterModel:
     #: IMU position [m aft of the nose tip, right, down] (None: not given: the filter's point is the IMU's)
     imu_position_m: tuple[float, float, float] | None = None
     mag_preset: str = "rm3100"
-    mag_noise_uT: float = 0.2
+    mag_noise_uT: float = 0.034  # the default suite's RM3100: sqrt(0.015^2 + 0.0133^2 / 12 + MAG_MODEL_UT^2)
     mag_rate_hz: float = 100.0
     baro_preset: str = "ms5611"
     baro_noise_m: float = 1.0
@@ -92,6 +99,7 @@ class FilterModel:
     gps_sigma_v_m: float | None = None
     gps_tau_s: float = 100.0
     gps_vel_sigma_mps: float = 0.1
+    gps_pos_white_m: float = GPS_POS_WHITE_M
     gps_latency_s: float = 0.1
     gps_rate_hz: float = 10.0
     gps_max_accel_mps2: float = math.inf

@@ -47,7 +47,7 @@ from estimator.fusion import Counter, Innovation, chi2_gate, fuse
 
 @dataclass
 class GpsParams:
-    pos_white_m: float = 0.3  # white part of the position noise (1 sigma per axis)
+    pos_white_m: float = 0.05  # white part of the position noise (1 sigma per axis; estimator.spec.GPS_POS_WHITE_M)
     vel_noise_mps: float = 0.1  # default when the fix carries no speed accuracy
     vel_noise_floor_mps: float = 0.05
     gate_prob: float = 0.9999

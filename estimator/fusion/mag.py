@@ -20,7 +20,7 @@ from estimator.fusion import Counter, Innovation, fuse
 
 @dataclass
 class MagParams:
-    noise_uT: float = 0.2
+    noise_uT: float = 0.034  # the default suite's (estimator.spec.FilterModel.mag_noise_uT)
     gate_prob: float = 0.9999
 
 

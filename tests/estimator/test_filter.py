@@ -11,6 +11,8 @@ import pytest
 
 import synth
 from estimator import state as S
+from estimator.fusion.gps import GpsParams
+from estimator.fusion.mag import MagParams
 from estimator.pipeline import Estimator, EstimatorOptions
 
 
@@ -22,6 +24,10 @@ def flight(**kw):
 
 def run(s, pad=True, **opt):
     c = s.cfg
+    # the synthetic stream's magnetometer and receiver (tests/estimator/synth.py) are not the default suite's:
+    # tell the filter their white noise, as a sensor specification would
+    opt.setdefault("mag", MagParams(noise_uT=c.mag_sigma_uT))
+    opt.setdefault("gps", GpsParams(pos_white_m=c.gps_white_m))
     est = Estimator(EstimatorOptions(pad=(c.lat_deg, c.lon_deg, c.alt_m) if pad else None, **opt))
     for d in s.datagrams:
         est.feed(d)
