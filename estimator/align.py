@@ -18,30 +18,20 @@ import math
 
 import numpy as np
 
+from earthmodel.geodesy import euler321_to_quat, quat_to_euler321
 from estimator.ekf import qdcm
 from estimator.summary import dcm_to_quat
 
 
 def euler_to_quat(roll: float, pitch: float, yaw: float) -> np.ndarray:
     """ZYX (yaw, pitch, roll) Euler angles, rad -> q_body_to_ned [w, x, y, z]."""
-    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
-    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
-    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
-    return np.array([
-        cr * cp * cy + sr * sp * sy,
-        sr * cp * cy - cr * sp * sy,
-        cr * sp * cy + sr * cp * sy,
-        cr * cp * sy - sr * sp * cy,
-    ])
+    return np.array(euler321_to_quat.py_func(roll, pitch, yaw))
 
 
 def quat_to_euler(q: np.ndarray) -> tuple[float, float, float]:
     """q_body_to_ned [w, x, y, z] -> (roll, pitch, yaw) rad, ZYX convention."""
     w, x, y, z = q
-    roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
-    pitch = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
-    yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-    return roll, pitch, yaw
+    return quat_to_euler321.py_func(w, x, y, z)
 
 
 def quat_to_euler_rows(q: np.ndarray) -> np.ndarray:

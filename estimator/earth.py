@@ -1,12 +1,9 @@
-"""The estimator's own Earth model: WGS-84 ellipsoid, J2 gravitation, Earth rotation.
+"""The estimator's Earth model: WGS-84 ellipsoid, J2 gravitation, Earth rotation, the launch-site frame.
 
-Independent of `sim` on purpose (the estimator knows the rocket and its world only through the link).
-It matches the simulator's default Earth model as announced in docs/ARCHITECTURE.md: a rotating WGS-84
-Earth with J2 gravitation.
-
-Formulas: geodetic <-> ECEF from the WGS-84 definition (NIMA TR8350.2, ch. 4 and 10); J2 gravitation
-from the zonal harmonic expansion truncated after J2 (e.g. Groves, "Principles of GNSS, inertial and
-multisensor integrated navigation", 2nd ed., eq. 2.142). All functions are SI: radians, metres, m/s^2.
+The formulas and constants are the shared ones of `earthmodel.geodesy` (the same the simulator's
+default Earth model uses: a rotating WGS-84 Earth with J2 gravitation, docs/ARCHITECTURE.md); here
+they get the estimator's array interface and its local frame n0. The estimator knows the rocket and
+its world only through the link: it never imports `sim`. All functions are SI: radians, metres, m/s^2.
 """
 
 from __future__ import annotations
@@ -16,45 +13,29 @@ import math
 import numpy as np
 from numba import njit
 
-A_M = 6378137.0  # WGS-84 semi-major axis, m
-F = 1.0 / 298.257223563  # flattening
-E2 = F * (2.0 - F)  # first eccentricity squared
-B_M = A_M * (1.0 - F)
-GM_M3PS2 = 3.986004418e14  # Earth gravitational parameter
-J2 = 1.082629821313e-3  # WGS-84 (EGM96) second zonal harmonic (unnormalised)
-OMEGA_E_RADPS = 7.292115e-5  # Earth rotation rate
+from earthmodel import geodesy as geo
+from earthmodel.geodesy import GM_M3PS2  # noqa: F401 (estimator.ekf imports it from here)
+
+A_M = geo.WGS84_A_M  # semi-major axis, m
+F = geo.WGS84_F  # flattening
+E2 = geo.WGS84_E2  # first eccentricity squared
+B_M = geo.WGS84_B_M
+J2 = geo.J2_WGS84  # second zonal harmonic (unnormalised)
+OMEGA_E_RADPS = geo.OMEGA_EARTH_RADPS  # Earth rotation rate
 
 
 @njit(cache=True)
 def geodetic_to_ecef(lat_rad: float, lon_rad: float, h_m: float) -> np.ndarray:
     """WGS-84 geodetic (rad, rad, m ellipsoidal) -> ECEF position (3,) m."""
-    s, c = math.sin(lat_rad), math.cos(lat_rad)
-    rn = A_M / math.sqrt(1.0 - E2 * s * s)
     out = np.empty(3)
-    out[0] = (rn + h_m) * c * math.cos(lon_rad)
-    out[1] = (rn + h_m) * c * math.sin(lon_rad)
-    out[2] = (rn * (1.0 - E2) + h_m) * s
+    out[0], out[1], out[2] = geo.geodetic_to_ecef(A_M, E2, lat_rad, lon_rad, h_m)
     return out
 
 
 @njit(cache=True)
 def ecef_to_geodetic(r: np.ndarray) -> tuple[float, float, float]:
-    """ECEF position (3,) m -> (lat rad, lon rad, ellipsoidal height m). Iterative, exact to < 1 mm."""
-    x, y, z = r[0], r[1], r[2]
-    p = math.sqrt(x * x + y * y)
-    lon = math.atan2(y, x)
-    lat = math.atan2(z, p * (1.0 - E2))
-    h = 0.0
-    for _ in range(6):
-        s = math.sin(lat)
-        rn = A_M / math.sqrt(1.0 - E2 * s * s)
-        c = math.cos(lat)
-        if abs(c) > 1e-9:
-            h = p / c - rn
-        else:
-            h = abs(z) - B_M
-        lat = math.atan2(z, p * (1.0 - E2 * rn / (rn + h)))
-    return lat, lon, h
+    """ECEF position (3,) m -> (lat rad, lon rad, ellipsoidal height m) (`earthmodel.geodesy.ecef_to_geodetic`)."""
+    return geo.ecef_to_geodetic(A_M, F, r[0], r[1], r[2])
 
 
 @njit(cache=True)
@@ -65,9 +46,8 @@ def n0_height_up(p_n0: np.ndarray, consts: np.ndarray) -> tuple[float, np.ndarra
     r = np.empty(3)
     for i in range(3):
         r[i] = consts[i] + c[i] * p_n0[0] + c[3 + i] * p_n0[1] + c[6 + i] * p_n0[2]  # r0 + C^T p
-    lat, lon, h = ecef_to_geodetic(r)
-    cl = math.cos(lat)
-    ue = (cl * math.cos(lon), cl * math.sin(lon), math.sin(lat))  # up, ECEF
+    h, sl, cl, so, co = geo.geodetic_sc(A_M, F, r[0], r[1], r[2])
+    ue = (cl * co, cl * so, sl)  # up, ECEF
     up = np.empty(3)
     for i in range(3):
         up[i] = c[3 * i] * ue[0] + c[3 * i + 1] * ue[1] + c[3 * i + 2] * ue[2]
@@ -77,38 +57,18 @@ def n0_height_up(p_n0: np.ndarray, consts: np.ndarray) -> tuple[float, np.ndarra
 @njit(cache=True)
 def ecef_to_ned_matrix(lat_rad: float, lon_rad: float) -> np.ndarray:
     """C such that v_ned = C @ v_ecef, for the NED frame at (lat, lon). Shape (3, 3)."""
-    sl, cl = math.sin(lat_rad), math.cos(lat_rad)
-    so, co = math.sin(lon_rad), math.cos(lon_rad)
     c = np.empty((3, 3))
-    c[0, 0] = -sl * co
-    c[0, 1] = -sl * so
-    c[0, 2] = cl
-    c[1, 0] = -so
-    c[1, 1] = co
-    c[1, 2] = 0.0
-    c[2, 0] = -cl * co
-    c[2, 1] = -cl * so
-    c[2, 2] = -sl
+    (c[0, 0], c[0, 1], c[0, 2], c[1, 0], c[1, 1], c[1, 2], c[2, 0], c[2, 1],
+     c[2, 2]) = geo.c_ecef_to_ned9(math.sin(lat_rad), math.cos(lat_rad), math.sin(lon_rad), math.cos(lon_rad))
     return c
 
 
 @njit(cache=True)
 def gravitation_ecef(r: np.ndarray) -> np.ndarray:
-    """J2 gravitational acceleration (no centrifugal term) at ECEF position r (3,) m -> (3,) m/s^2.
-
-    g = -GM/r^3 * [x (1 + k (1 - 5 z^2/r^2)), y (1 + k (1 - 5 z^2/r^2)), z (1 + k (3 - 5 z^2/r^2))],
-    k = 1.5 J2 (a/r)^2.
-    """
-    x, y, z = r[0], r[1], r[2]
-    r2 = x * x + y * y + z * z
-    rn = math.sqrt(r2)
-    k = 1.5 * J2 * A_M * A_M / r2
-    zz = 5.0 * z * z / r2
-    m = -GM_M3PS2 / (r2 * rn)
+    """J2 gravitational acceleration (no centrifugal term) at ECEF position r (3,) m -> (3,) m/s^2
+    (`earthmodel.geodesy.gravitation_j2`)."""
     out = np.empty(3)
-    out[0] = m * x * (1.0 + k * (1.0 - zz))
-    out[1] = m * y * (1.0 + k * (1.0 - zz))
-    out[2] = m * z * (1.0 + k * (3.0 - zz))
+    out[0], out[1], out[2] = geo.gravitation_j2(GM_M3PS2, J2, A_M, r[0], r[1], r[2])
     return out
 
 

@@ -20,6 +20,8 @@ import math
 import numpy as np
 from numba import njit
 
+from earthmodel.geodesy import quat_mul as _qmul_s  # Hamilton product of scalar quaternions
+from earthmodel.geodesy import quat_to_dcm9
 from estimator.earth import gravity_ecef, GM_M3PS2
 from estimator.state import (
     NE, NX, XQ, XV, XP, XBG, XBA, XMN, XMB, XBB, XGB, XMA, XMG, XKG, XSA, XSG,
@@ -82,15 +84,6 @@ def _qexp_s(v0: float, v1: float, v2: float) -> tuple[float, float, float, float
     return o0 / n, o1 / n, o2 / n, o3 / n
 
 
-@njit(cache=True, inline="always")
-def _qmul_s(a0, a1, a2, a3, b0, b1, b2, b3) -> tuple[float, float, float, float]:
-    """Hamilton product a (x) b of quaternions (w, x, y, z) given as scalars."""
-    return (a0 * b0 - a1 * b1 - a2 * b2 - a3 * b3,
-            a0 * b1 + a1 * b0 + a2 * b3 - a3 * b2,
-            a0 * b2 - a1 * b3 + a2 * b0 + a3 * b1,
-            a0 * b3 + a1 * b2 - a2 * b1 + a3 * b0)
-
-
 @njit(cache=True)
 def qmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Hamilton product a (x) b, [w, x, y, z] (`_qmul_s` on arrays)."""
@@ -126,15 +119,7 @@ def qdcm(q: np.ndarray) -> np.ndarray:
     """Rotation matrix of q_a_to_b: v_b = C @ v_a. Shape (3, 3)."""
     w, x, y, z = q[0], q[1], q[2], q[3]
     c = np.empty((3, 3))
-    c[0, 0] = w * w + x * x - y * y - z * z
-    c[0, 1] = 2.0 * (x * y - w * z)
-    c[0, 2] = 2.0 * (x * z + w * y)
-    c[1, 0] = 2.0 * (x * y + w * z)
-    c[1, 1] = w * w - x * x + y * y - z * z
-    c[1, 2] = 2.0 * (y * z - w * x)
-    c[2, 0] = 2.0 * (x * z - w * y)
-    c[2, 1] = 2.0 * (y * z + w * x)
-    c[2, 2] = w * w - x * x - y * y + z * z
+    c[0, 0], c[0, 1], c[0, 2], c[1, 0], c[1, 1], c[1, 2], c[2, 0], c[2, 1], c[2, 2] = quat_to_dcm9(w, x, y, z)
     return c
 
 

@@ -65,9 +65,9 @@ def nav_point_on_rail(raw: RawConfig, cfg, pad: Site, launcher: Site) -> Site:
          (-se, ce * sr, ce * cr))
     d = [sum(c[i][k] * r[k] for k in range(3)) for i in range(3)]
     lat = math.radians(pad[0])
-    a_m, e2 = 6378137.0, 6.69437999014e-3
-    w = 1.0 - e2 * math.sin(lat) ** 2
-    n_m, m_m = a_m / math.sqrt(w), a_m * (1.0 - e2) / w**1.5
+    from earthmodel.geodesy import WGS84_A_M, WGS84_E2, radii_of_curvature
+
+    n_m, m_m = radii_of_curvature.py_func(WGS84_A_M, WGS84_E2, math.sin(lat))
     return (pad[0] + math.degrees(d[0] / (m_m + pad[2])),
             pad[1] + math.degrees(d[1] / ((n_m + pad[2]) * math.cos(lat))), pad[2] - d[2])
 

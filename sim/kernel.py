@@ -44,6 +44,9 @@ from functools import partial
 import numpy as np
 from numba import njit
 
+from earthmodel import geodesy as geo
+from earthmodel.atmosphere import GAMMA_AIR, R_AIR, geopotential_m
+from earthmodel.geodesy import dcm_to_quat, q_ned_to_ecef, q_ned_to_ecef_sc, quat_mul, quat_to_dcm, quat_to_dcm9
 from sim.layout import (
     AERO_ALL_ANGLES, C_CD, C_CL0, C_CN_CROSS, C_CN_REV, C_CP_CROSS, C_CP_REV, C_CL_ALPHA, C_CL_DELTA, C_CL_P, C_CM_ALPHA, C_CM_DELTA, C_CM_Q, C_CN_BETA, C_CN_DELTA, C_CN_R, C_CP,
     C_CY_BETA, E_ALT_APOGEE, E_FIN, E_FLAGS, E_LAND_Q, E_LAND_RE, E_MODE, E_PREV_ALT, E_PREV_VD, E_S, E_SDOT,
@@ -68,8 +71,6 @@ from sim.layout import (
 # compile under this flag (a typing error), it does not misbehave.
 _kernel = partial(njit, cache=True, error_model="numpy", _nrt=False)
 
-GAMMA_AIR = 1.4  # ratio of specific heats (US Standard Atmosphere 1976)
-R_AIR = 287.05287  # specific gas constant of air, J/(kg K) (US 1976: R*/M0)
 
 # Working arrays of the aux record filled by `forces` (indices into a small float array)
 A_FB = 0  # (3) specific force from thrust + aero + chute, body, m/s^2
@@ -122,92 +123,18 @@ W_CFIN = W_CACHE + 1  # (3)
 N_WK = W_CFIN + 3
 
 
-# ====================================================================== small vector helpers
-@_kernel(inline="always")
-def quat_mul(a0, a1, a2, a3, b0, b1, b2, b3):
-    """Hamilton product a * b of quaternions [w, x, y, z]."""
-    return (
-        a0 * b0 - a1 * b1 - a2 * b2 - a3 * b3,
-        a0 * b1 + a1 * b0 + a2 * b3 - a3 * b2,
-        a0 * b2 - a1 * b3 + a2 * b0 + a3 * b1,
-        a0 * b3 + a1 * b2 - a2 * b1 + a3 * b0,
-    )
-
-
-@_kernel
-def quat_to_dcm(q0, q1, q2, q3, C):
-    """Fill C (9, row-major) with the rotation matrix of unit quaternion q: v_to = C v_from."""
-    C[0] = q0 * q0 + q1 * q1 - q2 * q2 - q3 * q3
-    C[1] = 2.0 * (q1 * q2 - q0 * q3)
-    C[2] = 2.0 * (q1 * q3 + q0 * q2)
-    C[3] = 2.0 * (q1 * q2 + q0 * q3)
-    C[4] = q0 * q0 - q1 * q1 + q2 * q2 - q3 * q3
-    C[5] = 2.0 * (q2 * q3 - q0 * q1)
-    C[6] = 2.0 * (q1 * q3 - q0 * q2)
-    C[7] = 2.0 * (q2 * q3 + q0 * q1)
-    C[8] = q0 * q0 - q1 * q1 - q2 * q2 + q3 * q3
-
-
-@_kernel
-def q_ned_to_ecef(lat, lon):
-    """Quaternion of the NED-to-ECEF rotation at (lat, lon) rad: Rz(lon) * Ry(-lat - pi/2)."""
-    hz = 0.5 * lon
-    hy = 0.5 * (-lat - 0.5 * math.pi)
-    return quat_mul(math.cos(hz), 0.0, 0.0, math.sin(hz), math.cos(hy), 0.0, math.sin(hy), 0.0)
-
-
+# ====================================================================== geodesy on the model's ellipsoid
 @_kernel(inline="always")
 def geodetic_sc(P, x, y, z):
-    """ECEF (m) -> (h m, sin lat, cos lat, sin lon, cos lon) on the model's ellipsoid.
-
-    Ellipsoid: Bowring's (1976) formula iterated twice from the reduced-latitude guess (sub-micrometre
-    in height, ~1e-15 rad in latitude below 100 km; tests compare with pymap3d.ecef2geodetic), then
-    h = p cos(lat) + z sin(lat) - a sqrt(1 - e^2 sin^2 lat). Sphere (P[P_F] == 0): geocentric
-    latitude and h = |r| - R. No trigonometric calls: the angles themselves are `ecef_to_geodetic`.
-    """
-    a = P[P_A]
-    f = P[P_F]
-    p2 = x * x + y * y
-    p = math.sqrt(p2)
-    if p > 0.0:
-        co = x / p
-        so = y / p
-    else:
-        co = 1.0
-        so = 0.0
-    if f == 0.0:
-        r = math.sqrt(p2 + z * z)
-        return r - a, z / r, p / r, so, co
-    b = a * (1.0 - f)
-    e2 = f * (2.0 - f)
-    ep2 = e2 / ((1.0 - f) * (1.0 - f))
-    if p < 1e-9 * a:  # on the polar axis
-        return abs(z) - b, (1.0 if z >= 0.0 else -1.0), 0.0, so, co
-    # reduced latitude guess tan(beta) = (a z) / (b p)
-    tb = (a * z) / (b * p)
-    cb = 1.0 / math.sqrt(1.0 + tb * tb)
-    sb = tb * cb
-    num = z + ep2 * b * sb * sb * sb
-    den = p - e2 * a * cb * cb * cb
-    # second iteration: tan(beta) = (1 - f) tan(lat)
-    tb = (1.0 - f) * num / den
-    cb = 1.0 / math.sqrt(1.0 + tb * tb)
-    sb = tb * cb
-    num = z + ep2 * b * sb * sb * sb
-    den = p - e2 * a * cb * cb * cb
-    rr = math.sqrt(num * num + den * den)
-    sl = num / rr
-    cl = den / rr
-    return p * cl + z * sl - a * math.sqrt(1.0 - e2 * sl * sl), sl, cl, so, co
+    """ECEF (m) -> (h m, sin lat, cos lat, sin lon, cos lon) on the model's ellipsoid (P_A, P_F):
+    `earthmodel.geodesy.geodetic_sc`."""
+    return geo.geodetic_sc(P[P_A], P[P_F], x, y, z)
 
 
 @_kernel(inline="always")
 def geodetic_ref(P, aux, x, y, z, h, sl, cl, so, co):
     """Store (x, y, z) ECEF and its geodetic position as the reference of `geodetic_lin`."""
-    e2 = P[P_F] * (2.0 - P[P_F])
-    w2 = 1.0 - e2 * sl * sl
-    rn = P[P_A] / math.sqrt(w2)  # prime-vertical radius N
-    rm = rn * (1.0 - e2) / w2  # meridian radius M
+    rn, rm = geo.radii_of_curvature(P[P_A], P[P_F] * (2.0 - P[P_F]), sl)  # prime-vertical N, meridian M
     aux[A_GREF] = x
     aux[A_GREF + 1] = y
     aux[A_GREF + 2] = z
@@ -257,95 +184,16 @@ def geodetic_lin(aux, x, y, z):
 
 
 @_kernel
-def q_ned_to_ecef_sc(sl, cl, so, co):
-    """`q_ned_to_ecef` from sin/cos of latitude and longitude (half-angle formulas, no trig calls).
-
-    q = qz(lon) * qy(-lat - pi/2); lon/2 in (-pi/2, pi/2] so cos(lon/2) >= 0; the half angle of the
-    y rotation lies in [-pi/2, 0] so its cosine is >= 0 and its sine <= 0. Each pair uses the
-    formula that does not cancel.
-    """
-    if co >= 0.0:
-        cz = math.sqrt(0.5 * (1.0 + co))
-        sz = so / (2.0 * cz)
-    else:
-        sz = math.sqrt(0.5 * (1.0 - co))
-        if so < 0.0:
-            sz = -sz
-        cz = so / (2.0 * sz)
-    if sl >= 0.0:
-        sy = -math.sqrt(0.5 * (1.0 + sl))
-        cy = -cl / (2.0 * sy)
-    else:
-        cy = math.sqrt(0.5 * (1.0 - sl))
-        sy = -cl / (2.0 * cy)
-    return quat_mul(cz, 0.0, 0.0, sz, cy, 0.0, sy, 0.0)
-
-
-@_kernel(inline="always")
-def dcm_to_quat(C, o):
-    """Unit quaternion [w, x, y, z] with w >= 0 of the rotation matrix C[o:o + 9] (row-major,
-    v_to = C v_from; the inverse of `quat_to_dcm`). Shepperd's method: the largest of 4w^2, 4x^2,
-    4y^2, 4z^2 is taken from the diagonal, the others from the off-diagonal sums and differences."""
-    c00 = C[o]
-    c11 = C[o + 4]
-    c22 = C[o + 8]
-    tr = c00 + c11 + c22
-    if tr >= c00 and tr >= c11 and tr >= c22:
-        w4 = 2.0 * math.sqrt(1.0 + tr)  # 4 w
-        k = 1.0 / w4
-        q0 = 0.25 * w4
-        q1 = (C[o + 7] - C[o + 5]) * k
-        q2 = (C[o + 2] - C[o + 6]) * k
-        q3 = (C[o + 3] - C[o + 1]) * k
-    elif c00 >= c11 and c00 >= c22:
-        x4 = 2.0 * math.sqrt(1.0 + 2.0 * c00 - tr)
-        k = 1.0 / x4
-        q0 = (C[o + 7] - C[o + 5]) * k
-        q1 = 0.25 * x4
-        q2 = (C[o + 1] + C[o + 3]) * k
-        q3 = (C[o + 2] + C[o + 6]) * k
-    elif c11 >= c22:
-        y4 = 2.0 * math.sqrt(1.0 + 2.0 * c11 - tr)
-        k = 1.0 / y4
-        q0 = (C[o + 2] - C[o + 6]) * k
-        q1 = (C[o + 1] + C[o + 3]) * k
-        q2 = 0.25 * y4
-        q3 = (C[o + 5] + C[o + 7]) * k
-    else:
-        z4 = 2.0 * math.sqrt(1.0 + 2.0 * c22 - tr)
-        k = 1.0 / z4
-        q0 = (C[o + 3] - C[o + 1]) * k
-        q1 = (C[o + 2] + C[o + 6]) * k
-        q2 = (C[o + 5] + C[o + 7]) * k
-        q3 = 0.25 * z4
-    if q0 < 0.0:
-        return -q0, -q1, -q2, -q3
-    return q0, q1, q2, q3
-
-
-@_kernel
 def ecef_to_geodetic(P, x, y, z):
     """ECEF (m) -> (lat rad, lon rad, h m) on the model's ellipsoid (see `geodetic_sc`)."""
-    h, sl, cl, so, co = geodetic_sc(P, x, y, z)
-    return math.atan2(sl, cl), math.atan2(so, co), h
+    return geo.ecef_to_geodetic(P[P_A], P[P_F], x, y, z)
 
 
 @_kernel(inline="always")
 def gravitation(P, x, y, z):
-    """Gravitation (m/s^2) at (x, y, z) m, in the same Earth-centred axes (z = spin axis).
-
-    Inverse square plus the J2 zonal term (NESC TM-2015-218675, WGS-84 J2 model):
-      g_x = -GM x / r^3 [1 + 3/2 J2 (a/r)^2 (1 - 5 z^2/r^2)],  g_y likewise,
-      g_z = -GM z / r^3 [1 + 3/2 J2 (a/r)^2 (3 - 5 z^2/r^2)].
-    The field is symmetric about z, so ECI coordinates may be used directly.
-    """
-    r2 = x * x + y * y + z * z
-    ir2 = 1.0 / r2
-    k = -P[P_GM] * ir2 / math.sqrt(r2)
-    j = 1.5 * P[P_J2] * P[P_A] * P[P_A] * ir2
-    zz = 5.0 * z * z * ir2
-    kxy = k * (1.0 + j * (1.0 - zz))
-    return kxy * x, kxy * y, k * (1.0 + j * (3.0 - zz)) * z
+    """Gravitation (m/s^2) at (x, y, z) m in Earth-centred axes: `earthmodel.geodesy.gravitation_j2`
+    with the model's GM, J2 and a (NESC TM-2015-218675, WGS-84 J2 model)."""
+    return geo.gravitation_j2(P[P_GM], P[P_J2], P[P_A], x, y, z)
 
 
 @_kernel(inline="always")
@@ -363,7 +211,7 @@ def atmosphere(P, TB, h):
     """
     off = int(P[P_ATM_OFF])
     n = int(P[P_ATM_N])
-    H = 6356766.0 * h / (6356766.0 + h)
+    H = geopotential_m(h)
     u = (H - P[P_ATM_H0]) / P[P_ATM_DH]
     i = int(math.floor(u))
     if i < 0:
@@ -547,16 +395,8 @@ def forces(t, ts, X, fin, P, TB, t_chute, aux, lin):
     q1 = X[X_Q + 1]
     q2 = X[X_Q + 2]
     q3 = X[X_Q + 3]
-    # body-to-inertial DCM (quat_to_dcm, inline): b_ij, row i = inertial axis, column j = body axis
-    b00 = q0 * q0 + q1 * q1 - q2 * q2 - q3 * q3
-    b01 = 2.0 * (q1 * q2 - q0 * q3)
-    b02 = 2.0 * (q1 * q3 + q0 * q2)
-    b10 = 2.0 * (q1 * q2 + q0 * q3)
-    b11 = q0 * q0 - q1 * q1 + q2 * q2 - q3 * q3
-    b12 = 2.0 * (q2 * q3 - q0 * q1)
-    b20 = 2.0 * (q1 * q3 - q0 * q2)
-    b21 = 2.0 * (q2 * q3 + q0 * q1)
-    b22 = q0 * q0 - q1 * q1 - q2 * q2 + q3 * q3
+    # body-to-inertial DCM: b_ij, row i = inertial axis, column j = body axis
+    b00, b01, b02, b10, b11, b12, b20, b21, b22 = quat_to_dcm9(q0, q1, q2, q3)
     aux[A_CBI] = b00
     aux[A_CBI + 1] = b01
     aux[A_CBI + 2] = b02
@@ -625,15 +465,8 @@ def forces(t, ts, X, fin, P, TB, t_chute, aux, lin):
         vxe = c * vxi + s * vyi
         vye = -s * vxi + c * vyi
         vze = vzi
-        # NED axes in ECEF (columns of C_n2e)
-        nx = -sl * co
-        ny = -sl * so
-        nz = cl
-        ex = -so
-        ey = co
-        dx = -cl * co
-        dy = -cl * so
-        dz = -sl
+        # NED axes in ECEF (columns of C_n2e, rows of C_e2n)
+        nx, ny, nz, ex, ey, _ez, dx, dy, dz = geo.c_ecef_to_ned9(sl, cl, so, co)
         vn = nx * vxe + ny * vye + nz * vze
         ve = ex * vxe + ey * vye
         vd = dx * vxe + dy * vye + dz * vze
@@ -1261,9 +1094,7 @@ def output(t, X, EV, fin, P, aux, OUT):
         cl = P[P_SC0 + 1]
         so = P[P_SC0 + 2]
         co = P[P_SC0 + 3]
-        OUT[O_NED] = -sl * co * dxe - sl * so * dye + cl * dze
-        OUT[O_NED + 1] = -so * dxe + co * dye
-        OUT[O_NED + 2] = -cl * co * dxe - cl * so * dye - sl * dze
+        OUT[O_NED], OUT[O_NED + 1], OUT[O_NED + 2] = geo.ecef_to_ned(sl, cl, so, co, dxe, dye, dze)
         # gravity (gravitation + centrifugal) in local NED; gravitation from the inertial-frame value
         # `forces` stored, turned to ECEF with that evaluation's rotation angle (A_TH)
         Gix = aux[A_GI]
@@ -1281,9 +1112,7 @@ def output(t, X, EV, fin, P, aux, OUT):
         cl = aux[A_SC + 1]
         so = aux[A_SC + 2]
         co = aux[A_SC + 3]
-        g_n = -sl * co * gx - sl * so * gy + cl * gz
-        g_e = -so * gx + co * gy
-        g_d = -cl * co * gx - cl * so * gy - sl * gz
+        g_n, g_e, g_d = geo.ecef_to_ned(sl, cl, so, co, gx, gy, gz)
     if qb0 < 0.0:  # one sign convention for the output quaternion: w >= 0
         qb0 = -qb0
         qb1 = -qb1
@@ -1335,9 +1164,7 @@ def output(t, X, EV, fin, P, aux, OUT):
     OUT[O_SOUND] = aux[A_SOUND]
     OUT[O_GRAVITATION] = grav
     # Euler 3-2-1 (roll, pitch, yaw) from q_body_to_ned
-    OUT[O_EULER] = math.atan2(2.0 * (qb0 * qb1 + qb2 * qb3), 1.0 - 2.0 * (qb1 * qb1 + qb2 * qb2))
-    OUT[O_EULER + 1] = math.asin(min(max(2.0 * (qb0 * qb2 - qb3 * qb1), -1.0), 1.0))
-    OUT[O_EULER + 2] = math.atan2(2.0 * (qb0 * qb3 + qb1 * qb2), 1.0 - 2.0 * (qb2 * qb2 + qb3 * qb3))
+    OUT[O_EULER], OUT[O_EULER + 1], OUT[O_EULER + 2] = geo.quat_to_euler321(qb0, qb1, qb2, qb3)
 
 
 @_kernel

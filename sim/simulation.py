@@ -12,52 +12,37 @@ import math
 
 import numpy as np
 
+from earthmodel import geodesy as geo
+from earthmodel.geodesy import GM_M3PS2, J2_WGS84, OMEGA_EARTH_RADPS, WGS84_A_M, WGS84_F  # NESC / WGS-84
 from rockethil.errors import UserError
-
 from sim import kernel
 from sim import layout as L
 from sim.atmosphere import table as atmosphere_table
 from sim.config import SimConfig, divides_tick_rate
 from sim.truth import Event, Trajectory, Truth
 
-# NESC TM-2015-218675 / WGS-84 constants
-WGS84_A_M = 6378137.0
-WGS84_F = 1.0 / 298.257223563
-GM_M3PS2 = 3.986004418e14
-J2_WGS84 = 1.08262982e-3
-OMEGA_EARTH_RADPS = 7.292115e-5
 
 
 # ---------------------------------------------------------------------- rotations (numpy, setup only)
 def quat_from_euler321(roll_rad: float, pitch_rad: float, yaw_rad: float) -> np.ndarray:
     """Body-to-NED quaternion [w, x, y, z] of 3-2-1 Euler angles (yaw, then pitch, then roll)."""
-    cr, sr = math.cos(roll_rad / 2), math.sin(roll_rad / 2)
-    cp, sp = math.cos(pitch_rad / 2), math.sin(pitch_rad / 2)
-    cy, sy = math.cos(yaw_rad / 2), math.sin(yaw_rad / 2)
-    return np.array([
-        cr * cp * cy + sr * sp * sy,
-        sr * cp * cy - cr * sp * sy,
-        cr * sp * cy + sr * cp * sy,
-        cr * cp * sy - sr * sp * cy,
-    ])
+    return np.array(geo.euler321_to_quat.py_func(roll_rad, pitch_rad, yaw_rad))
 
 
 def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Hamilton product a * b, [w, x, y, z]."""
-    return np.array(kernel.quat_mul(*a, *b))
+    return np.array(geo.quat_mul(*a, *b))
 
 
 def quat_to_dcm(q: np.ndarray) -> np.ndarray:
     """(3, 3) rotation matrix of a unit quaternion: v_to = C @ v_from."""
-    C = np.empty(9)
-    kernel.quat_to_dcm(q[0], q[1], q[2], q[3], C)
-    return C.reshape(3, 3)
+    return np.array(geo.quat_to_dcm9(q[0], q[1], q[2], q[3])).reshape(3, 3)
 
 
 def dcm_ned_to_ecef(lat_rad: float, lon_rad: float) -> np.ndarray:
     """(3, 3) matrix with the north, east, down unit vectors (ECEF) as columns."""
     sl, cl, so, co = math.sin(lat_rad), math.cos(lat_rad), math.sin(lon_rad), math.cos(lon_rad)
-    return np.array([[-sl * co, -so, -cl * co], [-sl * so, co, -cl * so], [cl, 0.0, -sl]])
+    return np.array(geo.c_ecef_to_ned9(sl, cl, so, co)).reshape(3, 3).T.copy()  # C order, as numpy matmul sums it
 
 
 # ---------------------------------------------------------------------- parameters
@@ -168,7 +153,7 @@ def build_params(cfg: SimConfig) -> tuple[np.ndarray, np.ndarray]:
         u, q = u_ned, q_b2n
     else:
         u = dcm_ned_to_ecef(lat0, lon0) @ u_ned
-        q = quat_mul(np.array(kernel.q_ned_to_ecef(lat0, lon0)), q_b2n)
+        q = quat_mul(np.array(geo.q_ned_to_ecef(lat0, lon0)), q_b2n)
     P[L.P_RAIL_LEN] = la.rail_length_m
     P[L.P_RAIL_U:L.P_RAIL_U + 3] = u
     P[L.P_Q_RAIL:L.P_Q_RAIL + 4] = q / np.linalg.norm(q)
@@ -215,7 +200,7 @@ def initial_state(cfg: SimConfig, P: np.ndarray) -> tuple[np.ndarray, np.ndarray
     w_ie_e = np.array([0.0, 0.0, w_e])
     X[L.X_R:L.X_R + 3] = r_e  # ECI = ECEF at t = 0
     X[L.X_V:L.X_V + 3] = C_ne @ v_ned + np.cross(w_ie_e, r_e)
-    X[L.X_Q:L.X_Q + 4] = quat_mul(np.array(kernel.q_ned_to_ecef(lat, lon)), q_b2n)
+    X[L.X_Q:L.X_Q + 4] = quat_mul(np.array(geo.q_ned_to_ecef(lat, lon)), q_b2n)
     w_ie_n = C_ne.T @ w_ie_e
     if la.omega_relative_to == "inertial":
         w_b = w_given
@@ -225,8 +210,7 @@ def initial_state(cfg: SimConfig, P: np.ndarray) -> tuple[np.ndarray, np.ndarray
         a, f = P[L.P_A], P[L.P_F]
         e2 = f * (2 - f)
         sl = math.sin(lat)
-        rn = a / math.sqrt(1 - e2 * sl * sl)
-        rm = a * (1 - e2) / (1 - e2 * sl * sl) ** 1.5
+        rn, rm = geo.radii_of_curvature.py_func(a, e2, sl)
         w_en_n = np.array([v_ned[1] / (rn + h), -v_ned[0] / (rm + h), -v_ned[1] * math.tan(lat) / (rn + h)])
         w_b = w_given + C_bn.T @ (w_ie_n + w_en_n)
     X[L.X_W:L.X_W + 3] = w_b

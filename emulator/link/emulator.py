@@ -34,6 +34,7 @@ from datetime import datetime, timezone
 
 import numpy as np
 
+from earthmodel.geodesy import WGS84_A_M, WGS84_E2, radii_of_curvature
 from emulator.link import encode as enc
 from emulator.link import signing as signing_mod
 from emulator.link.config import LinkConfig, load_link_config
@@ -88,10 +89,7 @@ def truth_at_point(truth, position_m):
     d = c @ r
     dv = c @ np.cross(truth.omega_body_radps, r)
     lat = float(truth.lat_rad)
-    a, e2 = 6378137.0, 6.69437999014e-3
-    s2 = math.sin(lat) ** 2
-    n_rad = a / math.sqrt(1 - e2 * s2)
-    m_rad = a * (1 - e2) / (1 - e2 * s2) ** 1.5
+    n_rad, m_rad = radii_of_curvature.py_func(WGS84_A_M, WGS84_E2, math.sin(lat))
     h = float(truth.alt_m)
     return dataclasses.replace(truth, lat_rad=lat + d[0] / (m_rad + h),
                                lon_rad=float(truth.lon_rad) + d[1] / ((n_rad + h) * math.cos(lat)),

@@ -19,6 +19,8 @@ import struct
 from collections import Counter
 from datetime import datetime, timezone
 
+from earthmodel.atmosphere import pressure_altitude_geopotential_m
+from earthmodel.geodesy import quat_to_euler321
 from emulator.link.mav import (
     ACCEL_BITS,
     BARO_BITS,
@@ -94,44 +96,17 @@ def clip_int32(x: float, what: str, sat: Saturation) -> int:
 
 
 # ------------------------------------------------------------------ standard atmosphere (for pressure_alt)
-# US Standard Atmosphere 1976 layers: base geopotential height m, base temperature K, lapse K/m, base pressure Pa
-_ISA = (
-    (0.0, 288.15, -0.0065, 101325.0),
-    (11000.0, 216.65, 0.0, 22632.06),
-    (20000.0, 216.65, 0.001, 5474.889),
-    (32000.0, 228.65, 0.0028, 868.0187),
-    (47000.0, 270.65, 0.0, 110.9063),
-    (51000.0, 270.65, -0.0028, 66.93887),
-    (71000.0, 214.65, -0.002, 3.956420),
-)
-_R_AIR = 287.05287  # J/(kg K)
-
-
 def pressure_altitude_m(p_pa: float) -> float:
-    """Geopotential pressure altitude of static pressure `p_pa` in the US Standard Atmosphere 1976.
-
-    Inverse of the layer equations: p = pb (T/Tb)^(-g0/(L R)) for L != 0, p = pb exp(-g0 (h-hb)/(R Tb)).
-    """
-    p = max(float(p_pa), 1e-3)
-    layer = _ISA[0]
-    for row in _ISA:
-        if p <= row[3]:
-            layer = row
-    hb, tb, lapse, pb = layer
-    if lapse == 0.0:
-        return hb - _R_AIR * tb / G0_MPS2 * math.log(p / pb)
-    return hb + tb / lapse * ((p / pb) ** (-lapse * _R_AIR / G0_MPS2) - 1.0)
+    """Geopotential pressure altitude of static pressure `p_pa` in the US Standard Atmosphere 1976
+    (`earthmodel.atmosphere.pressure_altitude_geopotential_m`; pressures below 1e-3 Pa read as 1e-3 Pa)."""
+    return pressure_altitude_geopotential_m(max(float(p_pa), 1e-3))
 
 
 # ------------------------------------------------------------------ attitude helpers
 def quat_to_euler_rad(q) -> tuple[float, float, float]:
     """Hamilton [w, x, y, z] body->NED to ZYX Euler angles (roll, pitch, yaw) in rad."""
     w, x, y, z = (float(v) for v in q)
-    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
-    s = max(-1.0, min(1.0, 2.0 * (w * y - z * x)))
-    pitch = math.asin(s)
-    yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-    return roll, pitch, yaw
+    return quat_to_euler321.py_func(w, x, y, z)
 
 
 def utc_unix_us(start: datetime, t_us: int) -> int:

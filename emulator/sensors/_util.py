@@ -11,6 +11,7 @@ import math
 
 import numpy as np
 
+from earthmodel.geodesy import quat_to_dcm9
 from rockethil.errors import ConfigError
 
 G0_MPS2 = 9.80665  # standard gravity (used only to convert datasheet "g" and "mg" figures)
@@ -73,15 +74,7 @@ def rotate_ned_to_body(q_body_to_ned: np.ndarray, v_ned: np.ndarray) -> np.ndarr
     """v_body = C(q)^T v_ned for Hamilton q = [w, x, y, z] (v_ned = q v_body q^-1). Shapes (N, 4), (N, 3)."""
     w, x, y, z = q_body_to_ned[:, 0], q_body_to_ned[:, 1], q_body_to_ned[:, 2], q_body_to_ned[:, 3]
     # C_body_to_ned (Sola 2017, eq. 115), rows are NED axes; C^T maps NED -> body.
-    c00 = w * w + x * x - y * y - z * z
-    c01 = 2.0 * (x * y - w * z)
-    c02 = 2.0 * (x * z + w * y)
-    c10 = 2.0 * (x * y + w * z)
-    c11 = w * w - x * x + y * y - z * z
-    c12 = 2.0 * (y * z - w * x)
-    c20 = 2.0 * (x * z - w * y)
-    c21 = 2.0 * (y * z + w * x)
-    c22 = w * w - x * x - y * y + z * z
+    c00, c01, c02, c10, c11, c12, c20, c21, c22 = quat_to_dcm9.py_func(w, x, y, z)
     n, e, d = v_ned[:, 0], v_ned[:, 1], v_ned[:, 2]
     return np.stack([c00 * n + c10 * e + c20 * d, c01 * n + c11 * e + c21 * d, c02 * n + c12 * e + c22 * d], axis=1)
 
@@ -90,14 +83,8 @@ def rotate_body_to_ned(q_body_to_ned: np.ndarray, v_body: np.ndarray) -> np.ndar
     """v_ned = C(q) v_body for Hamilton q = [w, x, y, z]. Shapes (N, 4), (N, 3) -> (N, 3)."""
     w, x, y, z = q_body_to_ned[:, 0], q_body_to_ned[:, 1], q_body_to_ned[:, 2], q_body_to_ned[:, 3]
     a, b, c = v_body[:, 0], v_body[:, 1], v_body[:, 2]
-    return np.stack(
-        [
-            (w * w + x * x - y * y - z * z) * a + 2.0 * (x * y - w * z) * b + 2.0 * (x * z + w * y) * c,
-            2.0 * (x * y + w * z) * a + (w * w - x * x + y * y - z * z) * b + 2.0 * (y * z - w * x) * c,
-            2.0 * (x * z - w * y) * a + 2.0 * (y * z + w * x) * b + (w * w - x * x - y * y + z * z) * c,
-        ],
-        axis=1,
-    )
+    c00, c01, c02, c10, c11, c12, c20, c21, c22 = quat_to_dcm9.py_func(w, x, y, z)
+    return np.stack([c00 * a + c01 * b + c02 * c, c10 * a + c11 * b + c12 * c, c20 * a + c21 * b + c22 * c], axis=1)
 
 
 def dcm_body_to_sensor(orientation_deg: list[float] | np.ndarray) -> np.ndarray:

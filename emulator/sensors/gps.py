@@ -38,12 +38,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from earthmodel.geodesy import WGS84_A_M, WGS84_E2, radii_of_curvature
 from emulator.sensors._util import NormalStream, ar1, rotate_body_to_ned, sensor_streams
 from emulator.sensors.samples import GpsSample
-
-WGS84_A_M = 6378137.0
-WGS84_E2 = 6.69437999014e-3
-
 
 @dataclass(frozen=True)
 class GpsConfig:
@@ -156,9 +153,7 @@ class GpsModel:
         fixed = self._fix_state(bad, int(t_us), int(round(cfg.reacquisition_s * 1e6)))
         lat = float(truth.lat_rad)
         sin_lat, cos_lat = math.sin(lat), math.cos(lat)
-        den = 1.0 - WGS84_E2 * sin_lat * sin_lat
-        r_n = WGS84_A_M / math.sqrt(den)
-        r_m = r_n * (1.0 - WGS84_E2) / den
+        r_n, r_m = radii_of_curvature.py_func(WGS84_A_M, WGS84_E2, sin_lat)
         lat_deg = (lat + (e0 + o0) / (r_m + alt)) * (180.0 / math.pi)
         lon_deg = (float(truth.lon_rad) + (e1 + o1) / ((r_n + alt) * cos_lat)) * (180.0 / math.pi)
         alt_m = alt - (e2 + o2)

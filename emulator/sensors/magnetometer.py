@@ -23,6 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from earthmodel.geodesy import quat_to_dcm9
 from emulator.sensors._util import (
     NormalStream, dcm_body_to_sensor, grid_top, mat3_apply, rotate_ned_to_body, saturate_quantize, sensor_streams,
 )
@@ -191,15 +192,7 @@ class MagModel:
         n_, e_, d_ = self.wmm.field_ned_T_one(float(truth.lat_rad) * r2d, float(truth.lon_rad) * r2d, float(truth.alt_m))
         w, x, y, z = truth.q_body_to_ned.tolist()
         # rotate_ned_to_body
-        c00 = w * w + x * x - y * y - z * z
-        c01 = 2.0 * (x * y - w * z)
-        c02 = 2.0 * (x * z + w * y)
-        c10 = 2.0 * (x * y + w * z)
-        c11 = w * w - x * x + y * y - z * z
-        c12 = 2.0 * (y * z - w * x)
-        c20 = 2.0 * (x * z - w * y)
-        c21 = 2.0 * (y * z + w * x)
-        c22 = w * w - x * x - y * y + z * z
+        c00, c01, c02, c10, c11, c12, c20, c21, c22 = quat_to_dcm9.py_func(w, x, y, z)
         b0 = c00 * n_ + c10 * e_ + c20 * d_
         b1 = c01 * n_ + c11 * e_ + c21 * d_
         b2 = c02 * n_ + c12 * e_ + c22 * d_

@@ -19,9 +19,8 @@ import math
 
 import numpy as np
 
+from earthmodel.geodesy import OMEGA_EARTH_RADPS, WGS84_A_M, WGS84_E2, geodetic_to_ecef
 from emulator.sensors._util import rotate_ned_to_body
-
-OMEGA_EARTH_RADPS = 7.292115e-5  # WGS84
 
 
 def normal_gravity_mps2(lat_rad: float, h_m: float) -> float:
@@ -64,10 +63,7 @@ def rail_trajectory(meta: dict, duration_s: float, dt_us: int, *, rail_elevation
     w_ned = OMEGA_EARTH_RADPS * np.array([math.cos(lat), 0.0, -math.sin(lat)])
     w_body = rotate_ned_to_body(q[None], w_ned[None])[0]
     atm = Atmosphere(max(h, -5000.0))
-    a_wgs, e2 = 6378137.0, 6.69437999014e-3
-    rn = a_wgs / math.sqrt(1.0 - e2 * math.sin(lat) ** 2)
-    r_ecef = np.array([(rn + h) * math.cos(lat) * math.cos(lon), (rn + h) * math.cos(lat) * math.sin(lon),
-                       (rn * (1.0 - e2) + h) * math.sin(lat)])
+    r_ecef = np.array(geodetic_to_ecef.py_func(WGS84_A_M, WGS84_E2, lat, lon, h))
 
     def col(v, width=None):
         v = np.asarray(v, dtype=float)

@@ -1,7 +1,7 @@
 """Barometric altitude fusion.
 
-Pressure -> altitude with the US Standard Atmosphere 1976 (layers to 86 km geopotential; hydrostatic
-inverse per layer, then geopotential -> geometric height with r0 = 6 356 766 m). Measurement model:
+Pressure -> altitude with the US Standard Atmosphere 1976 (`earthmodel.atmosphere.pressure_altitude_m`:
+hydrostatic inverse per layer, then geopotential -> geometric height with r0 = 6 356 766 m). Measurement model:
   z = h(p) + b_baro + w,   h(p) = ellipsoidal height of the n0 position p, b_baro the baro-bias state
 (absorbing the site's non-standard sea-level pressure), w white with sigma `noise_m`.
 Jacobian: dh/dp = up_n0(p)^T (the local vertical in n0), dz/db_baro = 1.
@@ -18,39 +18,11 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from earthmodel.atmosphere import pressure_altitude_m
 from estimator import state as S
 from estimator.earth import LocalFrame, n0_height_up
 from estimator.ekf import Ekf
 from estimator.fusion import Counter, Innovation, fuse
-
-_R_AIR = 8.31432 / 0.0289644  # J/(kg K), US 1976
-_G0 = 9.80665
-_R0_M = 6356766.0
-# (base geopotential height m, base temperature K, lapse rate K/m, base pressure Pa)
-_LAYERS = (
-    (0.0, 288.15, -0.0065, 101325.0),
-    (11000.0, 216.65, 0.0, 22632.06),
-    (20000.0, 216.65, 0.001, 5474.889),
-    (32000.0, 228.65, 0.0028, 868.0187),
-    (47000.0, 270.65, 0.0, 110.9063),
-    (51000.0, 270.65, -0.0028, 66.93887),
-    (71000.0, 214.65, -0.002, 3.956420),
-)
-
-
-@njit(cache=True)
-def pressure_altitude_m(p_pa: float) -> float:
-    """Static pressure (Pa) -> geometric altitude (m) in the US 1976 standard atmosphere."""
-    layer = _LAYERS[0]
-    for lay in _LAYERS:
-        if p_pa <= lay[3]:
-            layer = lay
-    h0, t0, lapse, p0 = layer
-    if lapse == 0.0:
-        hg = h0 - _R_AIR * t0 / _G0 * math.log(p_pa / p0)
-    else:
-        hg = h0 + t0 / lapse * ((p_pa / p0) ** (-_R_AIR * lapse / _G0) - 1.0)
-    return _R0_M * hg / (_R0_M - hg)
 
 
 @njit(cache=True)
