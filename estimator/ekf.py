@@ -35,8 +35,12 @@ PHI_ROWS = np.array(sorted([*range(ETH, ETH + 3), *range(EV, EV + 3), *range(EP,
 
 #: history ring length (IMU samples) for the delayed GPS measurement
 HIST_LEN = 1024
-#: columns of a history row: t_us, p(3), v(3)
-HIST_COLS = 7
+#: columns of a history row: t_us, p(3), v(3), q_body_to_n0 (4), corrected body rate omega (3) rad/s
+HIST_COLS = 14
+HIST_P = 1
+HIST_V = 4
+HIST_Q = 7
+HIST_W = 11
 
 # accumulator layout (one array, used by imu_step and propagate_covariance)
 ACC_DV = 0  # sum of C(q) dv_b over the interval, n0, m/s (3)
@@ -272,8 +276,13 @@ def imu_step(x: np.ndarray, acc: np.ndarray, hist: np.ndarray, t_us: float, gyro
     i = int(acc[ACC_HIST_I])
     hist[i, 0] = t_us
     for k in range(3):
-        hist[i, 1 + k] = x[XP + k]
-        hist[i, 4 + k] = x[XV + k]
+        hist[i, HIST_P + k] = x[XP + k]
+        hist[i, HIST_V + k] = x[XV + k]
+    for k in range(4):
+        hist[i, HIST_Q + k] = x[XQ + k]
+    hist[i, HIST_W] = w0
+    hist[i, HIST_W + 1] = w1
+    hist[i, HIST_W + 2] = w2
     acc[ACC_HIST_I] = (i + 1) % hist.shape[0]
     acc[ACC_HIST_N] = min(acc[ACC_HIST_N] + 1.0, hist.shape[0])
 
@@ -581,11 +590,13 @@ def update(x: np.ndarray, P: np.ndarray, H: np.ndarray, r: np.ndarray, R: np.nda
 
 @njit(cache=True)
 def history_at(hist: np.ndarray, acc: np.ndarray, t_us: float) -> np.ndarray:
-    """Nominal [p(3), v(3)] at time t_us, linearly interpolated from the history ring.
+    """Nominal [p(3), v(3), q(4), omega(3)] at time t_us, linearly interpolated from the history ring
+    (q between two consecutive IMU samples, renormalised).
 
-    Returns 7 values [found, p(3), v(3)]; found = 0 if t_us is outside the buffered span.
+    Returns HIST_COLS values [found, p(3), v(3), q(4), omega(3)]; found = 0 if t_us is outside the
+    buffered span.
     """
-    out = np.zeros(7)
+    out = np.zeros(HIST_COLS)
     n = int(acc[ACC_HIST_N])
     L = hist.shape[0]
     i_last = (int(acc[ACC_HIST_I]) - 1) % L
@@ -597,13 +608,17 @@ def history_at(hist: np.ndarray, acc: np.ndarray, t_us: float) -> np.ndarray:
         if hist[i, 0] <= t_us:
             if k == 0:
                 out[0] = 1.0
-                out[1:7] = hist[i, 1:7]
+                out[1:] = hist[i, 1:]
                 return out
             t0 = hist[i, 0]
             t1 = hist[newer, 0]
             a = (t_us - t0) / (t1 - t0) if t1 > t0 else 0.0
             out[0] = 1.0
-            out[1:7] = hist[i, 1:7] + a * (hist[newer, 1:7] - hist[i, 1:7])
+            out[1:] = hist[i, 1:] + a * (hist[newer, 1:] - hist[i, 1:])
+            qn = math.sqrt(out[HIST_Q] ** 2 + out[HIST_Q + 1] ** 2 + out[HIST_Q + 2] ** 2 + out[HIST_Q + 3] ** 2)
+            if qn > 0.0:
+                for j in range(4):
+                    out[HIST_Q + j] /= qn
             return out
         newer = i
     return out
@@ -640,9 +655,24 @@ class Ekf:
         return float(self.acc[ACC_DT])
 
     def history(self, t_us: int) -> np.ndarray | None:
-        """Nominal (p_n0 (3,), v_n0 (3,)) at t_us as one (6,) array, or None if not buffered."""
+        """Nominal (p_n0 (3,), v_n0 (3,), q_body_to_n0 (4,), corrected body rate (3,)) at t_us as one (13,)
+        array, or None if not buffered."""
         h = history_at(self.hist, self.acc, float(t_us))
-        return h[1:7] if h[0] > 0.5 else None
+        return h[1:] if h[0] > 0.5 else None
+
+    def attitude_at(self, q_hist: np.ndarray) -> np.ndarray:
+        """The attitude q_body_to_n0 at a past time whose history row holds q_hist, with the corrections
+        made after the newest row: q_x (x) q_last^-1 (x) q_hist = Exp(dtheta) (x) q_hist, q_last the
+        newest row's (written by the IMU sample q_x was propagated to, Exp(dtheta) the global corrections
+        of the updates since). The history's attitudes are not corrected by updates, unlike its positions
+        and velocities (`update`: a quaternion product per row and update would cost more than the
+        update); the corrections between q_hist's row and the newest are left out (those of the updates
+        within the delay: well under a milliradian)."""
+        i_last = (int(self.acc[ACC_HIST_I]) - 1) % self.hist.shape[0]
+        q_last = self.hist[i_last, HIST_Q:HIST_Q + 4]
+        q = qmul(qmul(self.x[XQ:XQ + 4].copy(), q_last * np.array([1.0, -1.0, -1.0, -1.0])),
+                 np.ascontiguousarray(q_hist, dtype=np.float64))
+        return q / math.sqrt(float(q @ q))
 
     def warmup(self) -> None:
         """Compile (or load from cache) every kernel once, on throw-away arrays."""

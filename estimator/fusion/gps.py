@@ -119,12 +119,14 @@ class GpsFusion:
              omega_b_radps: np.ndarray | None = None) -> list[Innovation]:
         """Fuse one fix whose time of validity fix.t_us <= t_now_us (the current filter time).
 
-        lever_b_m: the antenna relative to the navigation point (the IMU), body axes (FRD), m; omega_b_radps
-        the body rate (bias-corrected gyro). The fix is that of the antenna (Groves 2013, eqs. 14.121 and
-        14.122): z_pos = p + C r + b_gps, z_vel = v + C (omega x r). Jacobians on the global attitude error
-        (C_true = (I + [dtheta]x) C): d(C u) = -[C u]x dtheta; on the gyro bias (omega = w_meas - b_g):
-        d(C (omega x r)) = C [r]x db_g. The attitude and rate are the current ones, not those at the
-        fix's time of validity (an error under |omega_dot| latency |r| and |omega| latency |r omega|)."""
+        lever_b_m: the antenna relative to the navigation point (the IMU), body axes (FRD), m;
+        omega_b_radps: not used (the rate of the time of validity comes from the history ring). The fix is
+        that of the antenna (Groves 2013, eqs. 14.121 and 14.122): z_pos = p + C r + b_gps,
+        z_vel = v + C (omega x r), with the attitude C and the rate omega of the fix's time of validity,
+        from the history ring (`Ekf.attitude_at`): a rocket spinning at 6 rad/s turns 0.6 rad over a
+        0.1 s latency, and the current attitude would put the antenna's 0.45 m/s about the axis 0.26 m/s
+        off. Jacobians on the global attitude error (C_true = (I + [dtheta]x) C): d(C u) = -[C u]x dtheta;
+        on the gyro bias (omega = w_meas - b_g): d(C (omega x r)) = C [r]x db_g."""
         out: list[Innovation] = []
         if fix.fix_type < 3:
             self.pos.skipped += 1
@@ -149,7 +151,8 @@ class GpsFusion:
         H[:, S.ERROR["gps_bias"].idx] = np.eye(3)
         lever = lever_b_m is not None and bool(np.any(lever_b_m))
         if lever:
-            c_b = qdcm(filt.x[S.NOMINAL["q"].idx].copy())
+            c_b = qdcm(filt.attitude_at(hist[6:10]))  # at the time of validity
+            omega_tv = hist[10:13]
             cr = c_b @ lever_b_m
             hz = hz + cr
             H[:, S.ERROR["theta"].idx] = -skew(cr)
@@ -171,9 +174,9 @@ class GpsFusion:
         hzv = hist[3:6]
         Hv = np.zeros((3, S.NE))
         Hv[:, S.ERROR["vel"].idx] = np.eye(3)
-        if lever and omega_b_radps is not None:
-            c_b = qdcm(filt.x[S.NOMINAL["q"].idx].copy())
-            cwr = c_b @ np.cross(omega_b_radps, lever_b_m)
+        if lever:
+            c_b = qdcm(filt.attitude_at(hist[6:10]))
+            cwr = c_b @ np.cross(omega_tv, lever_b_m)
             hzv = hzv + cwr
             Hv[:, S.ERROR["theta"].idx] = -skew(cwr)
             Hv[:, S.ERROR["gyro_bias"].idx] = c_b @ skew(lever_b_m)

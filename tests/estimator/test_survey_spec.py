@@ -112,20 +112,20 @@ def test_gps_lever_arm_prediction_matches_a_hand_computed_case():
     qp = np.zeros(E.Q_LEN)
     qp[E.Q_GPS_SIG_H] = qp[E.Q_GPS_SIG_V] = 1.0
     qp[E.Q_GPS_TAU] = 100.0
+    omega = np.array([0.0, 0.0, 0.5])
     f = E.Ekf(frame.consts(), qp, x, P)
-    f.imu(1_000_000, np.zeros(3), np.zeros(3), 0.0)
+    f.imu(1_000_000, omega, np.zeros(3), 0.0)  # the rate of the fix's time, in the history ring
     p_ant = np.array([0.0, 1.0, 0.0])
     v_ant = np.array([3.0 - 0.5, 0.0, 0.0])
     lat, lon, alt = frame.n0_to_geodetic(p_ant)
     fix = GpsFix(t_us=1_000_000, lat_deg=lat, lon_deg=lon, alt_m=alt, fix_type=3, eph_m=1.0, epv_m=1.0,
                  v_ned_mps=tuple(frame.c_ned_n0(lat, lon) @ v_ant), sacc_mps=0.1, source="GPS_INPUT")
     lever = np.array([1.0, 0.0, 0.0])
-    omega = np.array([0.0, 0.0, 0.5])
     out = GpsFusion(frame).fuse(f, fix, 1_000_000, lever, omega)
     np.testing.assert_allclose(out[0].innovation, 0.0, atol=1e-6)
     np.testing.assert_allclose(out[1].innovation, 0.0, atol=1e-6)
     f2 = E.Ekf(frame.consts(), qp, x, P)
-    f2.imu(1_000_000, np.zeros(3), np.zeros(3), 0.0)
+    f2.imu(1_000_000, omega, np.zeros(3), 0.0)
     out2 = GpsFusion(frame).fuse(f2, fix, 1_000_000)
     np.testing.assert_allclose(out2[0].innovation, p_ant, atol=1e-6)
     np.testing.assert_allclose(out2[1].innovation, [-0.5, 0.0, 0.0], atol=1e-6)
