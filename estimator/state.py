@@ -98,7 +98,7 @@ NOMINAL = _layout(
         ("accel_bias", 3),  # m/s^2, body
         ("mag_earth", 3),  # uT, n0
         ("mag_bias", 3),  # uT, body
-        ("baro_bias", 1),  # m (baro altitude minus true height)
+        ("baro_bias", 1),  # m: a pressure offset as the height it makes at the pad (`estimator.fusion.baro`)
         ("gps_bias", 3),  # m, n0 (GPS position minus true position, Gauss-Markov)
         ("accel_misalign", 6),  # accelerometer cross-axis terms [xy, xz, yx, yz, zx, zy], dimensionless
         ("gyro_misalign", 6),  # gyroscope cross-axis terms, same order, dimensionless

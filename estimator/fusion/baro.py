@@ -2,9 +2,10 @@
 
 Pressure -> altitude with the US Standard Atmosphere 1976 (layers to 86 km geopotential; hydrostatic
 inverse per layer, then geopotential -> geometric height with r0 = 6 356 766 m). Measurement model:
-  z = h(p) + b_baro + w,   h(p) = ellipsoidal height of the n0 position p, b_baro the baro-bias state
-(absorbing the site's non-standard sea-level pressure), w white with sigma `noise_m`.
-Jacobian: dh/dp = up_n0(p)^T (the local vertical in n0), dz/db_baro = 1.
+  z = h(p) + k b_baro + w,   h(p) = ellipsoidal height of the n0 position p, b_baro the baro-bias state
+(a pressure offset: the sensor's own and the site's non-standard sea-level pressure, as the height it
+makes at the pad), k = rho_pad / rho(z) (`density_ratio`), w white with sigma `noise_m`.
+Jacobian: dh/dp = up_n0(p)^T (the local vertical in n0), dz/db_baro = k.
 
 Control: only samples the link marks valid (the emulator sends baro bits only for valid samples);
 the first sample after initialisation sets the bias (see `estimator.align`).
@@ -54,18 +55,66 @@ def pressure_altitude_m(p_pa: float) -> float:
 
 
 @njit(cache=True)
+def _temperature_k(p_pa: float) -> float:
+    """US 1976 temperature (K) at the static pressure p_pa (the layer and geopotential height of
+    `pressure_altitude_m`)."""
+    layer = _LAYERS[0]
+    for lay in _LAYERS:
+        if p_pa <= lay[3]:
+            layer = lay
+    h0, t0, lapse, p0 = layer
+    if lapse == 0.0:
+        return t0
+    hg = h0 + t0 / lapse * ((p_pa / p0) ** (-_R_AIR * lapse / _G0) - 1.0)
+    return t0 + lapse * (hg - h0)
+
+
+@njit(cache=True)
+def _pressure_pa(h_m: float) -> float:
+    """US 1976 static pressure (Pa) at geometric altitude h_m (the inverse of `pressure_altitude_m`)."""
+    hg = _R0_M * h_m / (_R0_M + h_m)
+    layer = _LAYERS[0]
+    for lay in _LAYERS:
+        if hg >= lay[0]:
+            layer = lay
+    h0, t0, lapse, p0 = layer
+    if lapse == 0.0:
+        return p0 * math.exp(-_G0 * (hg - h0) / (_R_AIR * t0))
+    return p0 * ((t0 + lapse * (hg - h0)) / t0) ** (-_G0 / (_R_AIR * lapse))
+
+
+@njit(cache=True)
+def density_ratio(h_ref_m: float, pressure_pa: float) -> float:
+    """rho(h_ref) / rho(p): the US 1976 air density at the reference height over the density at the
+    measured pressure (rho = p / (R T)). A pressure offset b_p reads as the height -b_p / (rho g): this
+    ratio times the height it makes at the reference."""
+    p_ref = _pressure_pa(h_ref_m)
+    rho_ref = p_ref / _temperature_k(p_ref)
+    rho = pressure_pa / _temperature_k(pressure_pa)
+    return rho_ref / rho if rho > 0.0 else 1.0
+
+
+@njit(cache=True)
 def predict(x: np.ndarray, consts: np.ndarray, pressure_pa: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(z (1,) pressure altitude m, predicted z (1,): height of the nominal position + baro bias, H (1, NE));
-    consts as `LocalFrame.consts`. Compiled: the batched path `estimator.fastpath` fuses with it too."""
+    consts as `LocalFrame.consts`. Compiled: the batched path `estimator.fastpath` fuses with it too.
+
+    The bias state is a pressure offset expressed as the height it makes at the reference point (the
+    origin of n0: the pad), b; at the measured pressure the same offset reads k = rho_ref / rho times
+    as much (`density_ratio`): z = h + k b. A constant pressure error (the MS5611's +-1.5 mbar
+    absolute accuracy, 4.2 m at sea level) is 2.7 m more at 5 km, which a bias in metres would have to
+    walk through while the receiver has no fix."""
     h, up = n0_height_up(x[S.XP:S.XP + 3], consts)
+    h_ref, _up0 = n0_height_up(np.zeros(3), consts)
+    k = density_ratio(h_ref, pressure_pa)
     z = np.empty(1)
     z[0] = pressure_altitude_m(pressure_pa)
     hz = np.empty(1)
-    hz[0] = h + x[S.XBB]
+    hz[0] = h + k * x[S.XBB]
     H = np.zeros((1, S.NE))
     for i in range(3):
         H[0, S.EP + i] = up[i]
-    H[0, S.EBB] = 1.0
+    H[0, S.EBB] = k
     return z, hz, H
 
 
