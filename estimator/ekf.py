@@ -52,7 +52,11 @@ ACC_HAVE_PREV = 11
 ACC_HIST_I = 12  # next write index into the history ring
 ACC_HIST_N = 13  # number of valid rows in the ring
 ACC_DTH = 14  # sum of the body delta angles over the interval, rad (3)
-ACC_LEN = 17
+ACC_QV = 17  # velocity noise of specific-force steps over the interval, n0, (m/s)^2 (3 x 3, row-major)
+ACC_LEN = 26
+#: a change of the specific force between two IMU samples beyond this (m/s^2; 1 g in a sample, a jerk of
+#: 1e4 m/s^3 at 1 kHz) is a step (ignition, burnout, a staging or deployment shock), not a smooth signal
+STEP_MPS2 = 10.0
 
 # packed constants (estimator.earth.LocalFrame.consts)
 C_R0 = 0
@@ -228,6 +232,32 @@ def imu_step(x: np.ndarray, acc: np.ndarray, hist: np.ndarray, t_us: float, gyro
         # rotation compensation: dv += dtheta x dv / 2
         b0, b1, b2 = (b0 + 0.5 * (d1 * b2 - d2 * b1), b1 + 0.5 * (d2 * b0 - d0 * b2), b2 + 0.5 * (d0 * b1 - d1 * b0))
         q0, q1, q2, q3 = x[XQ], x[XQ + 1], x[XQ + 2], x[XQ + 3]
+        # a step of the specific force inside the interval (sampled, not band-limited: the thrust of a
+        # motor that lights or burns out between two samples): the trapezoid takes half of it for the
+        # whole interval, the truth has it from some unknown instant on, so the increment is off by up
+        # to half the step times dt, either way. That bound is taken as the 1 sigma of a velocity error
+        # along the step: (C s dt / 2)(C s dt / 2)^T, s = f - f_prev (the rotation over one sample is
+        # left out of C)
+        s0 = f0 - acc[ACC_FPREV]
+        s1 = f1 - acc[ACC_FPREV + 1]
+        s2 = f2 - acc[ACC_FPREV + 2]
+        if s0 * s0 + s1 * s1 + s2 * s2 > STEP_MPS2 * STEP_MPS2:
+            h = 0.5 * dt
+            e0 = h * ((q0 * q0 + q1 * q1 - q2 * q2 - q3 * q3) * s0 + 2.0 * (q1 * q2 - q0 * q3) * s1
+                      + 2.0 * (q1 * q3 + q0 * q2) * s2)
+            e1 = h * (2.0 * (q1 * q2 + q0 * q3) * s0 + (q0 * q0 - q1 * q1 + q2 * q2 - q3 * q3) * s1
+                      + 2.0 * (q2 * q3 - q0 * q1) * s2)
+            e2 = h * (2.0 * (q1 * q3 - q0 * q2) * s0 + 2.0 * (q2 * q3 + q0 * q1) * s1
+                      + (q0 * q0 - q1 * q1 - q2 * q2 + q3 * q3) * s2)
+            acc[ACC_QV] += e0 * e0
+            acc[ACC_QV + 1] += e0 * e1
+            acc[ACC_QV + 2] += e0 * e2
+            acc[ACC_QV + 3] += e1 * e0
+            acc[ACC_QV + 4] += e1 * e1
+            acc[ACC_QV + 5] += e1 * e2
+            acc[ACC_QV + 6] += e2 * e0
+            acc[ACC_QV + 7] += e2 * e1
+            acc[ACC_QV + 8] += e2 * e2
         # C(q) dv_b (as qdcm)
         n0 = ((q0 * q0 + q1 * q1 - q2 * q2 - q3 * q3) * b0 + 2.0 * (q1 * q2 - q0 * q3) * b1
               + 2.0 * (q1 * q3 + q0 * q2) * b2)
@@ -461,6 +491,10 @@ def propagate_covariance(P: np.ndarray, x: np.ndarray, acc: np.ndarray, consts: 
     phi = transition(x, acc[ACC_DV:ACC_DV + 3].copy(), dt, consts, qp[Q_GPS_TAU], acc[ACC_DTH:ACC_DTH + 3].copy())
     sparse_sandwich(phi, P, PHI_ROWS)
     P += process_noise(dt, qp)
+    for i in range(3):
+        for j in range(3):
+            P[EV + i, EV + j] += acc[ACC_QV + 3 * i + j]
+    acc[ACC_QV:ACC_QV + 9] = 0.0
     acc[ACC_DV:ACC_DV + 3] = 0.0
     acc[ACC_DTH:ACC_DTH + 3] = 0.0
     acc[ACC_DT] = 0.0
