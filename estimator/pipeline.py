@@ -401,8 +401,8 @@ class Estimator:
                 and st.nominal_step_us is not None and not st.cand and self.t_us is not None
                 and self.t_us == st.last_t_us and self.prev_imu is not None):
             return False
-        if self.filt is not None:
-            return self.rail_f is not None
+        if self.filt is not None:  # not while the rail guides the vehicle (`RailFusion.fuse_guided`)
+            return self.rail_f is not None and not (self.liftoff.flying and self.rail_f.guiding())
         return not self.liftoff.flying and self.gps_fast_run < MOVING_GPS_FIXES
 
     def _advance_batch(self, b: FP.Batch, j0: int) -> int:
@@ -607,6 +607,7 @@ class Estimator:
                 "gps_pos": self.gps_f.pos.as_dict(), "gps_vel": self.gps_f.vel.as_dict(),
                 "baro": self.baro_f.count.as_dict(), "mag": self.mag_f.count.as_dict(),
                 "rail_vel": self.rail_f.vel.as_dict(), "pad_pos": self.rail_f.pos.as_dict(),
+                "rail_guided": self.rail_f.guided.as_dict(),
             }
         self.summary.counters = counters
         res = self.summary.result(link)
@@ -688,6 +689,8 @@ class Estimator:
                 innov.append(i)
         if not self.liftoff.flying and self.rail_f.due(t):
             innov.extend(self.rail_f.fuse(f, t))
+        elif self.liftoff.flying and self.rail_f.guiding():
+            innov.extend(self.rail_f.fuse_guided(f, t))
         if self.liftoff.flying and not flying_before:
             self.summary.liftoff_t_us = t
         if innov:
@@ -935,6 +938,8 @@ class Estimator:
         self.baro_f = BaroFusion(frame, o.baro)
         self.mag_f = MagFusion(o.mag)
         self.rail_f = RailFusion(pad_n0, o.rail)
+        if moving is not None:  # aligned in flight: off the rail
+            self.rail_f.stop_guiding()
         self.summary.init_t_us = t
         self.summary.frame = frame
         for s in self.sinks:

@@ -88,6 +88,11 @@ def make_estimator(raw: RawConfig, pad: Site | None, launcher: Site | None = Non
 
     have = {f.name for f in dataclasses.fields(EstimatorOptions)}
     kw: dict[str, Any] = {"pad": pad, "launcher_deg": launcher}
+    if launcher is not None and "rail_length_m" in {f.name for f in dataclasses.fields(EstimatorOptions().rail)}:
+        from sim.config import load_sim_config
+
+        # the launcher's length, as its elevation and azimuth: the rail guides the vehicle along it
+        kw["rail"] = dataclasses.replace(EstimatorOptions().rail, rail_length_m=float(load_sim_config(raw).launch.rail_length_m))
     if "pad_sigma_ned_m" in have and pad is not None:
         kw["pad_sigma_ned_m"] = pad_sigma_ned_m
     if "launcher_sigma_deg" in have and launcher is not None:
