@@ -44,6 +44,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    "down (m); the survey is the filter's position prior at the rail alignment (default 0.05 m)")
     p.add_argument("--launcher-sigma", metavar="EL,AZ,ROLL", help="1 sigma of the surveyed launcher's elevation, "
                    "azimuth and roll (deg) (default: 0.1 deg pointing, 0.5 deg roll)")
+    p.add_argument("--rail-length", type=float, metavar="M", help="the launch rail's length (m, the distance "
+                   "the vehicle travels on it): after lift-off the rail guides the vehicle (no body-lateral "
+                   "velocity) until it has travelled 0.9 of it, which measures the accelerometer's cross-axis "
+                   "terms under thrust (default: no guidance)")
     p.add_argument("--config", metavar="FILE.toml", help="the run's configuration: the filter's sensor model "
                    "(noise, bias stability, ranges, rates, GNSS accuracy and correlation, mounting positions) "
                    "from its [sensors] datasheet presets and overrides (default: the built-in default suite)")
@@ -206,6 +210,8 @@ def validate(args) -> None:
                             "then a MAVLink packet, repeated)")
     _parse_pad(args.pad)
     _parse_launcher(args.launcher)
+    if args.rail_length is not None and not (math.isfinite(args.rail_length) and args.rail_length > 0):
+        raise UserError(f"--rail-length {args.rail_length}: expected a length in metres > 0")
     if args.listen is not None and not args.listen.startswith("serial:"):  # serial lines: check_device in main
         _parse_udp(args.listen)
     _parse_sender(args)
@@ -232,13 +238,16 @@ def main(args) -> int:
             raise UserError(f"--gps-outage {args.gps_outage!r}: expected finite START,END with END after START")
         outage = (a, b)
     spec, spec_source = _sensor_spec(args.config, args.quiet)
+    from estimator.fusion.rail import RailParams
+
     opts = EstimatorOptions(pad=_parse_pad(args.pad), launcher_deg=_parse_launcher(args.launcher),
                             declination_deg=args.declination, signing_key=key,
                             gps_outage=outage,
                             pad_sigma_ned_m=_parse_sigmas("--pad-sigma", args.pad_sigma, "N,E,D (m)"),
                             launcher_sigma_deg=_parse_sigmas("--launcher-sigma", args.launcher_sigma,
                                                              "EL,AZ,ROLL (deg)"),
-                            sensor_spec=spec, sensor_spec_source=spec_source)
+                            sensor_spec=spec, sensor_spec_source=spec_source,
+                            rail=RailParams(rail_length_m=args.rail_length))
     sender = _parse_sender(args)
     if (args.listen or "").startswith("serial:") and not args.replay:  # a bad serial line fails now
         from estimator.serial_link import check_device

@@ -192,6 +192,16 @@ def _site_of(config_path: str | None, seed: int = 0):
     return surveyed_site(raw, seed)
 
 
+def _rail_length_of(config_path: str | None) -> float | None:
+    """The launch rail's length (m) of the configuration, None for a free-flight start: the estimator's
+    --rail-length (the rail guides the vehicle after lift-off)."""
+    from rockethil.config import load_config
+    from sim.config import load_sim_config
+
+    launch = load_sim_config(load_config(config_path)).launch
+    return None if launch.free_flight else float(launch.rail_length_m)
+
+
 def cli_default(module_name: str, dest: str):
     """The default of option `dest` in a subcommand's parser (e.g. the emulator's --seed)."""
     module = importlib.import_module(module_name)
@@ -230,8 +240,8 @@ def sender_ids_of(config_path: str | None) -> tuple[int, int] | None:
 
 def site_args(pad: tuple[float, float, float] | None, launcher: tuple[float, float, float] | None,
               est_opts: set[str] | None = None, *, pad_sigma: tuple[float, float, float] | None = None,
-              launcher_sigma: tuple[float, float, float] | None = None) -> list[str]:
-    """The estimator's --pad, --launcher (and --pad-sigma, --launcher-sigma) arguments (those of
+              launcher_sigma: tuple[float, float, float] | None = None, rail_length: float | None = None) -> list[str]:
+    """The estimator's --pad, --launcher (and --pad-sigma, --launcher-sigma, --rail-length) arguments (those of
     `est_opts` only, when given), each as one ``--opt=value`` word: a value starting with '-' (a southern
     latitude) would otherwise read as an option."""
     out = []
@@ -244,6 +254,7 @@ def site_args(pad: tuple[float, float, float] | None, launcher: tuple[float, flo
     add("--pad-sigma", None if pad is None or pad_sigma is None else _csv(pad_sigma, ".6g"))
     add("--launcher", None if launcher is None else _csv(launcher, ".6f"))
     add("--launcher-sigma", None if launcher is None or launcher_sigma is None else _csv(launcher_sigma, ".6g"))
+    add("--rail-length", None if launcher is None or rail_length is None else f"{rail_length:.3f}")
     return out
 
 
@@ -485,7 +496,8 @@ def build_commands(args, out: Path, port: int, emu_opts: set[str], est_opts: set
                    launcher: tuple[float, float, float] | None = None,
                    sender: tuple[int, int] | None = None, *,
                    pad_sigma: tuple[float, float, float] | None = None,
-                   launcher_sigma: tuple[float, float, float] | None = None) -> tuple[list[str], list[str]]:
+                   launcher_sigma: tuple[float, float, float] | None = None,
+                   rail_length: float | None = None) -> tuple[list[str], list[str]]:
     """argv of the estimator and of the emulator for this run (`pad`, `launcher`: the surveyed site,
     with the survey's 1-sigmas). sender: the emulator's (system id, component id), which the estimator is
     pinned to (no other sender's data is taken)."""
@@ -494,7 +506,8 @@ def build_commands(args, out: Path, port: int, emu_opts: set[str], est_opts: set
                 "--summary", str(out / "summary.json")]
     if "--estimates" in est_opts:
         est += ["--estimates", str(out / "estimates.csv")]
-    est += site_args(pad, launcher, est_opts, pad_sigma=pad_sigma, launcher_sigma=launcher_sigma)
+    est += site_args(pad, launcher, est_opts, pad_sigma=pad_sigma, launcher_sigma=launcher_sigma,
+                     rail_length=rail_length)
     if sender is not None and "--sysid" in est_opts:
         est += ["--sysid", str(sender[0]), "--compid", str(sender[1])]
     est += spec_args(args, est_opts)
@@ -582,7 +595,8 @@ def main(args) -> int:
     else:
         port = free_udp_port()
     est_argv, emu_argv = build_commands(args, out, port, emu_opts, est_opts, site.pad, site.launcher, sender,
-                                        pad_sigma=site.pad_sigma_ned_m, launcher_sigma=site.launcher_sigma_deg)
+                                        pad_sigma=site.pad_sigma_ned_m, launcher_sigma=site.launcher_sigma_deg,
+                                        rail_length=_rail_length_of(args.config))
     try:
         (out / "survey.json").write_text(json.dumps(site.as_dict(), indent=2) + "\n")
         (out / "commands.txt").write_text(" ".join(est_argv) + "\n" + " ".join(emu_argv) + "\n")
