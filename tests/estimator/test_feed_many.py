@@ -175,6 +175,17 @@ def test_without_magnetometer_or_barometer_the_same(datagrams):
     assert s1["sensors"]["mag"]["fused"] == 0
 
 
+def test_the_rail_guidance_after_lift_off_the_same(datagrams):
+    """The rail's guidance after lift-off (a 12 m rail) runs in `feed` only; the batched path resumes
+    after the rail exit."""
+    from estimator.fusion.rail import RailParams
+
+    e1, s1, e2, s2 = _both(datagrams, rail=RailParams(rail_length_m=12.0))
+    _same(s1, s2)
+    assert s1["sensors"]["rail_guided"]["fused"] > 100
+    np.testing.assert_array_equal(e1.filt.x, e2.filt.x)
+
+
 def test_scan_leaves_every_datagram_it_cannot_vouch_for_to_the_decoder(datagrams):
     """GIVEN plain datagrams altered in each way the decoder checks WHEN scanned THEN none is plain; the
     unaltered ones are, with the fields the decoder gives."""
