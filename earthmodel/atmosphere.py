@@ -69,3 +69,32 @@ def pressure_altitude_geopotential_m(p_pa):
 def pressure_altitude_m(p_pa):
     """Geometric pressure altitude (m) of static pressure p_pa (Pa > 0) in the US 1976 atmosphere."""
     return geometric_m(pressure_altitude_geopotential_m(p_pa))
+
+
+@jit
+def temperature_at_pressure_k(p_pa):
+    """US 1976 temperature (K) at static pressure p_pa (Pa > 0): the layer of `pressure_altitude_m` and
+    the temperature at its geopotential height."""
+    layer = LAYERS[0]
+    for row in LAYERS:
+        if p_pa <= row[3]:
+            layer = row
+    hb, tb, lapse, pb = layer
+    if lapse == 0.0:
+        return tb
+    H = hb + tb / lapse * ((p_pa / pb) ** (-lapse * R_AIR / G0_MPS2) - 1.0)
+    return tb + lapse * (H - hb)
+
+
+@jit
+def pressure_pa(h_m):
+    """US 1976 static pressure (Pa) at geometric height h_m (m): the inverse of `pressure_altitude_m`."""
+    H = geopotential_m(h_m)
+    layer = LAYERS[0]
+    for row in LAYERS:
+        if H >= row[0]:
+            layer = row
+    hb, tb, lapse, pb = layer
+    if lapse == 0.0:
+        return pb * math.exp(-G0_MPS2 * (H - hb) / (R_AIR * tb))
+    return pb * ((tb + lapse * (H - hb)) / tb) ** (-G0_MPS2 / (R_AIR * lapse))

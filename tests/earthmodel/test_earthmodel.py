@@ -145,6 +145,17 @@ def test_pressure_altitude_matches_ambiance(h):
     assert abs(atm.pressure_altitude_m(p) - float(b.h[0])) < tol * 1.03
 
 
+@pytest.mark.parametrize("h", [0.0, 800.0, 5000.0, 10999.0, 15000.0, 25000.0, 40000.0, 60000.0])
+def test_pressure_and_temperature_match_ambiance(h):
+    """The forward relation (height -> pressure) inverts the pressure altitude, and the temperature at a
+    pressure is ambiance's at that height (the barometer fusion's density ratio uses both)."""
+    a = Atmosphere(h)
+    p = atm.pressure_pa(h)
+    assert abs(p / float(a.pressure[0]) - 1.0) < 2e-5
+    assert abs(atm.pressure_altitude_m(p) - h) < 1e-6 * max(1.0, h)
+    assert abs(atm.temperature_at_pressure_k(p) - float(a.temperature[0])) < 1e-3
+
+
 def test_geopotential_height_matches_ambiance():
     for h in (-2000.0, 0.0, 11000.0, 47000.0, 80000.0):
         H = atm.geopotential_m(h)
