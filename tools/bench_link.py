@@ -37,27 +37,53 @@ def _mav():
 
 
 def receiver(portfile: str, idle_s: float = 2.0) -> int:
-    """Receive datagrams, decode them, print statistics as JSON (one line) after `idle_s` of silence."""
+    """Receive datagrams, decode them, print statistics as JSON (one line) after `idle_s` of silence.
+
+    Each datagram's arrival is taken twice: the kernel's receive timestamp (SO_TIMESTAMPNS: when it
+    reached this socket, i.e. when the emulator sent it; this process's own scheduling does not enter)
+    and the time this process got it from recv (that adds this process's wake-up latency, as any Python
+    peer on a busy machine would see it). The collector is off while receiving (a full collection of this
+    process would otherwise show up as a late datagram that the emulator did not cause)."""
+    import gc
+    import struct
+
     import numpy as np
 
     mavlink = _mav()
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
+    so_timestampns = getattr(socket, "SO_TIMESTAMPNS", 35 if sys.platform.startswith("linux") else None)
+    kernel_ts = False
+    if so_timestampns is not None:
+        try:
+            sock.setsockopt(socket.SOL_SOCKET, so_timestampns, 1)
+            kernel_ts = True
+        except OSError:
+            pass
+    ts = struct.Struct("@qq")  # struct timespec
     sock.bind(("127.0.0.1", 0))
     Path(portfile + ".tmp").write_text(str(sock.getsockname()[1]))
     os.replace(portfile + ".tmp", portfile)
     mav = mavlink.MAVLink(None, 255, 190)
     mav.robust_parsing = True
-    arrivals = []  # (monotonic ns, time_usec) of datagrams carrying an id-0 HIL_SENSOR
+    arrivals = []  # (monotonic ns, kernel receive time ns, time_usec) of datagrams carrying an id-0 HIL_SENSOR
     counts: dict[str, int] = {}
     bad = 0
     sock.settimeout(30.0)  # the emulator takes a few seconds to build the flight
+    gc.collect()
+    gc.freeze()
+    gc.disable()
     while True:
         try:
-            data = sock.recv(65535)
+            data, anc, _flags, _addr = sock.recvmsg(65535, 256)
         except socket.timeout:
             break
         now = time.monotonic_ns()
+        t_kernel = 0
+        for level, kind, cdata in anc:
+            if level == socket.SOL_SOCKET and kind == so_timestampns and len(cdata) >= ts.size:
+                sec, nsec = ts.unpack_from(cdata)
+                t_kernel = sec * 1_000_000_000 + nsec
         sock.settimeout(idle_s)
         mav.buf = bytearray()
         mav.buf_index = 0
@@ -68,17 +94,23 @@ def receiver(portfile: str, idle_s: float = 2.0) -> int:
             if t == "BAD_DATA":
                 bad += 1
             elif t == "HIL_SENSOR" and m.id == 0:
-                arrivals.append((now, m.time_usec))
+                arrivals.append((now, t_kernel, m.time_usec))
+    gc.enable()
     a = np.array(arrivals, dtype=np.int64)
     out = {"counts": counts, "bad": bad}
     if len(a) > 2:
-        dt_sim = np.diff(a[:, 1])
+        dt_sim = np.diff(a[:, 2])
         nominal_ns = int(np.median(dt_sim)) * 1000
         lost = int(np.sum(dt_sim // (nominal_ns // 1000) - 1))
         jit = np.abs(np.diff(a[:, 0]) - nominal_ns) / 1e6  # ms
         out.update(hil_sensor=len(a), lost=lost, nominal_ms=nominal_ns / 1e6,
+                   app_jitter_p50_ms=float(np.percentile(jit, 50)), app_jitter_p99_ms=float(np.percentile(jit, 99)),
+                   app_jitter_max_ms=float(jit.max()), span_s=(a[-1, 0] - a[0, 0]) / 1e9)
+        if kernel_ts and np.all(a[:, 1] > 0):
+            jit = np.abs(np.diff(a[:, 1]) - nominal_ns) / 1e6
+        out.update(kernel_timestamps=bool(kernel_ts and np.all(a[:, 1] > 0)),
                    jitter_p50_ms=float(np.percentile(jit, 50)), jitter_p99_ms=float(np.percentile(jit, 99)),
-                   jitter_max_ms=float(jit.max()), span_s=(a[-1, 0] - a[0, 0]) / 1e9)
+                   jitter_max_ms=float(jit.max()))
     print(json.dumps(out))
     return 0
 
@@ -270,8 +302,13 @@ def main(argv: list[str]) -> int:
         p_ = e["pacing"]
         print(f"  real-time stream, {a.duration:g} s: HIL_SENSOR id 0 received {rx.get('hil_sensor', 0)}, "
               f"lost {rx.get('lost', 'n/a')} (target 0), bad datagrams {rx['bad']}")
-        print(f"    receive-interval jitter |dt - {rx.get('nominal_ms', 1):g} ms|: p50 {rx.get('jitter_p50_ms', float('nan')):.3f} ms, "
-              f"p99 {rx.get('jitter_p99_ms', float('nan')):.3f} ms (target <= 0.3), max {rx.get('jitter_max_ms', float('nan')):.3f} ms")
+        nan = float("nan")
+        where = "kernel receive timestamps" if rx.get("kernel_timestamps") else "receiver's clock at recv"
+        print(f"    receive-interval jitter |dt - {rx.get('nominal_ms', 1):g} ms| ({where}): p50 {rx.get('jitter_p50_ms', nan):.3f} ms, "
+              f"p99 {rx.get('jitter_p99_ms', nan):.3f} ms (target <= 0.3), max {rx.get('jitter_max_ms', nan):.3f} ms")
+        if rx.get("kernel_timestamps"):
+            print(f"    as the receiving Python process saw it (adds its own wake-up latency): p50 {rx.get('app_jitter_p50_ms', nan):.3f} ms, "
+                  f"p99 {rx.get('app_jitter_p99_ms', nan):.3f} ms, max {rx.get('app_jitter_max_ms', nan):.3f} ms")
         rates = e["rate_wall_hz"]
         print(f"    rates (wall): HIL_SENSOR {rates.get('HIL_SENSOR', 0):.1f}/s (2 IMUs), HIL_GPS {rates.get('HIL_GPS', 0):.2f}/s, "
               f"SIM_STATE {rates.get('SIM_STATE', 0):.2f}/s; wall {e['wall_time_s']:.2f} s for {e['sim_time_s']:.2f} s of flight")

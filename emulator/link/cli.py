@@ -235,29 +235,38 @@ def main(args) -> int:
 
 class TruthCsv:
     """The flown truth as `rockethil simulate`'s CSV, at the simulator's output rate (plus the last tick),
-    written while the flight runs: rows are kept in memory at most FLUSH_S of wall time and appended in
-    one write each, so that a kill -9 leaves a file readable up to about a second before it (whole rows
-    only). A write error (a full disk) stops the writing and is reported, one line, when the run ends."""
+    written while the flight runs. The rows are formatted in batches of FLUSH_ROWS (or after FLUSH_S of
+    wall time, whichever comes first), a tenth of a millisecond each right after a tick's send, and the
+    text goes to the file from a writer thread (`filewriter.BackgroundWriter`): a tick never waits on the
+    disk, and a kill -9 leaves a file readable up to a fraction of a second before it (whole rows only).
+    A write error (a full disk) stops the writing and is reported, one line, when the run ends."""
 
     FLUSH_S = 0.5
+    FLUSH_ROWS = 10
 
     def __init__(self, path: str):
         import os
         import time
 
+        from emulator.link.filewriter import BackgroundWriter
+
         self.path = path
         self._time = time.monotonic
         try:
-            self.fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+            fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
         except OSError as exc:
             raise UserError(f"--truth-csv {path!r}: cannot write ({exc.strerror})") from None
+        self.out = BackgroundWriter(fd, "truth-csv")
         self.rows: list = []
         self.k = 0
         self.every = 1
         self.last = None
         self.last_written = None
-        self.error: OSError | None = None
         self.t_flush = self._time()
+
+    @property
+    def error(self) -> OSError | None:
+        return self.out.error
 
     def start(self, emu) -> None:
         """The decimation of the emulator's simulator; the header row."""
@@ -265,7 +274,7 @@ class TruthCsv:
         from sim.simulation import decimation
 
         self.every = decimation(emu.sim.cfg, emu.sim.cfg.simulation.output_rate_hz)
-        self._write((",".join(CSV_COLUMNS) + "\n").encode())
+        self.out.write((",".join(CSV_COLUMNS) + "\n").encode())
 
     def add(self, truth) -> None:
         """One tick's Truth (every tick, in order)."""
@@ -273,7 +282,7 @@ class TruthCsv:
             self.rows.append(truth)
         self.k += 1
         self.last = truth
-        if self.rows and self._time() - self.t_flush >= self.FLUSH_S:
+        if self.rows and (len(self.rows) >= self.FLUSH_ROWS or self._time() - self.t_flush >= self.FLUSH_S):
             self.flush()
 
     def flush(self) -> None:
@@ -294,28 +303,14 @@ class TruthCsv:
         np.savetxt(buf, table, delimiter=",", fmt=fmt)
         self.last_written = self.rows[-1]
         self.rows = []
-        self._write(buf.getvalue().encode())
-
-    def _write(self, data: bytes) -> None:
-        import os
-
-        if self.error is not None:
-            return
-        try:
-            while data:  # one write normally; a short write (a full disk) is finished or fails
-                n = os.write(self.fd, data)
-                data = data[n:]
-        except OSError as exc:
-            self.error = exc
+        self.out.write(buf.getvalue().encode())
 
     def close(self) -> None:
         """The rows still in memory and the last tick; a write error of the run as a UserError."""
-        import os
-
         if self.last is not None and self.last is not self.last_written and (not self.rows or self.rows[-1] is not self.last):
             self.rows.append(self.last)
         self.flush()
-        os.close(self.fd)
+        self.out.close()
         if self.error is not None:
             why = "no space left on the device" if self.error.errno == 28 else (self.error.strerror or str(self.error))
             raise UserError(f"--truth-csv {self.path!r}: cannot write ({why}); the file holds the rows before that")

@@ -47,12 +47,13 @@ from emulator.link.mav import (
     MSG_ID,
     new_mav,
 )
-from emulator.link.pacing import Pacer
+from emulator.link.pacing import Pacer, TickGc, tick_thread_hints
 from emulator.link.receive import Receiver
 from emulator.link.servo import Servo
 from emulator.link.tlog import TlogWriter
 from emulator.link.transport import LinkClosed, LinkTimeout, Transport
 from emulator.sensors.samples import BaroSample, GpsSample, ImuSample, MagSample
+from rockethil.errors import UserError
 
 
 #: the peer profiles (see the module docstring)
@@ -201,6 +202,12 @@ class Emulator:
             self.mav, key=signing_key, accept_system=cfg.command_system_id, own=(cfg.system_id, cfg.component_id)
         )
         self.pacer = Pacer(speed, spin_us=cfg.spin_us, late_threshold_us=cfg.late_threshold_us)
+        #: a real-time run (paced, or in lockstep with an autopilot) keeps the garbage collector out of its
+        #: ticks and asks for prompt wake-ups of its thread (`pacing.TickGc`, `pacing.tick_thread_hints`)
+        self.realtime = speed is not None or lockstep
+        self.tick_gc = TickGc() if self.realtime else None
+        self.tick_slice_us = cfg.tick_slice_us
+        self.thread_hints = None
         self.lockstep = Lockstep(lockstep, cfg.lockstep_timeout_s)
         self.servo = Servo(cfg.servo)
         self.tlog = TlogWriter(tlog_path) if tlog_path is not None else None
@@ -510,9 +517,16 @@ class Emulator:
         with ``error`` set, like a lockstep timeout: the summary is kept."""
         from sim.simulation import SimulationDiverged
 
+        gc_ctl = self.tick_gc
         try:
+            if self.realtime and self.thread_hints is None:
+                self.thread_hints = tick_thread_hints(self.tick_slice_us)
+            if gc_ctl is not None:
+                gc_ctl.start()
+            pacer, paced, clock = self.pacer, self.speed is not None, time.perf_counter_ns
             while not self.stop_requested and self.step() is not None:
-                pass
+                if gc_ctl is not None:  # after the send: the time left to the next tick's deadline
+                    gc_ctl.after_send(pacer.deadline_ns(self.truth.t_us + self.sim.dt_us) - clock() if paced else None)
             self._stop_clock()
             if self.stop_requested:
                 self.interrupted = True
@@ -529,6 +543,10 @@ class Emulator:
         finally:
             self._stop_clock()
             self._finished = True
+            if gc_ctl is not None:
+                gc_ctl.stop()
+            if self.thread_hints is not None:
+                self.thread_hints.restore()
             self.close()
         return self.summary()
 
@@ -581,8 +599,11 @@ class Emulator:
 
     def close(self) -> None:
         if self.tlog is not None:
-            self.tlog.close()
-            self.tlog = None
+            tlog, self.tlog = self.tlog, None
+            try:
+                tlog.close()  # waits for its writer thread
+            except UserError as exc:  # a full disk: the run's summary carries it (the CLI exits 2 with it)
+                self.error = self.error or str(exc)
 
     def summary(self) -> dict:
         wall_now = self._wall_end if self._wall_end is not None else time.monotonic()
@@ -619,6 +640,10 @@ class Emulator:
             "error": self.error,
             "interrupted": self.interrupted,
             "drain": {"s": self.drain_s, "end": self.drain_end},
+            "tick_thread": {
+                "gc": self.tick_gc.summary() if self.tick_gc is not None else None,
+                "hints": self.thread_hints.summary() if self.thread_hints is not None else None,
+            },
         }
 
 
@@ -644,6 +669,19 @@ def format_summary(s: dict) -> str:
         )
     else:
         lines.append("  pacing: unpaced (as fast as possible)")
+    tt = s.get("tick_thread") or {}
+    g, h = tt.get("gc"), tt.get("hints")
+    if g is not None or h is not None:
+        parts = []
+        if g is not None:
+            parts.append(f"garbage collector frozen, {g['collections']} collections between ticks "
+                         f"(max {g['collect_max_ms']:.2f} ms)")
+        if h is not None:
+            if h.get("timer_slack_ns") is not None:
+                parts.append(f"timer slack {h['timer_slack_ns']} ns")
+            if h.get("slice_us") is not None:
+                parts.append(f"time slice {h['slice_us']:g} us")
+        lines.append("  tick thread: " + ", ".join(parts))
     ls = s["lockstep"]
     if ls["enabled"]:
         lines.append(

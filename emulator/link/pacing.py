@@ -5,10 +5,29 @@ every time (never "sleep one period"), so errors do not accumulate. A wait sleep
 before the deadline (the OS wakes us late by tens to hundreds of microseconds) and then spins on
 `time.perf_counter_ns()` until the deadline. A tick that starts late is not waited for (the clock
 catches up instead of drifting); its lateness is recorded.
+
+What else stalls a tick, and what the run loop does about it (`TickGc`, `tick_thread_hints`):
+
+- Python's cyclic garbage collector: a full collection walks every tracked object (the simulator, numba,
+  pymavlink and numpy leave about 130,000) and holds the thread 100-200 ms. `TickGc` collects once and
+  freezes what exists before the first tick (``gc.freeze``: those objects are never walked again), turns
+  the automatic collector off for the run and collects what is new since the freeze itself, every
+  `every_ticks` ticks, right after a send when the next deadline is far enough away (a tick builds no
+  reference cycles, so that collection finds little and takes ~0.1 ms).
+- the wake-up from sleep: Linux rounds a sleeping thread's timer up by its timer slack (50 us by default);
+  the tick thread sets it to 1 ns (``prctl(PR_SET_TIMERSLACK)``, no privilege needed).
+- the CPU scheduler on a busy machine: on Linux >= 6.12 (EEVDF) a thread may ask for a shorter time
+  slice (``sched_setattr`` ``sched_runtime`` under SCHED_OTHER, no privilege needed); a short slice gives
+  it an earlier virtual deadline, so that on waking it preempts a CPU-bound task at once instead of
+  waiting for that task's slice (~3 ms) to end. It is a latency request, not a priority: the thread still
+  gets only its fair share of the CPU. SCHED_FIFO (`set_realtime_priority`, ``--rt-priority``) does more
+  and needs privileges.
 """
 
 from __future__ import annotations
 
+import gc
+import sys
 import time
 from dataclasses import dataclass, field
 
@@ -92,6 +111,183 @@ class Pacer:
         """Re-anchor so that `t_us` is due now (after a wait on a peer, e.g. lockstep)."""
         if self.speed is not None:
             self.start(t_us)
+
+
+class TickGc:
+    """The garbage collector kept out of the ticks (see the module docstring).
+
+    `start()` before the first tick: one full collection, ``gc.freeze()``, automatic collection off.
+    `after_send(slack_ns)` after each tick's send, with the time left to the next deadline (None: unpaced):
+    every `every_ticks` ticks it collects what was created since the freeze, if at least `min_slack_ns`
+    remain, else at the next tick that has them (at most `every_ticks` ticks later, it collects anyway).
+    `stop()` restores the collector as it was. `collections` and `collect_ns` count the periodic work.
+    """
+
+    def __init__(self, every_ticks: int = 1000, min_slack_ns: int = 400_000):
+        self.every_ticks = int(every_ticks)
+        self.min_slack_ns = int(min_slack_ns)
+        self.active = False
+        self.collections = 0
+        self.collect_ns = 0
+        self.collect_max_ns = 0
+        self.found = 0  # unreachable objects the periodic collections freed
+        self._n = 0
+        self._was_enabled = True
+
+    def start(self) -> None:
+        if self.active:
+            return
+        self._was_enabled = gc.isenabled()
+        gc.collect()
+        gc.freeze()
+        gc.disable()
+        self.active = True
+        self._n = 0
+
+    def after_send(self, slack_ns: int | None) -> None:
+        if not self.active:
+            return
+        self._n += 1
+        if self._n < self.every_ticks:
+            return
+        if slack_ns is not None and slack_ns < self.min_slack_ns and self._n < 2 * self.every_ticks:
+            return
+        t = time.perf_counter_ns()
+        self.found += gc.collect()
+        dt = time.perf_counter_ns() - t
+        self.collections += 1
+        self.collect_ns += dt
+        self.collect_max_ns = max(self.collect_max_ns, dt)
+        self._n = 0
+
+    def stop(self) -> None:
+        if not self.active:
+            return
+        self.active = False
+        gc.unfreeze()
+        if self._was_enabled:
+            gc.enable()
+
+    def summary(self) -> dict:
+        return {"collections": self.collections, "collect_ms": self.collect_ns * 1e-6,
+                "collect_max_ms": self.collect_max_ns * 1e-6, "found": self.found}
+
+
+# ------------------------------------------------------------------ per-thread scheduling hints (Linux)
+_PR_SET_TIMERSLACK = 29
+_PR_GET_TIMERSLACK = 30
+_SYS_SCHED_SETATTR = {"x86_64": 314, "aarch64": 274, "armv7l": 380, "riscv64": 274}
+_SYS_SCHED_GETATTR = {"x86_64": 315, "aarch64": 275, "armv7l": 381, "riscv64": 275}
+
+
+def _libc():
+    if not sys.platform.startswith("linux"):
+        return None
+    import ctypes
+
+    try:
+        return ctypes.CDLL(None, use_errno=True)
+    except OSError:
+        return None
+
+
+def _sched_attr_type():
+    import ctypes
+
+    class SchedAttr(ctypes.Structure):  # struct sched_attr (SCHED_ATTR_SIZE_VER1, 56 bytes), sched(7)
+        _fields_ = [("size", ctypes.c_uint32), ("sched_policy", ctypes.c_uint32), ("sched_flags", ctypes.c_uint64),
+                    ("sched_nice", ctypes.c_int32), ("sched_priority", ctypes.c_uint32),
+                    ("sched_runtime", ctypes.c_uint64), ("sched_deadline", ctypes.c_uint64),
+                    ("sched_period", ctypes.c_uint64), ("sched_util_min", ctypes.c_uint32),
+                    ("sched_util_max", ctypes.c_uint32)]
+
+    return SchedAttr
+
+
+def get_timer_slack_ns() -> int | None:
+    """The calling thread's timer slack (Linux), None elsewhere."""
+    libc = _libc()
+    if libc is None:
+        return None
+    v = libc.prctl(_PR_GET_TIMERSLACK, 0, 0, 0, 0)
+    return int(v) if v >= 0 else None
+
+
+def get_sched_slice_ns() -> int | None:
+    """The calling thread's requested SCHED_OTHER slice (``sched_runtime``; 0 = the kernel's default), None
+    when the kernel does not say (not Linux, or a policy other than SCHED_OTHER)."""
+    import ctypes
+    import os
+    import platform
+
+    libc = _libc()
+    nr = _SYS_SCHED_GETATTR.get(platform.machine())
+    if libc is None or nr is None:
+        return None
+    sa_t = _sched_attr_type()
+    a = sa_t()
+    if libc.syscall(nr, 0, ctypes.byref(a), ctypes.sizeof(sa_t), 0) != 0 or a.sched_policy != os.SCHED_OTHER:
+        return None
+    return int(a.sched_runtime)
+
+
+class ThreadHints:
+    """`tick_thread_hints`' result: what was set on the calling thread, and `restore()` to undo it."""
+
+    def __init__(self):
+        self.timer_slack_ns: int | None = None  # as set (None: not set)
+        self.slice_ns: int | None = None
+        self._old_slack: int | None = None
+        self._old_slice: int | None = None
+        self._restored = False
+
+    def summary(self) -> dict:
+        return {"timer_slack_ns": self.timer_slack_ns, "slice_us": None if self.slice_ns is None else self.slice_ns / 1000}
+
+    def restore(self) -> None:
+        libc = _libc()
+        if libc is None or self._restored:
+            return
+        self._restored = True
+        if self._old_slack is not None and self.timer_slack_ns is not None:
+            libc.prctl(_PR_SET_TIMERSLACK, self._old_slack, 0, 0, 0)
+        if self._old_slice is not None and self.slice_ns is not None:
+            _set_slice(libc, 0)  # the kernel's default (what an unset thread has) ...
+            if get_sched_slice_ns() != self._old_slice:  # ... unless the thread had asked for another
+                _set_slice(libc, self._old_slice)
+
+
+def _set_slice(libc, slice_ns: int) -> bool:
+    import ctypes
+    import os
+    import platform
+
+    nr = _SYS_SCHED_SETATTR.get(platform.machine())
+    if nr is None:
+        return False
+    sa_t = _sched_attr_type()
+    a = sa_t(size=ctypes.sizeof(sa_t), sched_policy=os.SCHED_OTHER, sched_runtime=int(slice_ns))
+    return libc.syscall(nr, 0, ctypes.byref(a), 0) == 0
+
+
+def tick_thread_hints(slice_us: float = 100.0, timer_slack_ns: int = 1) -> ThreadHints:
+    """Ask the kernel for prompt wake-ups of the calling thread (see the module docstring): timer slack
+    `timer_slack_ns`, and under SCHED_OTHER a time slice of `slice_us` (0 = leave the kernel's default; the
+    kernel takes 100 us .. 100 ms). Neither needs a privilege; whatever the kernel refuses is left as it was
+    (not Linux, a kernel before 6.12 takes the slice and ignores it). A thread under SCHED_FIFO
+    (``--rt-priority``) keeps its policy: the slice is not asked for."""
+    h = ThreadHints()
+    libc = _libc()
+    if libc is None:
+        return h
+    old = get_timer_slack_ns()
+    if old is not None and timer_slack_ns > 0 and libc.prctl(_PR_SET_TIMERSLACK, int(timer_slack_ns), 0, 0, 0) == 0:
+        h._old_slack, h.timer_slack_ns = old, int(timer_slack_ns)
+    if slice_us > 0:
+        old_slice = get_sched_slice_ns()
+        if old_slice is not None and _set_slice(libc, int(round(slice_us * 1000))):
+            h._old_slice, h.slice_ns = old_slice, get_sched_slice_ns()
+    return h
 
 
 def set_realtime_priority(priority: int) -> None:

@@ -1,0 +1,212 @@
+"""What the real-time loop keeps off its ticks: the garbage collector (frozen, collected between ticks),
+file writes (.tlog, truth CSV: a writer thread), and the tick thread's scheduling hints. Real emulator,
+real files; no timing figures are asserted (the machine may be busy), only where the work happens."""
+
+from __future__ import annotations
+
+import gc
+import os
+import sys
+import threading
+import weakref
+
+import pytest
+
+from emulator.link import pacing
+from emulator.link.cli import TruthCsv
+from emulator.link.emulator import Emulator
+from emulator.link.filewriter import BackgroundWriter
+from emulator.link.tlog import TlogWriter
+from emulator.link.transport import CallbackTransport
+from rockethil.config import load_config
+from rockethil.errors import UserError
+
+from livehelpers import CONFIG
+
+linux = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="Linux thread hints")
+
+
+def _emulator(out, speed, duration_s=0.4, **kw):
+    return Emulator(load_config(CONFIG), seed=2, transport=CallbackTransport(out.append), speed=speed,
+                    duration_s=duration_s, **kw)
+
+
+def test_realtime_run_freezes_the_collector_during_ticks_and_restores_it():
+    assert gc.isenabled()
+    seen = []
+    emu = _emulator([], speed=1.0, truth_sink=lambda t: seen.append((gc.isenabled(), gc.get_freeze_count())))
+    s = emu.run()
+    assert len(seen) == s["ticks"] == 400
+    assert all(not enabled for enabled, _ in seen)  # no automatic collection inside a tick
+    assert all(frozen > 10_000 for _, frozen in seen)  # what existed before the first tick is frozen
+    assert gc.isenabled() and gc.get_freeze_count() == 0  # as before the run
+    assert s["tick_thread"]["gc"]["collections"] == 0  # 400 ticks: fewer than one period (1000)
+
+
+def test_unpaced_run_leaves_the_collector_alone():
+    seen = []
+    emu = _emulator([], speed=None, truth_sink=lambda t: seen.append(gc.isenabled()))
+    s = emu.run()
+    assert seen and all(seen)
+    assert s["tick_thread"] == {"gc": None, "hints": None}
+
+
+class _Cycle:
+    def __init__(self):
+        self.me = self
+
+
+def test_periodic_collections_free_cyclic_garbage_made_during_the_run():
+    """With the automatic collector off, cycles made by a tick's consumer are still freed (between ticks)."""
+    refs = []
+
+    def sink(truth):
+        refs.append(weakref.ref(_Cycle()))  # unreachable at once, freed only by a collection
+
+    emu = _emulator([], speed=1.0, duration_s=0.5, truth_sink=sink)
+    emu.tick_gc = pacing.TickGc(every_ticks=100)
+    s = emu.run()
+    g = s["tick_thread"]["gc"]
+    assert g["collections"] >= 4 and g["found"] >= 400
+    assert sum(r() is None for r in refs[:400]) == 400  # the cycles of the first 400 ticks are gone
+
+
+def test_tick_gc_waits_for_slack_but_not_for_ever():
+    g = pacing.TickGc(every_ticks=10, min_slack_ns=400_000)
+    g.start()
+    try:
+        for _ in range(10):
+            g.after_send(100_000)  # little time before the next deadline: deferred
+        assert g.collections == 0
+        g.after_send(500_000)
+        assert g.collections == 1
+        for _ in range(20):  # never enough slack: collected anyway after two periods
+            g.after_send(0)
+        assert g.collections == 2
+        for _ in range(10):
+            g.after_send(None)  # unpaced: no deadline to protect
+        assert g.collections == 3
+    finally:
+        g.stop()
+    assert gc.isenabled() and gc.get_freeze_count() == 0
+
+
+@linux
+def test_thread_hints_set_and_restored():
+    slack0, slice0 = pacing.get_timer_slack_ns(), pacing.get_sched_slice_ns()
+    h = pacing.tick_thread_hints(slice_us=200.0)
+    try:
+        assert pacing.get_timer_slack_ns() == 1 == h.timer_slack_ns
+        if h.slice_ns is not None:  # a kernel (or policy) that does not report slices leaves it unset
+            assert pacing.get_sched_slice_ns() == 200_000 == h.slice_ns
+    finally:
+        h.restore()
+    assert pacing.get_timer_slack_ns() == slack0
+    assert pacing.get_sched_slice_ns() == slice0
+
+
+@linux
+def test_thread_hints_hold_on_the_tick_thread_during_a_realtime_run():
+    slack0 = pacing.get_timer_slack_ns()
+    seen = []
+    emu = _emulator([], speed=1.0, duration_s=0.2, truth_sink=lambda t: seen.append(pacing.get_timer_slack_ns()))
+    s = emu.run()
+    assert set(seen) == {1}
+    assert s["tick_thread"]["hints"]["timer_slack_ns"] == 1
+    assert pacing.get_timer_slack_ns() == slack0
+
+
+def _record_writes(monkeypatch):
+    """(thread id, fd) of every os.write in this process from now on."""
+    calls = []
+    real = os.write
+
+    def write(fd, data):
+        calls.append((threading.get_ident(), fd))
+        return real(fd, data)
+
+    monkeypatch.setattr(os, "write", write)
+    return calls
+
+
+def test_tlog_and_truth_csv_written_off_the_tick_thread_same_bytes(tmp_path, monkeypatch):
+    calls = _record_writes(monkeypatch)
+    tick = threading.get_ident()
+    sent: list[bytes] = []
+    truths = TruthCsv(str(tmp_path / "truth.csv"))
+    emu = _emulator(sent, speed=1.0, duration_s=0.6, tlog_path=tmp_path / "f.tlog", truth_sink=truths.add)
+    truths.start(emu)
+    truths.add(emu.truth)
+    tlog_fd, csv_fd = emu.tlog.writer.fd, truths.out.fd
+    emu.run()
+    truths.close()
+    fds = {fd for _, fd in calls}
+    assert {tlog_fd, csv_fd} <= fds
+    assert not [c for c in calls if c[0] == tick and c[1] in (tlog_fd, csv_fd)]  # none from the tick thread
+
+    # the .tlog holds every datagram's packets, whole and in order: 8-byte time + packet, concatenated
+    data = (tmp_path / "f.tlog").read_bytes()
+    packets, i = [], 0
+    while i < len(data):
+        i += 8
+        plen = data[i + 1]
+        n = 12 + plen + (13 if data[i + 2] & 1 else 0)
+        packets.append(data[i:i + n])
+        i += n
+    assert b"".join(packets) == b"".join(sent)
+
+    # the truth CSV: a header, then whole rows at the output rate (the test rocket: 100 Hz) to the last tick
+    lines = (tmp_path / "truth.csv").read_text().splitlines()
+    assert lines[0].startswith("t_s,")
+    rows = [r.split(",") for r in lines[1:]]
+    assert all(len(r) == len(lines[0].split(",")) for r in rows)
+    t = [float(r[0]) for r in rows]
+    assert t == sorted(t) and t[0] == 0.0 and abs(t[-1] - 0.6) < 1e-9
+    assert len(rows) >= 60
+
+
+def test_truth_csv_rows_match_simulate(tmp_path):
+    """The rows written in batches from the run are byte for byte those of `rockethil simulate`'s table."""
+    import io
+
+    import numpy as np
+
+    from sim.io import csv_table
+    from sim.truth import Trajectory
+
+    truths = TruthCsv(str(tmp_path / "truth.csv"))
+    kept = []
+    emu = _emulator([], speed=None, duration_s=0.35, truth_sink=lambda t: (truths.add(t), kept.append(t)))
+    truths.start(emu)
+    truths.add(emu.truth)
+    kept.insert(0, emu.truth)
+    emu.run()
+    truths.close()
+    every = truths.every
+    rows = kept[::every]
+    if rows[-1] is not kept[-1]:
+        rows.append(kept[-1])
+    table = csv_table(Trajectory.from_truths(rows))
+    buf = io.StringIO()
+    np.savetxt(buf, table, delimiter=",", fmt=["%.6f", "%d", "%.10f", "%.10f"] + ["%.9g"] * (table.shape[1] - 4))
+    body = (tmp_path / "truth.csv").read_text().split("\n", 1)[1]
+    assert body == buf.getvalue()
+
+
+def test_background_writer_keeps_order_and_reports_a_full_disk(tmp_path):
+    path = tmp_path / "x.bin"
+    w = BackgroundWriter(os.open(path, os.O_WRONLY | os.O_CREAT), "test")
+    chunks = [bytes([k % 256]) * (k + 1) for k in range(300)]
+    for c in chunks:
+        w.write(c)
+    w.close()
+    assert path.read_bytes() == b"".join(chunks) and w.error is None
+    assert w.bytes_written == sum(map(len, chunks))
+    assert threading.get_ident() not in w.thread_ids
+
+    if os.path.exists("/dev/full"):
+        t = TlogWriter("/dev/full")
+        for _ in range(3000):
+            t.write(b"\xfd" + bytes(40))
+        with pytest.raises(UserError, match="--tlog.*no space left"):
+            t.close()
