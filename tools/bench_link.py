@@ -4,8 +4,10 @@
 1. Real-time stream: the emulator (this process: simulator, sensors, encoders, pacing, UDP) streams
    `--duration` s (default 60) of flight in real time to a receiving process that decodes every datagram
    with pymavlink. Printed: messages lost (gaps in HIL_SENSOR id-0 time_usec, target 0), receive-interval
-   jitter |interval - 1 ms| p50/p99/max between HIL_SENSOR datagrams (target p99 <= 0.3 ms), the
-   emulator's CPU share, its own pacing statistics, and the per-tick cost of each stage.
+   jitter |interval - 1 ms| p50/p99/max between HIL_SENSOR datagrams (target p99 <= 0.3 ms; from the
+   kernel's receive timestamps, and as the receiving Python process saw them), the emulator's CPU share,
+   its own pacing statistics (target lateness p99 <= 0.3 ms, max <= 5 ms), what its tick thread did to
+   keep stalls out (garbage collector, scheduling hints), and the per-tick cost of each stage.
 2. Lockstep: the emulator as PX4's TCP server (PX4 profile, IMU 250 Hz, unpaced) against a minimal
    autopilot process that answers every HIL_SENSOR with one HIL_ACTUATOR_CONTROLS. Printed: lockstep
    steps per second and the multiple of real time (target >= 20x at 250 Hz).
@@ -317,7 +319,14 @@ def main(argv: list[str]) -> int:
               f"(without the pacing spin) {work_us:.1f} us = {work_us / 10:.1f} % of the 1 ms tick")
         print(f"    emulator CPU share {100 * e['cpu_share']:.1f} % of one core (includes the pacing spin); "
               f"pacing: {p_['late_ticks']} late ticks of {p_['ticks']} (> {p_['late_threshold_us']:g} us), "
-              f"lateness p99 {p_['lateness_p99_us']:.1f} us, max {p_['lateness_max_us']:.1f} us")
+              f"lateness p99 {p_['lateness_p99_us']:.1f} us, max {p_['lateness_max_us']:.1f} us "
+              f"(target p99 <= 300 us, max <= 5000 us)")
+        tt = e.get("tick_thread") or {}
+        g, h = tt.get("gc") or {}, tt.get("hints") or {}
+        if g or h:
+            print(f"    tick thread: garbage collector frozen, {g.get('collections', 0)} collections between ticks "
+                  f"(max {g.get('collect_max_ms', float('nan')):.2f} ms); timer slack {h.get('timer_slack_ns')} ns, "
+                  f"time slice {h.get('slice_us')} us (None: not available here)")
     if not a.skip_lockstep:
         r = lockstep_bench(raw, a.lockstep_duration, a.rt_priority)
         e = r["emulator"]
