@@ -213,20 +213,28 @@ def get_timer_slack_ns() -> int | None:
     return int(v) if v >= 0 else None
 
 
-def get_sched_slice_ns() -> int | None:
-    """The calling thread's requested SCHED_OTHER slice (``sched_runtime``; 0 = the kernel's default), None
-    when the kernel does not say (not Linux, or a policy other than SCHED_OTHER)."""
+def _get_sched_attr(libc):
+    """The calling thread's struct sched_attr, None when the kernel does not give it."""
     import ctypes
-    import os
     import platform
 
-    libc = _libc()
     nr = _SYS_SCHED_GETATTR.get(platform.machine())
     if libc is None or nr is None:
         return None
     sa_t = _sched_attr_type()
     a = sa_t()
-    if libc.syscall(nr, 0, ctypes.byref(a), ctypes.sizeof(sa_t), 0) != 0 or a.sched_policy != os.SCHED_OTHER:
+    if libc.syscall(nr, 0, ctypes.byref(a), ctypes.sizeof(sa_t), 0) != 0:
+        return None
+    return a
+
+
+def get_sched_slice_ns() -> int | None:
+    """The calling thread's requested SCHED_OTHER slice (``sched_runtime``; 0 = the kernel's default), None
+    when the kernel does not say (not Linux, or a policy other than SCHED_OTHER)."""
+    import os
+
+    a = _get_sched_attr(_libc())
+    if a is None or a.sched_policy != os.SCHED_OTHER:
         return None
     return int(a.sched_runtime)
 
@@ -258,16 +266,19 @@ class ThreadHints:
 
 
 def _set_slice(libc, slice_ns: int) -> bool:
+    """Set the calling thread's SCHED_OTHER slice, keeping its nice value (sched_setattr sets both)."""
     import ctypes
     import os
     import platform
 
     nr = _SYS_SCHED_SETATTR.get(platform.machine())
-    if nr is None:
+    a = _get_sched_attr(libc)
+    if nr is None or a is None or a.sched_policy != os.SCHED_OTHER:
         return False
     sa_t = _sched_attr_type()
-    a = sa_t(size=ctypes.sizeof(sa_t), sched_policy=os.SCHED_OTHER, sched_runtime=int(slice_ns))
-    return libc.syscall(nr, 0, ctypes.byref(a), 0) == 0
+    new = sa_t(size=ctypes.sizeof(sa_t), sched_policy=os.SCHED_OTHER, sched_nice=a.sched_nice,
+               sched_runtime=int(slice_ns))
+    return libc.syscall(nr, 0, ctypes.byref(new), 0) == 0
 
 
 def tick_thread_hints(slice_us: float = 100.0, timer_slack_ns: int = 1) -> ThreadHints:

@@ -210,3 +210,18 @@ def test_background_writer_keeps_order_and_reports_a_full_disk(tmp_path):
             t.write(b"\xfd" + bytes(40))
         with pytest.raises(UserError, match="--tlog.*no space left"):
             t.close()
+
+
+@linux
+def test_thread_hints_keep_the_nice_value():
+    """sched_setattr sets the nice value along with the slice: a niced emulator stays niced (a child process,
+    so that this one keeps its own)."""
+    import subprocess
+
+    code = ("import os; from emulator.link import pacing; os.nice(5); "
+            "h = pacing.tick_thread_hints(slice_us=300.0); a = os.getpriority(os.PRIO_PROCESS, 0); "
+            "h.restore(); print(a, os.getpriority(os.PRIO_PROCESS, 0), h.slice_ns)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=True)
+    during, after, slice_ns = out.stdout.split()
+    assert (int(during), int(after)) == (5, 5)
+    assert slice_ns in ("None", "300000")
