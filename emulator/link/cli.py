@@ -204,9 +204,14 @@ def main(args) -> int:
             emu.stop_requested = True
 
         old = {sig: signal.signal(sig, _on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+        lines = _background_stderr() if not quiet else None  # the progress lines: off the tick thread
+        if lines is not None:
+            emu.progress = lambda line: lines.write((line + "\n").encode())
         try:
             summary = emu.run()
         finally:
+            if lines is not None:
+                lines.close()  # everything written before the summary below
             for sig, h in old.items():
                 signal.signal(sig, h)
     truth_error = None
@@ -231,6 +236,20 @@ def main(args) -> int:
         print("rockethil emulate: interrupted", file=sys.stderr)
         return 130
     return 0
+
+
+def _background_stderr():
+    """A `BackgroundWriter` on (a duplicate of) stderr's file descriptor, None when stderr has none."""
+    import os
+
+    from emulator.link.filewriter import BackgroundWriter
+
+    try:
+        sys.stderr.flush()
+        fd = os.dup(sys.stderr.fileno())
+    except (AttributeError, OSError, ValueError):  # io.UnsupportedOperation is both
+        return None
+    return BackgroundWriter(fd, "progress")
 
 
 class TruthCsv:
