@@ -297,7 +297,9 @@ def tick_thread_hints(slice_us: float = 100.0, timer_slack_ns: int = 1) -> Threa
     if slice_us > 0:
         old_slice = get_sched_slice_ns()
         if old_slice is not None and _set_slice(libc, int(round(slice_us * 1000))):
-            h._old_slice, h.slice_ns = old_slice, get_sched_slice_ns()
+            got = get_sched_slice_ns()
+            h._old_slice = old_slice
+            h.slice_ns = got or None  # 0: a kernel without custom slices took the request and ignores it
     return h
 
 
