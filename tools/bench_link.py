@@ -4,8 +4,10 @@
 1. Real-time stream: the emulator (this process: simulator, sensors, encoders, pacing, UDP) streams
    `--duration` s (default 60) of flight in real time to a receiving process that decodes every datagram
    with pymavlink. Printed: messages lost (gaps in HIL_SENSOR id-0 time_usec, target 0), receive-interval
-   jitter |interval - 1 ms| p50/p99/max between HIL_SENSOR datagrams (target p99 <= 0.3 ms), the
-   emulator's CPU share, its own pacing statistics, and the per-tick cost of each stage.
+   jitter |interval - 1 ms| p50/p99/max between HIL_SENSOR datagrams (target p99 <= 0.3 ms; from the
+   kernel's receive timestamps, and as the receiving Python process saw them), the emulator's CPU share,
+   its own pacing statistics (target lateness p99 <= 0.3 ms, max <= 5 ms), what its tick thread did to
+   keep stalls out (garbage collector, scheduling hints), and the per-tick cost of each stage.
 2. Lockstep: the emulator as PX4's TCP server (PX4 profile, IMU 250 Hz, unpaced) against a minimal
    autopilot process that answers every HIL_SENSOR with one HIL_ACTUATOR_CONTROLS. Printed: lockstep
    steps per second and the multiple of real time (target >= 20x at 250 Hz).
@@ -37,27 +39,53 @@ def _mav():
 
 
 def receiver(portfile: str, idle_s: float = 2.0) -> int:
-    """Receive datagrams, decode them, print statistics as JSON (one line) after `idle_s` of silence."""
+    """Receive datagrams, decode them, print statistics as JSON (one line) after `idle_s` of silence.
+
+    Each datagram's arrival is taken twice: the kernel's receive timestamp (SO_TIMESTAMPNS: when it
+    reached this socket, i.e. when the emulator sent it; this process's own scheduling does not enter)
+    and the time this process got it from recv (that adds this process's wake-up latency, as any Python
+    peer on a busy machine would see it). The collector is off while receiving (a full collection of this
+    process would otherwise show up as a late datagram that the emulator did not cause)."""
+    import gc
+    import struct
+
     import numpy as np
 
     mavlink = _mav()
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
+    so_timestampns = getattr(socket, "SO_TIMESTAMPNS", 35 if sys.platform.startswith("linux") else None)
+    kernel_ts = False
+    if so_timestampns is not None:
+        try:
+            sock.setsockopt(socket.SOL_SOCKET, so_timestampns, 1)
+            kernel_ts = True
+        except OSError:
+            pass
+    ts = struct.Struct("@qq")  # struct timespec
     sock.bind(("127.0.0.1", 0))
     Path(portfile + ".tmp").write_text(str(sock.getsockname()[1]))
     os.replace(portfile + ".tmp", portfile)
     mav = mavlink.MAVLink(None, 255, 190)
     mav.robust_parsing = True
-    arrivals = []  # (monotonic ns, time_usec) of datagrams carrying an id-0 HIL_SENSOR
+    arrivals = []  # (monotonic ns, kernel receive time ns, time_usec) of datagrams carrying an id-0 HIL_SENSOR
     counts: dict[str, int] = {}
     bad = 0
     sock.settimeout(30.0)  # the emulator takes a few seconds to build the flight
+    gc.collect()
+    gc.freeze()
+    gc.disable()
     while True:
         try:
-            data = sock.recv(65535)
+            data, anc, _flags, _addr = sock.recvmsg(65535, 256)
         except socket.timeout:
             break
         now = time.monotonic_ns()
+        t_kernel = 0
+        for level, kind, cdata in anc:
+            if level == socket.SOL_SOCKET and kind == so_timestampns and len(cdata) >= ts.size:
+                sec, nsec = ts.unpack_from(cdata)
+                t_kernel = sec * 1_000_000_000 + nsec
         sock.settimeout(idle_s)
         mav.buf = bytearray()
         mav.buf_index = 0
@@ -68,17 +96,23 @@ def receiver(portfile: str, idle_s: float = 2.0) -> int:
             if t == "BAD_DATA":
                 bad += 1
             elif t == "HIL_SENSOR" and m.id == 0:
-                arrivals.append((now, m.time_usec))
+                arrivals.append((now, t_kernel, m.time_usec))
+    gc.enable()
     a = np.array(arrivals, dtype=np.int64)
     out = {"counts": counts, "bad": bad}
     if len(a) > 2:
-        dt_sim = np.diff(a[:, 1])
+        dt_sim = np.diff(a[:, 2])
         nominal_ns = int(np.median(dt_sim)) * 1000
         lost = int(np.sum(dt_sim // (nominal_ns // 1000) - 1))
         jit = np.abs(np.diff(a[:, 0]) - nominal_ns) / 1e6  # ms
         out.update(hil_sensor=len(a), lost=lost, nominal_ms=nominal_ns / 1e6,
+                   app_jitter_p50_ms=float(np.percentile(jit, 50)), app_jitter_p99_ms=float(np.percentile(jit, 99)),
+                   app_jitter_max_ms=float(jit.max()), span_s=(a[-1, 0] - a[0, 0]) / 1e9)
+        if kernel_ts and np.all(a[:, 1] > 0):
+            jit = np.abs(np.diff(a[:, 1]) - nominal_ns) / 1e6
+        out.update(kernel_timestamps=bool(kernel_ts and np.all(a[:, 1] > 0)),
                    jitter_p50_ms=float(np.percentile(jit, 50)), jitter_p99_ms=float(np.percentile(jit, 99)),
-                   jitter_max_ms=float(jit.max()), span_s=(a[-1, 0] - a[0, 0]) / 1e9)
+                   jitter_max_ms=float(jit.max()))
     print(json.dumps(out))
     return 0
 
@@ -270,8 +304,13 @@ def main(argv: list[str]) -> int:
         p_ = e["pacing"]
         print(f"  real-time stream, {a.duration:g} s: HIL_SENSOR id 0 received {rx.get('hil_sensor', 0)}, "
               f"lost {rx.get('lost', 'n/a')} (target 0), bad datagrams {rx['bad']}")
-        print(f"    receive-interval jitter |dt - {rx.get('nominal_ms', 1):g} ms|: p50 {rx.get('jitter_p50_ms', float('nan')):.3f} ms, "
-              f"p99 {rx.get('jitter_p99_ms', float('nan')):.3f} ms (target <= 0.3), max {rx.get('jitter_max_ms', float('nan')):.3f} ms")
+        nan = float("nan")
+        where = "kernel receive timestamps" if rx.get("kernel_timestamps") else "receiver's clock at recv"
+        print(f"    receive-interval jitter |dt - {rx.get('nominal_ms', 1):g} ms| ({where}): p50 {rx.get('jitter_p50_ms', nan):.3f} ms, "
+              f"p99 {rx.get('jitter_p99_ms', nan):.3f} ms (target <= 0.3), max {rx.get('jitter_max_ms', nan):.3f} ms")
+        if rx.get("kernel_timestamps"):
+            print(f"    as the receiving Python process saw it (adds its own wake-up latency): p50 {rx.get('app_jitter_p50_ms', nan):.3f} ms, "
+                  f"p99 {rx.get('app_jitter_p99_ms', nan):.3f} ms, max {rx.get('app_jitter_max_ms', nan):.3f} ms")
         rates = e["rate_wall_hz"]
         print(f"    rates (wall): HIL_SENSOR {rates.get('HIL_SENSOR', 0):.1f}/s (2 IMUs), HIL_GPS {rates.get('HIL_GPS', 0):.2f}/s, "
               f"SIM_STATE {rates.get('SIM_STATE', 0):.2f}/s; wall {e['wall_time_s']:.2f} s for {e['sim_time_s']:.2f} s of flight")
@@ -280,7 +319,14 @@ def main(argv: list[str]) -> int:
               f"(without the pacing spin) {work_us:.1f} us = {work_us / 10:.1f} % of the 1 ms tick")
         print(f"    emulator CPU share {100 * e['cpu_share']:.1f} % of one core (includes the pacing spin); "
               f"pacing: {p_['late_ticks']} late ticks of {p_['ticks']} (> {p_['late_threshold_us']:g} us), "
-              f"lateness p99 {p_['lateness_p99_us']:.1f} us, max {p_['lateness_max_us']:.1f} us")
+              f"lateness p99 {p_['lateness_p99_us']:.1f} us, max {p_['lateness_max_us']:.1f} us "
+              f"(target p99 <= 300 us, max <= 5000 us)")
+        tt = e.get("tick_thread") or {}
+        g, h = tt.get("gc") or {}, tt.get("hints") or {}
+        if g or h:
+            print(f"    tick thread: garbage collector frozen, {g.get('collections', 0)} collections between ticks "
+                  f"(max {g.get('collect_max_ms', float('nan')):.2f} ms); timer slack {h.get('timer_slack_ns')} ns, "
+                  f"time slice {h.get('slice_us')} us (None: not available here)")
     if not a.skip_lockstep:
         r = lockstep_bench(raw, a.lockstep_duration, a.rt_priority)
         e = r["emulator"]
