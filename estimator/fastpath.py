@@ -210,34 +210,109 @@ class Batch:
         self.plain: list[bool] = []  # rows[:, B_PLAIN] as a list (read per datagram by the caller)
 
 
-def _within(v: np.ndarray, lim: float) -> np.ndarray:
-    """-lim <= v <= lim on the last axis, all of it (False for NaN, as the chained comparison of decode)."""
-    return np.all((v >= -lim) & (v <= lim), axis=-1)
+#: the decoder's plausibility limits (`estimator.decode.LIMITS`) as the compiled unpacking reads them
+_LIM = np.array([LIMITS.accel_mps2, LIMITS.gyro_radps, LIMITS.mag_gauss, LIMITS.pressure_max_hpa,
+                 LIMITS.temperature_min_degc, LIMITS.temperature_max_degc, LIMITS.alt_min_m, LIMITS.alt_max_m,
+                 LIMITS.vel_mps])
 
 
-def _sim_states(rec: np.ndarray, r: np.ndarray) -> np.ndarray:
-    """Each SIM_STATE payload (n,) as `estimator.decode.sim_state` reads it: its truth sample into the
-    B_T* columns of r (integer 1e-7 deg positions when either is non-zero, else the float ones; degrees
-    to radians as `SummaryAccumulator.add`), and the decoder's checks: True where it gives a sample."""
-    f = rec["f"].astype(np.float64)
-    L = LIMITS
-    li = rec["lat_int"].astype(np.int64)
-    lo = rec["lon_int"].astype(np.int64)
-    ints = (li != 0) | (lo != 0)
-    ok_int = (li >= -900_000_000) & (li <= 900_000_000) & (lo >= -1_800_000_000) & (lo <= 1_800_000_000)
-    lat, lon = f[:, 13], f[:, 14]
-    ok_float = (lat >= -90.0) & (lat <= 90.0) & (lon >= -180.0) & (lon <= 180.0)
-    q = f[:, 0:4]
-    n2 = q[:, 0] * q[:, 0] + q[:, 1] * q[:, 1] + q[:, 2] * q[:, 2] + q[:, 3] * q[:, 3]
-    ok_q = np.all(np.isfinite(q), axis=1) & (n2 >= 0.9) & (n2 <= 1.1)
-    ok_alt = (f[:, 15] >= L.alt_min_m) & (f[:, 15] <= L.alt_max_m)
-    ok_vel = _within(f[:, 18:21], L.vel_mps)
-    r[:, B_TLAT] = np.radians(np.where(ints, li.astype(np.float64) * 1e-7, lat))
-    r[:, B_TLON] = np.radians(np.where(ints, lo.astype(np.float64) * 1e-7, lon))
-    r[:, B_TALT] = f[:, 15]
-    r[:, B_TV:B_TV + 3] = f[:, 18:21]
-    r[:, B_TQ:B_TQ + 4] = q
-    return np.where(ints, ok_int, ok_float) & ok_q & ok_alt & ok_vel
+@njit(cache=True, inline="always")
+def _within3(f: np.ndarray, i: int, lim: float) -> bool:
+    """-lim <= f[i + k] <= lim for k = 0, 1, 2 (False for NaN, as the decoder's chained comparison)."""
+    return (-lim <= f[i] <= lim) and (-lim <= f[i + 1] <= lim) and (-lim <= f[i + 2] <= lim)
+
+
+@njit(cache=True)
+def _unpack(f: np.ndarray, fu: np.ndarray, ids: np.ndarray, t_ok: np.ndarray, t_f: np.ndarray, frames: np.ndarray,
+            tails: np.ndarray, foreign: np.ndarray, sim: np.ndarray, sf: np.ndarray, li: np.ndarray,
+            lo: np.ndarray, primary: int, lim: np.ndarray, r: np.ndarray) -> None:
+    """The rows of `scan` from the framed payloads: HIL_SENSOR floats f (n, MAX_FRAMES, 13) (float32 widened),
+    fields_updated fu and ids (n, MAX_FRAMES), t_ok (n, MAX_FRAMES) time_usec within the decoder's limit,
+    t_f (n, MAX_FRAMES) time_usec as float; `_frame`'s frames, tails, foreign and sim (n,); the SIM_STATE
+    floats sf (n, 21) and integer positions li, lo (n,). The checks of `Decoder.decode` and
+    `_sensor_tick_fields` (`LIMITS` in lim, see `_LIM`) and of `decode.sim_state`."""
+    n = f.shape[0]
+    a_lim, g_lim, m_lim, p_max, t_min, t_max, alt_min, alt_max, v_lim = (lim[0], lim[1], lim[2], lim[3], lim[4],
+                                                                          lim[5], lim[6], lim[7], lim[8])
+    for d in range(n):
+        row = r[d]
+        nf = frames[d]
+        all_ok = True
+        n_primary = 0
+        k = -1
+        sec_any = sec_mag = sec_baro = False
+        for j in range(MAX_FRAMES):
+            present = j < nf
+            if not present:
+                continue
+            v = f[d, j]
+            u = fu[d, j]
+            acc = (u & BITS_ACCEL) == BITS_ACCEL
+            gyr = (u & BITS_GYRO) == BITS_GYRO
+            mag = (u & BITS_MAG) == BITS_MAG
+            baro = (u & BITS_BARO) == BITS_BARO
+            ok = t_ok[d, j]
+            if acc and not _within3(v, 0, a_lim):
+                ok = False
+            if gyr and not _within3(v, 3, g_lim):
+                ok = False
+            if mag and not _within3(v, 6, m_lim):
+                ok = False
+            if baro and not (v[9] > 0.0 and v[9] <= p_max and v[12] >= t_min and v[12] <= t_max):
+                ok = False
+            if not ok:
+                all_ok = False
+            if ids[d, j] == primary:
+                n_primary += 1
+                if k < 0:
+                    k = j
+            else:
+                sec_any = True
+                sec_mag = sec_mag or mag
+                sec_baro = sec_baro or baro
+        kk = 0 if k < 0 else k  # the primary's frame (the first frame when there is none)
+        v = f[d, kk]
+        u = fu[d, kk]
+        plain = (nf > 0 and all_ok and n_primary == 1 and (u & BITS_ACCEL) == BITS_ACCEL
+                 and (u & BITS_GYRO) == BITS_GYRO)
+        row[B_PLAIN] = 1.0 if plain else 0.0
+        row[B_T] = t_f[d, kk]
+        row[B_RESET] = 1.0 if (u & BIT_RESET) != 0 else 0.0
+        for i in range(3):
+            row[B_GYRO + i] = v[3 + i]
+            row[B_ACCEL + i] = v[i]
+            row[B_MAG + i] = v[6 + i] * 100.0  # GAUSS_TO_UT
+        row[B_HAS_MAG] = 1.0 if (u & BITS_MAG) == BITS_MAG else 0.0
+        row[B_P] = v[9] * 100.0  # HPA_TO_PA
+        row[B_HAS_BARO] = 1.0 if (u & BITS_BARO) == BITS_BARO else 0.0
+        row[B_SEC_ANY] = 1.0 if sec_any else 0.0
+        row[B_SEC_MAG] = 1.0 if sec_mag else 0.0
+        row[B_SEC_BARO] = 1.0 if sec_baro else 0.0
+        row[B_FRAMES] = nf if plain else 0
+        row[B_TAIL] = tails[d]
+        row[B_FOREIGN] = foreign[d]
+        # the SIM_STATE as `decode.sim_state` reads it: integer 1e-7 deg positions when either is non-zero,
+        # else the float ones; degrees to radians as `SummaryAccumulator.add`
+        s = sf[d]
+        ints = li[d] != 0 or lo[d] != 0
+        if ints:
+            pos_ok = -900_000_000 <= li[d] <= 900_000_000 and -1_800_000_000 <= lo[d] <= 1_800_000_000
+            row[B_TLAT] = np.radians(li[d] * 1e-7)
+            row[B_TLON] = np.radians(lo[d] * 1e-7)
+        else:
+            pos_ok = -90.0 <= s[13] <= 90.0 and -180.0 <= s[14] <= 180.0
+            row[B_TLAT] = np.radians(s[13])
+            row[B_TLON] = np.radians(s[14])
+        n2 = s[0] * s[0] + s[1] * s[1] + s[2] * s[2] + s[3] * s[3]
+        q_ok = (np.isfinite(s[0]) and np.isfinite(s[1]) and np.isfinite(s[2]) and np.isfinite(s[3])
+                and 0.9 <= n2 <= 1.1)
+        row[B_TALT] = s[15]
+        for i in range(3):
+            row[B_TV + i] = s[18 + i]
+        for i in range(4):
+            row[B_TQ + i] = s[i]
+        sim_ok = pos_ok and q_ok and alt_min <= s[15] <= alt_max and _within3(s, 18, v_lim)
+        row[B_SIM] = 1.0 if (sim[d] != 0 and sim_ok) else 0.0
 
 
 def scan(datagrams: list[bytes], primary: int, want_sys: int, want_comp: int) -> Batch:
@@ -258,52 +333,18 @@ def scan(datagrams: list[bytes], primary: int, want_sys: int, want_comp: int) ->
     foreign = np.zeros(n, dtype=np.int64)
     sim_payload = np.zeros((n, SIM_STATE_LEN), dtype=np.uint8)
     sim = np.zeros(n, dtype=np.int64)
-    if n:
-        _frame(buf, starts, ends, want_sys, want_comp, payload, frames, tails, foreign, sim_payload, sim)
-    rec = payload.reshape(-1).view(HIL_SENSOR_DTYPE).reshape(n, MAX_FRAMES)
-    f = rec["f"].astype(np.float64)  # (n, 2, 13), exactly what struct's 'f' gives
-    fu = rec["fields_updated"].astype(np.int64)
-    present = np.arange(MAX_FRAMES)[None, :] < frames[:, None]
-    L = LIMITS
-    has_acc = (fu & BITS_ACCEL) == BITS_ACCEL
-    has_gyr = (fu & BITS_GYRO) == BITS_GYRO
-    has_mag = (fu & BITS_MAG) == BITS_MAG
-    has_baro = (fu & BITS_BARO) == BITS_BARO
-    plausible = (rec["time_usec"] <= np.uint64(L.time_max_us))
-    plausible &= ~has_acc | _within(f[..., 0:3], L.accel_mps2)
-    plausible &= ~has_gyr | _within(f[..., 3:6], L.gyro_radps)
-    plausible &= ~has_mag | _within(f[..., 6:9], L.mag_gauss)
-    baro_ok = (f[..., 9] > 0.0) & (f[..., 9] <= L.pressure_max_hpa) & (f[..., 12] >= L.temperature_min_degc) & (
-        f[..., 12] <= L.temperature_max_degc)
-    plausible &= ~has_baro | baro_ok
-    is_primary = present & (rec["id"] == primary)
     b = Batch(n)
-    r = b.rows
-    n_primary = is_primary.sum(axis=1)
-    k = np.argmax(is_primary, axis=1)  # the primary's frame in each datagram
-    rows = np.arange(n)
-    fp = f[rows, k]
-    fup = fu[rows, k]
-    plain = (frames > 0) & np.all(plausible | ~present, axis=1) & (n_primary == 1)
-    plain &= has_acc[rows, k] & has_gyr[rows, k]
-    r[:, B_PLAIN] = plain
-    r[:, B_T] = rec["time_usec"][rows, k].astype(np.float64)
-    r[:, B_RESET] = (fup & BIT_RESET) != 0
-    r[:, B_GYRO:B_GYRO + 3] = fp[:, 3:6]
-    r[:, B_ACCEL:B_ACCEL + 3] = fp[:, 0:3]
-    r[:, B_MAG:B_MAG + 3] = fp[:, 6:9] * 100.0  # GAUSS_TO_UT
-    r[:, B_HAS_MAG] = has_mag[rows, k]
-    r[:, B_P] = fp[:, 9] * 100.0  # HPA_TO_PA
-    r[:, B_HAS_BARO] = has_baro[rows, k]
-    secondary = present & ~is_primary
-    r[:, B_SEC_ANY] = secondary.any(axis=1)
-    r[:, B_SEC_MAG] = (secondary & has_mag).any(axis=1)
-    r[:, B_SEC_BARO] = (secondary & has_baro).any(axis=1)
-    r[:, B_FRAMES] = np.where(plain, frames, 0)
-    r[:, B_TAIL] = tails
-    r[:, B_FOREIGN] = foreign
-    r[:, B_SIM] = (sim != 0) & _sim_states(sim_payload.reshape(-1).view(SIM_STATE_DTYPE), r)
-    b.plain = plain.tolist()
+    if not n:
+        return b
+    _frame(buf, starts, ends, want_sys, want_comp, payload, frames, tails, foreign, sim_payload, sim)
+    rec = payload.reshape(-1).view(HIL_SENSOR_DTYPE).reshape(n, MAX_FRAMES)
+    t_us = rec["time_usec"]
+    srec = sim_payload.reshape(-1).view(SIM_STATE_DTYPE)
+    _unpack(rec["f"].astype(np.float64), rec["fields_updated"].astype(np.int64), rec["id"].astype(np.int64),
+            t_us <= np.uint64(LIMITS.time_max_us), t_us.astype(np.float64), frames, tails, foreign, sim,
+            srec["f"].astype(np.float64), srec["lat_int"].astype(np.int64), srec["lon_int"].astype(np.int64),
+            primary, _LIM, b.rows)
+    b.plain = (b.rows[:, B_PLAIN] != 0.0).tolist()
     return b
 
 
@@ -631,6 +672,27 @@ def advance(j0: int, B: np.ndarray, ip: np.ndarray, fp: np.ndarray, x: np.ndarra
     ip[I_N_TRUTH] = n_truth
     ip[I_TAIL_LEFT] = tail_left
     return j
+
+
+@njit(cache=True)
+def taken_counts(r: np.ndarray, left: int) -> tuple[int, int, int, int, int]:
+    """The counts `Estimator._taken` keeps for the batch rows r that a compiled loop took (the tail of the
+    last one left to the caller when left = 1): HIL_SENSOR frames, foreign frames and SIM_STATEs of the
+    datagrams but the caller's, and the indices of the last rows with a barometer and a magnetometer
+    reading (-1: none)."""
+    frames = foreign = n_sim = 0
+    i_baro = i_mag = -1
+    m = r.shape[0]
+    for i in range(m):
+        frames += int(r[i, B_FRAMES])
+        if i < m - left:
+            foreign += int(r[i, B_FOREIGN])
+            n_sim += int(r[i, B_SIM])
+        if r[i, B_HAS_BARO] != 0.0:
+            i_baro = i
+        if r[i, B_HAS_MAG] != 0.0:
+            i_mag = i
+    return frames, foreign, n_sim, i_baro, i_mag
 
 
 @njit(cache=True)

@@ -499,40 +499,37 @@ class Estimator:
         st = self.stream
         r = b.rows[j0:k]
         m = k - j0
-        frames = int(r[:, FP.B_FRAMES].sum())
-        c = self.decoder.c
         left = int(ip[FP.I_TAIL_LEFT])  # the last datagram's tail is decoded (and counted) by the caller
-        own = r[:m - left]
+        frames, foreign, n_sim, i_baro, i_mag = FP.taken_counts(r, left)
+        c = self.decoder.c
         c.datagrams += m - left
         self.decoder._trusted_dg = c.datagrams
-        c.foreign_sender += int(own[:, FP.B_FOREIGN].sum())
+        c.foreign_sender += foreign
         c.messages += frames
         c.by_type["HIL_SENSOR"] = c.by_type.get("HIL_SENSOR", 0) + frames
-        n_sim = int(own[:, FP.B_SIM].sum())  # SIM_STATEs the loop took (compared or not due): counted as decoded
-        if n_sim:
+        if n_sim:  # SIM_STATEs the loop took (compared or not due): counted as decoded
             c.messages += n_sim
             c.by_type["SIM_STATE"] = c.by_type.get("SIM_STATE", 0) + n_sim
         t_us = r[:, FP.B_T].astype(np.int64)
-        times = t_us.tolist()
-        t_last = times[-1]
+        t_last = int(t_us[-1])
         st.received += m
         st.last_t_us = t_last
-        st.remember_many(times)
+        st.remember_many(t_us[-st.recent.maxlen:].tolist())
         self.liftoff.count = int(ip[FP.I_LIFTOFF_COUNT])
         self.t_us = t_last
-        has_baro = r[:, FP.B_HAS_BARO] != 0.0
-        has_mag = r[:, FP.B_HAS_MAG] != 0.0
-        hb = np.flatnonzero(has_baro)
-        if hb.size:
-            self.last_baro = (times[hb[-1]], float(r[hb[-1], FP.B_P]))
-        hm = np.flatnonzero(has_mag)
-        if hm.size:
-            self.last_mag = (times[hm[-1]], r[hm[-1], FP.B_MAG:FP.B_MAG + 3].copy())
-        self.prev_imu = (t_last, r[-1, FP.B_GYRO:FP.B_GYRO + 3].copy(), r[-1, FP.B_ACCEL:FP.B_ACCEL + 3].copy())
+        if i_baro >= 0:
+            self.last_baro = (int(t_us[i_baro]), float(r[i_baro, FP.B_P]))
+        if i_mag >= 0:
+            self.last_mag = (int(t_us[i_mag]), r[i_mag, FP.B_MAG:FP.B_MAG + 3].copy())
+        last = r[-1]
+        self.prev_imu = (t_last, last[FP.B_GYRO:FP.B_GYRO + 3].copy(), last[FP.B_ACCEL:FP.B_ACCEL + 3].copy())
         self.sensor_ticks_in_last_datagram = [t_last]
-        for s in self.sinks:
-            s.raw_imu_block(t_us, r[:, FP.B_GYRO:FP.B_GYRO + 3], r[:, FP.B_ACCEL:FP.B_ACCEL + 3],
-                            r[:, FP.B_MAG:FP.B_MAG + 3], has_mag, r[:, FP.B_P], has_baro)
+        if self.sinks:
+            has_mag = r[:, FP.B_HAS_MAG] != 0.0
+            has_baro = r[:, FP.B_HAS_BARO] != 0.0
+            for s in self.sinks:
+                s.raw_imu_block(t_us, r[:, FP.B_GYRO:FP.B_GYRO + 3], r[:, FP.B_ACCEL:FP.B_ACCEL + 3],
+                                r[:, FP.B_MAG:FP.B_MAG + 3], has_mag, r[:, FP.B_P], has_baro)
 
     def _truth_rows(self, n: int) -> None:
         """The first n truth comparisons of `fastpath.advance` into the summary and the sinks (the rest of

@@ -116,7 +116,8 @@ class StreamTracker:
         self.gps_grid = TimeGrid(8, grid_tol_us)
         self.last_t_us: int | None = None
         self.recent: deque[int] = deque(maxlen=recent)
-        self.recent_set: set[int] = set()
+        self._recent_set: set[int] = set()
+        self._recent_stale = False  # `remember_many` extended `recent` only: the set is rebuilt when read
         self.nominal_step_us: int | None = None
         self.big_step_us = self.jump_us  # a forward step longer than this needs confirmation
         self.cand: list[int] = []  # the candidate timeline's times
@@ -139,29 +140,33 @@ class StreamTracker:
         self.gps_implausible_time = 0
         self.gps_regrids = 0
 
-    def _remember(self, t_us: int) -> None:
-        if len(self.recent) == self.recent.maxlen:
-            self.recent_set.discard(self.recent[0])
-        self.recent.append(t_us)
-        self.recent_set.add(t_us)
+    @property
+    def recent_set(self) -> set[int]:
+        """The remembered sample times as a set (for the duplicate check)."""
+        if self._recent_stale:
+            self._recent_set = set(self.recent)
+            self._recent_stale = False
+        return self._recent_set
 
-    def remember_many(self, times: list[int]) -> None:
-        """`_remember` each of `times` (increasing, all newer than the remembered ones) in turn."""
-        recent, rs = self.recent, self.recent_set
-        if len(times) >= recent.maxlen:
-            recent.clear()
-            rs.clear()
-            times = times[-recent.maxlen:]
-        for _ in range(len(recent) + len(times) - recent.maxlen):
-            rs.discard(recent.popleft())
-        recent.extend(times)
-        rs.update(times)
+    def _remember(self, t_us: int) -> None:
+        rs = self.recent_set
+        if len(self.recent) == self.recent.maxlen:
+            rs.discard(self.recent[0])
+        self.recent.append(t_us)
+        rs.add(t_us)
+
+    def remember_many(self, times) -> None:
+        """`_remember` each of `times` (increasing, all newer than the remembered ones) in turn. The set is
+        brought up to date only when it is read (most samples of a batched replay never need it)."""
+        self.recent.extend(times)
+        self._recent_stale = True
 
     def reset(self) -> None:
         """Forget the timeline (a restart): the sensor and GNSS grids are learned again."""
         self.last_t_us = None
         self.recent.clear()
-        self.recent_set.clear()
+        self._recent_set = set()
+        self._recent_stale = False
         self._regrid()
         self.gps_grid.reset()
         self.gps_last_t_us = self.gps_fit_sensor_t_us = None
