@@ -379,7 +379,8 @@ I_N_IMU = 24  # samples in it (updated)
 I_N_MAG = 25  # magnetometer readings in it (updated)
 I_HAVE_POS = 26  # 1 when a pad or a GPS fix is known (the alignment can start)
 I_HAS_PAD = 27  # 1 when the rail updates include the surveyed pad position (`RailFusion.pad`)
-I_LEN = 28
+I_LOG_P = 28  # 1 when the logged estimates carry the covariance (a sink reads it)
+I_LEN = 29
 # float parameters
 F_GAP_S = 0  # an IMU interval longer than this is a gap
 F_COV_PERIOD = 1  # covariance propagation period, s
@@ -637,7 +638,8 @@ def advance(j0: int, B: np.ndarray, ip: np.ndarray, fp: np.ndarray, x: np.ndarra
             prev_log = t
             log_t[n_log] = t
             log_x[n_log, :] = x
-            log_p[n_log, :, :] = P
+            if ip[I_LOG_P] != 0:
+                log_p[n_log, :, :] = P
             n_log += 1
         last = t
         j += 1

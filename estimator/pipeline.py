@@ -445,6 +445,8 @@ class Estimator:
             self._fp_ip[FP.I_HAS_PAD] = self.rail_f.pad is not None
         log_t, log_x, log_p = self._fp_log
         recs = self._fp_rec
+        # the logged covariances are copied only for a sink that reads them (`Sink.estimate_block`)
+        ip[FP.I_LOG_P] = any(getattr(s, "uses_covariance", True) for s in self.sinks)
         k = FP.advance(j0, b.rows, ip, fp, f.x, f.P, f.acc, f.hist, f.consts, f.qparams, log_t, log_x, log_p,
                        recs, self._fp_truth)
         if k == j0:
@@ -457,12 +459,12 @@ class Estimator:
         n_log = int(ip[FP.I_N_LOG])
         if n_log:
             self.prev_log_t_us = int(ip[FP.I_PREV_LOG])
-        groups = self._innovation_records(int(ip[FP.I_N_REC]))
+        n_rec = int(ip[FP.I_N_REC])
+        if n_rec:
+            self._innovation_records(n_rec)
         for s in self.sinks:
-            for g in groups:
-                s.innovations(g)
             if n_log:
-                s.estimate_block(log_t[:n_log], log_x[:n_log], log_p[:n_log])
+                s.estimate_block(log_t[:n_log], log_x[:n_log], log_p[:n_log] if ip[FP.I_LOG_P] else None)
         n_truth = int(ip[FP.I_N_TRUTH])
         if n_truth:
             self._truth_rows(n_truth)
@@ -533,37 +535,62 @@ class Estimator:
 
     def _truth_rows(self, n: int) -> None:
         """The first n truth comparisons of `fastpath.advance` into the summary and the sinks (the rest of
-        `_truth` for a SIM_STATE)."""
+        `_truth` for a SIM_STATE): as columns to a sink with `truth_block` (`RerunSink`), else row by row
+        (`Sink.truth`)."""
         self.summary.truth_source = "SIM_STATE"
         flying = self.liftoff.flying
-        for o in self._fp_truth[:n]:
-            t = int(o[FP.T_T])
-            rec = self.summary.add_row(o[FP.T_ROW:FP.T_ROW + TABLE_COLS].copy(), o[FP.T_X:FP.T_X + S.NX].copy(), flying)
-            for s in self.sinks:
-                s.truth(t, o[FP.T_P:FP.T_P + 3].copy(), o[FP.T_V:FP.T_V + 3].copy(),
-                        tuple(o[FP.T_QT:FP.T_QT + 4].tolist()), o[FP.T_QE:FP.T_QE + 4].copy(), rec)
-        self.last_truth_t_us = t
+        tb = self._fp_truth[:n]
+        recs = [self.summary.add_row(o[FP.T_ROW:FP.T_ROW + TABLE_COLS].copy(), o[FP.T_X:FP.T_X + S.NX].copy(), flying)
+                for o in tb]
+        times = tb[:, FP.T_T].astype(np.int64)
+        for s in self.sinks:
+            block = getattr(s, "truth_block", None)
+            if block is not None:
+                block(times, tb[:, FP.T_P:FP.T_P + 3], tb[:, FP.T_V:FP.T_V + 3], tb[:, FP.T_QT:FP.T_QT + 4],
+                      tb[:, FP.T_QE:FP.T_QE + 4], tb[:, FP.T_ROW:FP.T_ROW + TABLE_COLS])
+                continue
+            for i, o in enumerate(tb):
+                s.truth(int(times[i]), o[FP.T_P:FP.T_P + 3].copy(), o[FP.T_V:FP.T_V + 3].copy(),
+                        tuple(o[FP.T_QT:FP.T_QT + 4].tolist()), o[FP.T_QE:FP.T_QE + 4].copy(), recs[i])
+        self.last_truth_t_us = int(times[-1])
 
-    def _innovation_records(self, n: int) -> list[list[Innovation]]:
-        """The first n records of `fastpath.advance` counted and turned into Innovations, grouped by sample."""
-        groups: list[list[Innovation]] = []
-        t_prev = None
+    def _innovation_records(self, n: int) -> None:
+        """The first n records of `fastpath.advance` counted (in order, as the fusion modules count them) and
+        handed to the sinks: as columns per sensor to a sink with `innovation_block` (`RerunSink`), else
+        as `estimator.fusion.Innovation`s grouped by sample (`Sink.innovations`)."""
+        recs = self._fp_rec[:n]
         sensors = {FP.SENSOR_MAG: ("mag", 3, self.mag_f.count), FP.SENSOR_BARO: ("baro", 1, self.baro_f.count),
                    FP.SENSOR_RAIL_VEL: ("rail_vel", 3, self.rail_f.vel), FP.SENSOR_PAD_POS: ("pad_pos", 3, self.rail_f.pos)}
-        for row in self._fp_rec[:n]:
-            name, m, counter = sensors[float(row[FP.R_SENSOR])]
-            ok = bool(row[FP.R_OK])
-            nis = float(row[FP.R_NIS])
-            counter.count(ok, nis, m)
-            t = int(row[FP.R_T])
-            rec = Innovation(name, t, row[FP.R_Z:FP.R_Z + m].copy(), row[FP.R_R:FP.R_R + m].copy(),
-                             row[FP.R_VAR:FP.R_VAR + m].copy(), nis, float(row[FP.R_TR]), ok)
-            if t == t_prev:
-                groups[-1].append(rec)
-            else:
-                groups.append([rec])
-                t_prev = t
-        return groups
+        codes = recs[:, FP.R_SENSOR].tolist()
+        for code, ok, nis in zip(codes, recs[:, FP.R_OK].tolist(), recs[:, FP.R_NIS].tolist()):
+            _name, m, counter = sensors[code]
+            counter.count(ok != 0.0, nis, m)
+        groups: list[list[Innovation]] | None = None
+        for s in self.sinks:
+            block = getattr(s, "innovation_block", None)
+            if block is not None:
+                for code in sorted(set(codes)):
+                    name, m, _counter = sensors[code]
+                    r = recs[recs[:, FP.R_SENSOR] == code]
+                    block(name, r[:, FP.R_T].astype(np.int64), r[:, FP.R_R:FP.R_R + m], r[:, FP.R_VAR:FP.R_VAR + m],
+                          r[:, FP.R_TR])
+                continue
+            if groups is None:
+                groups = []
+                t_prev = None
+                for row in recs:
+                    name, m, _counter = sensors[float(row[FP.R_SENSOR])]
+                    t = int(row[FP.R_T])
+                    rec = Innovation(name, t, row[FP.R_Z:FP.R_Z + m].copy(), row[FP.R_R:FP.R_R + m].copy(),
+                                     row[FP.R_VAR:FP.R_VAR + m].copy(), float(row[FP.R_NIS]), float(row[FP.R_TR]),
+                                     bool(row[FP.R_OK]))
+                    if t == t_prev:
+                        groups[-1].append(rec)
+                    else:
+                        groups.append([rec])
+                        t_prev = t
+            for g in groups:
+                s.innovations(g)
 
     def _merge_secondary(self, tk: SensorTick, others: list[SensorTick] | None) -> None:
         """Use a secondary instance's accelerometer while the primary one saturates (any axis at

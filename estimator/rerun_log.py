@@ -1,10 +1,11 @@
 """Rerun recording (rerun-sdk 0.41) of one estimator run, logged in columns, with a layout for reading it.
 
 Logging. Everything is buffered in Python lists and sent with `rr.send_columns` (integer-nanosecond
-`rr.TimeColumn("sim_time", duration=...)`) when the buffered span exceeds `flush_sim_s` (20 s) of simulation
-time or `flush_wall_s` (1 s) of wall time, so logging costs a few microseconds per sample and a hard kill loses
-at most about a second. (Each flush costs about a millisecond per entity in rerun: a replay at tens of times
-real time flushes on the wall clock, not every few seconds of simulation.) `close()` flushes, sends the final
+`rr.TimeColumn("sim_time", duration=...)`) when the buffered span exceeds `flush_sim_s` (60 s) of simulation
+time or `flush_wall_s` (1 s) of wall time, so logging costs about a microsecond per IMU sample and a hard kill
+loses at most about a second. (Each flush costs about 0.1 ms per entity in rerun, some 40 entities: a replay at
+a hundred times real time flushes on the simulation clock, every 60 s of flight; a flush with nothing new
+sends nothing.) `close()` flushes, sends the final
 layout (the camera framed on the whole trajectory, one tab per flight phase) and disconnects (the file's footer
 is written). A file that cannot be created, or a viewer URL rerun refuses, raises OSError with rerun's reason.
 
@@ -541,8 +542,11 @@ def _decimate(t_us: np.ndarray, last_us: int, period_us: int) -> tuple[np.ndarra
 class RerunSink(Sink):
     """The estimator's recording (see the module docstring for entities and layout)."""
 
+    #: the logged estimates' covariances are not recorded (`Estimator.feed_many` need not copy them)
+    uses_covariance = False
+
     def __init__(self, path: str | None = None, viewer: str | None = None, app_id: str = APP_ID,
-                 flush_sim_s: float = 20.0, flush_wall_s: float = 1.0, path_rate_hz: float = 10.0):
+                 flush_sim_s: float = 60.0, flush_wall_s: float = 1.0, path_rate_hz: float = 10.0):
         self.rec = rr.RecordingStream(app_id)
         self.live = bool(viewer)
         bp = blueprint()
@@ -566,6 +570,7 @@ class RerunSink(Sink):
         self.last_path_est = self.last_path_true = -(10**18)
         self.last_flush_wall = time.monotonic()
         self.last_flush_t_us: int | None = None
+        self._sent_paths = (0, 0)  # lengths of the 3-D paths at the last flush
         self.last_t_us = 0
         # per reference line (gate, NEES band): (time of its last row, last time of its data), us
         self.ref_t_us: dict[str, tuple] = {}
@@ -613,6 +618,7 @@ class RerunSink(Sink):
     def new_run(self) -> None:
         self.flush()
         self.path_est, self.path_true = [], []
+        self._sent_paths = (0, 0)
 
     def raw_imu(self, t_us, gyro, accel, mag_uT, pressure_pa) -> None:
         """Raw channels: mag and baro at their rates, the IMU decimated to 100 Hz (gyro/accel: 3-sequences)."""
@@ -678,6 +684,15 @@ class RerunSink(Sink):
             self._s(f"innovation/{r.sensor}").add(r.t_us, np.concatenate((r.innovation, r.variance)))
             self._s(f"test_ratio/{r.sensor}").add(r.t_us, (r.test_ratio,))
 
+    def innovation_block(self, sensor: str, t_us: np.ndarray, innovation: np.ndarray, variance: np.ndarray,
+                         test_ratio: np.ndarray) -> None:
+        """`innovations` for the records of one sensor at once (`Estimator.feed_many`): times (k,), innovations
+        and their variances (k, m), test ratios (k,)."""
+        if not len(t_us):
+            return
+        self._s(f"innovation/{sensor}").add_block(t_us, np.concatenate((innovation, variance), axis=1))
+        self._s(f"test_ratio/{sensor}").add_block(t_us, test_ratio.reshape(-1, 1).copy())
+
     def truth(self, t_us, p_true, v_true, q_true_ned, q_est_ned, rec) -> None:
         v = v_true if v_true is not None else (math.nan,) * 3
         row = np.concatenate([p_true, v, q_true_ned,
@@ -688,12 +703,30 @@ class RerunSink(Sink):
             self.last_path_true = t_us
             self.path_true.append(np.asarray(p_true, dtype=np.float32))
 
+    def truth_block(self, t_us: np.ndarray, p_true: np.ndarray, v_true: np.ndarray, q_true_ned: np.ndarray,
+                    q_est_ned: np.ndarray, rows: np.ndarray) -> None:
+        """`truth` for consecutive comparisons at once (`Estimator.feed_many`): times (k,), true position and
+        velocity n0 (k, 3), true and estimated attitude body to NED (k, 4), and the summary's rows
+        (`estimator.summary.truth_row`, (k, TABLE_COLS): the errors, sigmas and NEES that `truth` takes from
+        the record). The arrays are copied."""
+        if not len(t_us):
+            return
+        block = np.concatenate((p_true, v_true, q_true_ned, rows[:, 2:5], rows[:, 12:15], rows[:, 5:8],
+                                rows[:, 15:18], rows[:, 8:11], rows[:, 18:21], rows[:, 11:12]), axis=1)
+        self._s("truth").add_block(np.array(t_us, dtype=np.int64), block)
+        keep, self.last_path_true = _decimate(np.asarray(t_us, dtype=np.int64), self.last_path_true, 1_000_000)
+        self.path_true.extend(p_true[keep].astype(np.float32))
+
     # ---------------------------------------------------------------- sending
     def flush(self) -> None:
         if self.closed:
             return
         self.last_flush_wall = time.monotonic()
         self.last_flush_t_us = self.last_t_us
+        sent = (len(self.path_est), len(self.path_true))
+        if sent == self._sent_paths and not any(self.streams.values()):
+            return  # nothing new since the last flush
+        self._sent_paths = sent
         rec, styled = self.rec, self.styled
         spans: dict[str, tuple[int, int]] = {}
         for name, s in self.streams.items():

@@ -15,10 +15,14 @@ chi2inv(0.025, N n)/N .. chi2inv(0.975, N n)/N (n = 9 dof; reference/sensors.md 
 Replays a recorded flight (default: the committed tests/data/thesis_first25s.tlog.gz, 1 kHz IMU) through
 `estimator.pipeline.Estimator` -- decoding, filter, Rerun logging to a temporary .rrd -- on one core, in
 batches as `rockethil estimate --replay` feeds it (`Estimator.feed_many`; --per-datagram: `feed`, the live
-path), and
-prints the speed as a multiple of real time (target >= 50x) and the cost per IMU sample (target <= 20 us).
-The datagrams are read into memory first, so file I/O is not counted; numba kernels are compiled (or loaded
-from cache) before the clock starts.
+path), and prints the speed as a multiple of real time (target >= 200x) and the cost per IMU sample (target
+<= 5 us), CPU time of the whole process (Rerun's writer threads included), the best of --repeat runs (3).
+The datagrams are read into memory first, so file I/O is not counted; one untimed replay of the same
+datagrams with the same sinks before the clock starts loads every numba kernel and Rerun's lazily imported
+code (what a first replay in a fresh process pays once, about a second with a warm cache).
+`--fingerprint FILE` writes digests of what the replay produced (summary, per-truth-sample table, logged
+states, the recording's rows) and `--against FILE` compares with such a file: the check that a change of the
+pipeline leaves its results the same to the last bit.
 """
 
 from __future__ import annotations
@@ -58,8 +62,10 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--per-datagram", action="store_true",
                     help="feed datagram by datagram (Estimator.feed, the live UDP path) instead of in batches "
                          "(Estimator.feed_many, what `rockethil estimate --replay` does)")
-    ap.add_argument("--repeat", type=int, default=1)
+    ap.add_argument("--repeat", type=int, default=3, help="timed runs; the best is reported")
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--fingerprint", default=None, help="write the digests of the replay's results to FILE")
+    ap.add_argument("--against", default=None, help="compare the digests of the replay's results with FILE")
     ap.add_argument("--nees-runs", type=int, default=0, help="consistency mode: this many seeded real flights")
     ap.add_argument("--jobs", type=int, default=1, help="worker processes for --nees-runs")
     ap.add_argument("--seed0", type=int, default=0, help="first seed for --nees-runs")
@@ -77,18 +83,29 @@ def main(argv: list[str]) -> int:
     datagrams = list(tlog.datagrams(a.tlog))
     pad = tuple(float(v) for v in a.pad.split(","))
     launcher = tuple(float(v) for v in a.launcher.split(",")) if a.launcher else None
+
+    def sinks_in(td: str) -> list:
+        if a.no_rrd:
+            return []
+        from estimator.rerun_log import RerunSink
+
+        return [RerunSink(path=os.path.join(td, "bench.rrd"))]
+
+    if a.fingerprint or a.against:
+        return _fingerprint_main(a, datagrams, EstimatorOptions(pad=pad, launcher_deg=launcher))
+    with tempfile.TemporaryDirectory() as td:  # warm-up: kernels and lazy imports, outside the timed region
+        warm = Estimator(EstimatorOptions(pad=pad, launcher_deg=launcher), sinks_in(td))
+        if a.per_datagram:
+            for d in datagrams:
+                warm.feed(d)
+        else:
+            warm.feed_many(datagrams)
+        warm.finish()
     best = None
+    runs = []
     for _ in range(max(1, a.repeat)):
         with tempfile.TemporaryDirectory() as td:
-            sinks = []
-            if not a.no_rrd:
-                from estimator.rerun_log import RerunSink
-
-                sinks.append(RerunSink(path=os.path.join(td, "bench.rrd")))
-            est = Estimator(EstimatorOptions(pad=pad, launcher_deg=launcher), sinks)
-            # warm-up: compile / load the numba kernels outside the timed region
-            warm = Estimator(EstimatorOptions(pad=pad, launcher_deg=launcher))
-            warm.feed_many(datagrams[:3000])
+            est = Estimator(EstimatorOptions(pad=pad, launcher_deg=launcher), sinks_in(td))
             w0, c0 = time.perf_counter(), time.process_time()
             if a.per_datagram:
                 for d in datagrams:
@@ -102,8 +119,11 @@ def main(argv: list[str]) -> int:
         r = {"tlog": a.tlog, "imu_samples": n_imu, "sim_s": sim_s, "wall_s": wall, "cpu_s": cpu,
              "speed_x_wall": sim_s / wall, "speed_x_cpu": sim_s / cpu, "us_per_imu_wall": wall / n_imu * 1e6,
              "us_per_imu_cpu": cpu / n_imu * 1e6, "rerun": not a.no_rrd, "position_rms_m": res["position_rms_m"]}
+        runs.append(r["us_per_imu_cpu"])
         if best is None or r["cpu_s"] < best["cpu_s"]:
             best = r
+    best["runs_us_per_imu_cpu"] = runs
+    best["load_average"] = os.getloadavg()[0]
     best["pymavlink_parse_us_per_hil_sensor"] = _pymavlink_reference_us()
     if a.json:
         print(json.dumps(best, indent=2))
@@ -113,9 +133,82 @@ def main(argv: list[str]) -> int:
         print(f"  wall {best['wall_s']:.2f} s = {best['speed_x_wall']:.1f}x real time, "
               f"{best['us_per_imu_wall']:.1f} us per IMU sample")
         print(f"  cpu  {best['cpu_s']:.2f} s = {best['speed_x_cpu']:.1f}x real time, "
-              f"{best['us_per_imu_cpu']:.1f} us per IMU sample (target <= 20 us, >= 50x)")
+              f"{best['us_per_imu_cpu']:.1f} us per IMU sample (target <= 5 us, >= 200x; best of "
+              f"{len(runs)}: {', '.join(f'{v:.1f}' for v in runs)} us)")
         print(f"  load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores; machine reference: pymavlink parses "
               f"one HIL_SENSOR in {best['pymavlink_parse_us_per_hil_sensor']:.1f} us here (~8-10 us on an idle core)")
+    return 0
+
+
+# ---------------------------------------------------------------------------- results fingerprint
+def fingerprint(est, summary: dict, rrd_path: str | None, states: list) -> dict:
+    """Digests (SHA-256, 16 hex digits) of what one replay produced: the summary (JSON), the per-truth-sample
+    table, the logged states and covariances (`states`: the bytes a `_StateLog` sink kept), the final state
+    and covariance, and per entity of the recording its rows (time, values; a 3-D path only its last row,
+    the whole path, as the path is re-sent at each flush and the flushes follow the wall clock)."""
+    import hashlib
+
+    def h(b: bytes) -> str:
+        return hashlib.sha256(b).hexdigest()[:16]
+
+    out = {"summary": h(json.dumps(summary, sort_keys=True, default=str).encode()),
+           "table": h(est.summary.table().tobytes()), "states": h(b"".join(states)),
+           "x": h(est.filt.x.tobytes()), "P": h(est.filt.P.tobytes()), "logged_states": len(states) // 2,
+           "position_rms_m": repr(summary["position_rms_m"])}
+    if rrd_path:
+        from rerun.chunk import RrdReader
+
+        rows: dict[str, list] = {}
+        for ch in RrdReader(rrd_path).stream().filter(is_static=False).to_chunks():
+            rb = ch.to_record_batch()
+            t = rb.column("sim_time").cast("int64").to_pylist()
+            cols = [n for n in rb.schema.names if not n.startswith("sim_time") and not n.startswith("rerun.")]
+            vals = [rb.column(c).to_pylist() for c in cols]
+            rows.setdefault(ch.entity_path, []).extend(
+                (ti, json.dumps([v[i] for v in vals], default=str)) for i, ti in enumerate(t))
+        out["recording"] = {k: h(json.dumps(sorted(v)[-1:] if k.endswith("/path") else sorted(v)).encode())
+                            for k, v in sorted(rows.items())}
+    return out
+
+
+def _state_log():
+    """A sink that keeps the bytes of every logged state (with its time) and covariance, in order."""
+    from estimator.outputs import Sink
+
+    class StateLog(Sink):
+        def __init__(self):
+            self.rows: list[bytes] = []
+
+        def estimate(self, t_us, x, P) -> None:
+            self.rows += [int(t_us).to_bytes(8, "little") + x.tobytes(), P.tobytes()]
+
+    return StateLog()
+
+
+def _fingerprint_main(a, datagrams: list, options) -> int:
+    from estimator.pipeline import Estimator
+    from estimator.rerun_log import RerunSink
+
+    with tempfile.TemporaryDirectory() as td:
+        path = None if a.no_rrd else os.path.join(td, "fp.rrd")
+        log = _state_log()
+        est = Estimator(options, ([] if path is None else [RerunSink(path)]) + [log])
+        if a.per_datagram:
+            for d in datagrams:
+                est.feed(d)
+        else:
+            est.feed_many(datagrams)
+        fp = fingerprint(est, est.finish(), path, log.rows)
+    if a.fingerprint:
+        Path(a.fingerprint).write_text(json.dumps(fp, indent=1) + "\n")
+    if a.against:
+        ref = json.loads(Path(a.against).read_text())
+        diff = [k for k in sorted(set(ref) | set(fp)) if k != "recording" and ref.get(k) != fp.get(k)]
+        rec_a, rec_b = ref.get("recording", {}), fp.get("recording", {})
+        diff += [f"recording {k}" for k in sorted(set(rec_a) | set(rec_b)) if rec_a.get(k) != rec_b.get(k)]
+        print("the same results" if not diff else "DIFFERENT: " + ", ".join(diff))
+        return 0 if not diff else 1
+    print(json.dumps(fp, indent=1))
     return 0
 
 
