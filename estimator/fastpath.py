@@ -677,6 +677,22 @@ def advance(j0: int, B: np.ndarray, ip: np.ndarray, fp: np.ndarray, x: np.ndarra
 
 
 @njit(cache=True)
+def count_records(rec: np.ndarray, sensor: float, nis_sum: float) -> tuple[int, int, float]:
+    """`estimator.fusion.Counter.count` over the records rec of one sensor, in order: (fused, rejected, the
+    NIS sum continued from nis_sum)."""
+    fused = rejected = 0
+    for i in range(rec.shape[0]):
+        if rec[i, R_SENSOR] != sensor:
+            continue
+        if rec[i, R_OK] != 0.0:
+            fused += 1
+            nis_sum += rec[i, R_NIS]
+        else:
+            rejected += 1
+    return fused, rejected, nis_sum
+
+
+@njit(cache=True)
 def taken_counts(r: np.ndarray, left: int) -> tuple[int, int, int, int, int]:
     """The counts `Estimator._taken` keeps for the batch rows r that a compiled loop took (the tail of the
     last one left to the caller when left = 1): HIL_SENSOR frames, foreign frames and SIM_STATEs of the

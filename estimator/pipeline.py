@@ -67,6 +67,10 @@ MOVING_IMU_SAMPLES = 50
 MOVING_GPS_FIXES = 3
 #: datagrams framed and checked at once by `Estimator.feed_many`
 FEED_MANY_CHUNK = 4096
+_NO_T, _NO_X = np.zeros(0, dtype=np.int64), np.zeros((0, S.NX))  # no estimates logged
+#: the sensors of the compiled loop's innovation records: code -> (name, measurement dimension)
+_SENSORS = {FP.SENSOR_MAG: ("mag", 3), FP.SENSOR_BARO: ("baro", 1), FP.SENSOR_RAIL_VEL: ("rail_vel", 3),
+            FP.SENSOR_PAD_POS: ("pad_pos", 3)}
 
 
 @dataclass
@@ -221,6 +225,13 @@ class Estimator:
         self.decoder = Decoder(self.opt.signing_key)
         self.stream = StreamTracker(self.opt.restart_back_s)
         self.sinks = list(sinks or [])
+        #: sinks that take the compiled runs' rows in hand-overs (`_hand_over`, `RerunSink.add_blocks`), and
+        #: the others (run by run, in the order of the per-datagram hooks)
+        self._free = [s for s in self.sinks if getattr(s, "order_free", False) and hasattr(s, "add_blocks")]
+        self._ordered = [s for s in self.sinks if s not in self._free]
+        #: per compiled run since the last hand-over: (raw rows, estimate times, estimates, innovation records,
+        #: truth comparisons)
+        self._pending: list[tuple] = []
         self.summary = SummaryAccumulator()
         self.gps_dup = 0
         self.truth_without_sensor = 0
@@ -368,6 +379,7 @@ class Estimator:
         i, n = 0, len(datagrams)
         while i < n:
             if not self._batch_ready():
+                self._hand_over()
                 self.feed(datagrams[i])
                 i += 1
                 continue
@@ -386,10 +398,12 @@ class Estimator:
                             self._process(self.decoder.decode(chunk[k - 1][tail:]), t, [t])
                         j = k
                         continue
+                self._hand_over()
                 self.feed(chunk[j])
                 j += 1
                 if not self._batch_ready() or (d._want_sys, d._want_comp) != sender:  # (a new sender: scan again)
                     break
+            self._hand_over()
             i += j
 
     def _batch_ready(self) -> bool:
@@ -460,15 +474,49 @@ class Estimator:
         if n_log:
             self.prev_log_t_us = int(ip[FP.I_PREV_LOG])
         n_rec = int(ip[FP.I_N_REC])
-        if n_rec:
-            self._innovation_records(n_rec)
-        for s in self.sinks:
-            if n_log:
+        recs = self._innovation_records(n_rec) if n_rec else None
+        if n_log:
+            for s in self._ordered:
                 s.estimate_block(log_t[:n_log], log_x[:n_log], log_p[:n_log] if ip[FP.I_LOG_P] else None)
         n_truth = int(ip[FP.I_N_TRUTH])
-        if n_truth:
-            self._truth_rows(n_truth)
+        truth = self._truth_rows(n_truth) if n_truth else None
+        if self._free:
+            self._pending.append((b.rows[j0:k], log_t[:n_log].copy(), log_x[:n_log].copy(), recs, truth))
         return k
+
+    def _hand_over(self) -> None:
+        """Hand the rows of the compiled runs since the last hand-over to the order-free sinks (`add_blocks`)
+        at once: before any datagram goes through `feed`, and at the end of each chunk of `feed_many`."""
+        pend = self._pending
+        if not pend:
+            return
+        self._pending = []
+        raw = np.concatenate([p[0] for p in pend]) if len(pend) > 1 else pend[0][0]
+        raw_ends = np.cumsum([len(p[0]) for p in pend])
+        est_t = np.concatenate([p[1] for p in pend])
+        est_x = np.concatenate([p[2] for p in pend])
+        est_ends = np.cumsum([len(p[1]) for p in pend])
+        recs = [p[3] for p in pend if p[3] is not None]
+        innov = []
+        if recs:
+            recs = np.concatenate(recs)
+            for code, (name, m) in _SENSORS.items():
+                r = recs[recs[:, FP.R_SENSOR] == code]
+                if len(r):
+                    innov.append((name, r[:, FP.R_T].astype(np.int64), r[:, FP.R_R:FP.R_R + m],
+                                  r[:, FP.R_VAR:FP.R_VAR + m], r[:, FP.R_TR]))
+        truths = [p[4] for p in pend if p[4] is not None]
+        truth = None
+        if truths:
+            tb = np.concatenate(truths)
+            truth = (tb[:, FP.T_T].astype(np.int64), tb[:, FP.T_P:FP.T_P + 3], tb[:, FP.T_V:FP.T_V + 3],
+                     tb[:, FP.T_QT:FP.T_QT + 4], tb[:, FP.T_QE:FP.T_QE + 4], tb[:, FP.T_ROW:FP.T_ROW + TABLE_COLS])
+        t_us = raw[:, FP.B_T].astype(np.int64)
+        raw_args = (t_us, raw[:, FP.B_GYRO:FP.B_GYRO + 3], raw[:, FP.B_ACCEL:FP.B_ACCEL + 3],
+                    raw[:, FP.B_MAG:FP.B_MAG + 3], raw[:, FP.B_HAS_MAG] != 0.0, raw[:, FP.B_P],
+                    raw[:, FP.B_HAS_BARO] != 0.0)
+        for s in self._free:
+            s.add_blocks(raw_args, raw_ends, est_t, est_x, est_ends, innov, truth)
 
     def _advance_static(self, b: FP.Batch, j0: int) -> int:
         """`_advance_batch` before the filter starts: `fastpath.advance_static`, then the bookkeeping of the
@@ -492,6 +540,8 @@ class Estimator:
             self.last_truth_t_us = int(ip[FP.I_LAST_TRUTH])
             self.summary.truth_source = "SIM_STATE"
         self._taken(b, j0, k)
+        if self._free:
+            self._pending.append((b.rows[j0:k], _NO_T, _NO_X, None, None))
         return k
 
     def _taken(self, b: FP.Batch, j0: int, k: int) -> None:
@@ -526,14 +576,14 @@ class Estimator:
         last = r[-1]
         self.prev_imu = (t_last, last[FP.B_GYRO:FP.B_GYRO + 3].copy(), last[FP.B_ACCEL:FP.B_ACCEL + 3].copy())
         self.sensor_ticks_in_last_datagram = [t_last]
-        if self.sinks:
+        if self._ordered:
             has_mag = r[:, FP.B_HAS_MAG] != 0.0
             has_baro = r[:, FP.B_HAS_BARO] != 0.0
-            for s in self.sinks:
+            for s in self._ordered:
                 s.raw_imu_block(t_us, r[:, FP.B_GYRO:FP.B_GYRO + 3], r[:, FP.B_ACCEL:FP.B_ACCEL + 3],
                                 r[:, FP.B_MAG:FP.B_MAG + 3], has_mag, r[:, FP.B_P], has_baro)
 
-    def _truth_rows(self, n: int) -> None:
+    def _truth_rows(self, n: int) -> np.ndarray:
         """The first n truth comparisons of `fastpath.advance` into the summary and the sinks (the rest of
         `_truth` for a SIM_STATE): as columns to a sink with `truth_block` (`RerunSink`), else row by row
         (`Sink.truth`)."""
@@ -543,7 +593,7 @@ class Estimator:
         recs = [self.summary.add_row(o[FP.T_ROW:FP.T_ROW + TABLE_COLS].copy(), o[FP.T_X:FP.T_X + S.NX].copy(), flying)
                 for o in tb]
         times = tb[:, FP.T_T].astype(np.int64)
-        for s in self.sinks:
+        for s in self._ordered:
             block = getattr(s, "truth_block", None)
             if block is not None:
                 block(times, tb[:, FP.T_P:FP.T_P + 3], tb[:, FP.T_V:FP.T_V + 3], tb[:, FP.T_QT:FP.T_QT + 4],
@@ -553,23 +603,29 @@ class Estimator:
                 s.truth(int(times[i]), o[FP.T_P:FP.T_P + 3].copy(), o[FP.T_V:FP.T_V + 3].copy(),
                         tuple(o[FP.T_QT:FP.T_QT + 4].tolist()), o[FP.T_QE:FP.T_QE + 4].copy(), recs[i])
         self.last_truth_t_us = int(times[-1])
+        return tb.copy() if self._free else tb
 
-    def _innovation_records(self, n: int) -> None:
+    def _innovation_records(self, n: int) -> np.ndarray:
         """The first n records of `fastpath.advance` counted (in order, as the fusion modules count them) and
         handed to the sinks: as columns per sensor to a sink with `innovation_block` (`RerunSink`), else
         as `estimator.fusion.Innovation`s grouped by sample (`Sink.innovations`)."""
         recs = self._fp_rec[:n]
         sensors = {FP.SENSOR_MAG: ("mag", 3, self.mag_f.count), FP.SENSOR_BARO: ("baro", 1, self.baro_f.count),
                    FP.SENSOR_RAIL_VEL: ("rail_vel", 3, self.rail_f.vel), FP.SENSOR_PAD_POS: ("pad_pos", 3, self.rail_f.pos)}
-        codes = recs[:, FP.R_SENSOR].tolist()
-        for code, ok, nis in zip(codes, recs[:, FP.R_OK].tolist(), recs[:, FP.R_NIS].tolist()):
-            _name, m, counter = sensors[code]
-            counter.count(ok != 0.0, nis, m)
+        present = []
+        for code, (_name, m, counter) in sensors.items():  # `Counter.count` of each record, in order
+            fused, rejected, counter.nis_sum = FP.count_records(recs, code, counter.nis_sum)
+            if fused or rejected:
+                present.append(code)
+                counter.fused += fused
+                counter.rejected += rejected
+                if fused:
+                    counter.dof = m
         groups: list[list[Innovation]] | None = None
-        for s in self.sinks:
+        for s in self._ordered:
             block = getattr(s, "innovation_block", None)
             if block is not None:
-                for code in sorted(set(codes)):
+                for code in present:
                     name, m, _counter = sensors[code]
                     r = recs[recs[:, FP.R_SENSOR] == code]
                     block(name, r[:, FP.R_T].astype(np.int64), r[:, FP.R_R:FP.R_R + m], r[:, FP.R_VAR:FP.R_VAR + m],
@@ -591,6 +647,7 @@ class Estimator:
                         t_prev = t
             for g in groups:
                 s.innovations(g)
+        return recs.copy() if self._free else recs
 
     def _merge_secondary(self, tk: SensorTick, others: list[SensorTick] | None) -> None:
         """Use a secondary instance's accelerometer while the primary one saturates (any axis at
@@ -644,6 +701,7 @@ class Estimator:
 
     # ------------------------------------------------------------------ internals
     def _flush_run(self) -> None:
+        self._hand_over()
         for s in self.sinks:
             s.flush()
 

@@ -636,6 +636,12 @@ class RerunSink(Sink):
         """`raw_imu` for consecutive rows (see `Sink.raw_imu_block`): the magnetometer and barometer rows at
         once, then the IMU decimated to 100 Hz; one flush check for the block."""
         t_us = np.asarray(t_us, dtype=np.int64)
+        keep = self._add_raw(t_us, gyro, accel, mag_uT, has_mag, pressure_pa, has_baro)
+        if keep.size:
+            self._tick_block(int(t_us[keep[-1]]), keep.size)
+
+    def _add_raw(self, t_us, gyro, accel, mag_uT, has_mag, pressure_pa, has_baro) -> np.ndarray:
+        """The buffering of `raw_imu_block`; returns the indices of the IMU rows kept."""
         if has_mag.any():
             self._mag.add_block(t_us[has_mag], mag_uT[has_mag])
         if has_baro.any():
@@ -644,7 +650,44 @@ class RerunSink(Sink):
         if keep.size:
             self._gyro.add_block(t_us[keep], gyro[keep])
             self._accel.add_block(t_us[keep], accel[keep])
-            self._tick_block(int(t_us[keep[-1]]), keep.size)
+        return keep
+
+    #: `Estimator.feed_many` may hand this sink the rows of several compiled runs at once (`add_blocks`), later
+    #: than the per-datagram hooks of the samples in between: every stream is put back in time order at the
+    #: flush, and nothing here depends on the order of the hooks but the raw and estimate decimations, whose
+    #: rows never come from both paths between two hand-overs
+    order_free = True
+
+    def add_blocks(self, raw: tuple, raw_ends: np.ndarray, est_t: np.ndarray, est_x: np.ndarray, est_ends: np.ndarray,
+                   innovations: list, truth: tuple | None) -> None:
+        """The rows of consecutive compiled runs at once (`Estimator.feed_many`), as `raw_imu_block`,
+        `innovation_block`, `estimate_block` and `truth_block` on each run in turn would buffer them, with
+        one flush check at the end: raw = the arguments of `raw_imu_block` for all runs, raw_ends (runs,)
+        the end of each run's rows; est_t (k,), est_x (k, NX) the logged estimates and est_ends their ends
+        per run; innovations [(sensor, t, innovation, variance, test ratio)]; truth the arguments of
+        `truth_block` or None. The time of the last flush check is that of the last run with a kept raw row
+        or an estimate (its last estimate if it has one), as the hooks run by run would leave it."""
+        t_raw = raw[0]
+        keep = self._add_raw(*raw)
+        for args in innovations:
+            self.innovation_block(*args)
+        if truth is not None:
+            self.truth_block(*truth)
+        if len(est_t):
+            self._est.add_block(est_t, est_x[:, :_EST_LEN].copy())
+            k, self.last_path_est = _decimate(est_t, self.last_path_est, self.path_period_us)
+            self.path_est.extend(est_x[k, S.XP:S.XP + 3].astype(np.float32))
+        n = keep.size + len(est_t)
+        if not n:
+            return
+        kept_ends = np.searchsorted(keep, raw_ends)
+        for b in range(len(raw_ends) - 1, -1, -1):
+            if est_ends[b] > (est_ends[b - 1] if b else 0):
+                self._tick_block(int(est_t[est_ends[b] - 1]), n)
+                return
+            if kept_ends[b] > (kept_ends[b - 1] if b else 0):
+                self._tick_block(int(t_raw[keep[kept_ends[b] - 1]]), n)
+                return
 
     def initialised(self, frame, t_us) -> None:
         self.frame = frame
@@ -698,10 +741,7 @@ class RerunSink(Sink):
         row = np.concatenate([p_true, v, q_true_ned,
                               rec["err_pos_ned_m"], rec["sig_pos_ned_m"], rec["err_vel_ned_mps"], rec["sig_vel_ned_mps"],
                               rec["err_att_ned_rad"], rec["sig_att_ned_rad"], [rec["nees"]]])
-        self._s("truth").add(t_us, row)
-        if t_us - self.last_path_true >= 1_000_000:  # truth: a dot per second
-            self.last_path_true = t_us
-            self.path_true.append(np.asarray(p_true, dtype=np.float32))
+        self._s("truth").add(t_us, row)  # (the 3-D dots, one per second, are taken at the flush)
 
     def truth_block(self, t_us: np.ndarray, p_true: np.ndarray, v_true: np.ndarray, q_true_ned: np.ndarray,
                     q_est_ned: np.ndarray, rows: np.ndarray) -> None:
@@ -714,8 +754,6 @@ class RerunSink(Sink):
         block = np.concatenate((p_true, v_true, q_true_ned, rows[:, 2:5], rows[:, 12:15], rows[:, 5:8],
                                 rows[:, 15:18], rows[:, 8:11], rows[:, 18:21], rows[:, 11:12]), axis=1)
         self._s("truth").add_block(np.array(t_us, dtype=np.int64), block)
-        keep, self.last_path_true = _decimate(np.asarray(t_us, dtype=np.int64), self.last_path_true, 1_000_000)
-        self.path_true.extend(p_true[keep].astype(np.float32))
 
     # ---------------------------------------------------------------- sending
     def flush(self) -> None:
@@ -726,7 +764,6 @@ class RerunSink(Sink):
         sent = (len(self.path_est), len(self.path_true))
         if sent == self._sent_paths and not any(self.streams.values()):
             return  # nothing new since the last flush
-        self._sent_paths = sent
         rec, styled = self.rec, self.styled
         spans: dict[str, tuple[int, int]] = {}
         for name, s in self.streams.items():
@@ -740,6 +777,10 @@ class RerunSink(Sink):
                            styled=styled)
                 self._phases(t, pos, vel)
             elif name == "truth":
+                # the truth's 3-D dots: one per second, over the rows in time order (rows the batched path
+                # handed over late are in place here)
+                keep, self.last_path_true = _decimate(t, self.last_path_true, 1_000_000)
+                self.path_true.extend(v[keep, _TR_P:_TR_P + 3].astype(np.float32))
                 log_source(rec, TRUTH, t, p_n0_m=v[:, _TR_P:_TR_P + 3], v_ned_mps=v[:, _TR_V:_TR_V + 3],
                            q_body_to_ned=v[:, _TR_Q:_TR_Q + 4], styled=styled)
                 # truth attitude is body-to-local-NED; near the pad that is the n0 frame (display only)
@@ -772,6 +813,7 @@ class RerunSink(Sink):
             _path_style(rec, TRUTH, styled)
             rec.send_columns(path3d(TRUTH), indexes=tl,
                              columns=rr.Points3D.columns(positions=np.array(self.path_true)).partition([len(self.path_true)]))
+        self._sent_paths = (len(self.path_est), len(self.path_true))
         rec.flush()
 
     def _references(self, spans: dict[str, tuple[int, int]], end: bool = False) -> None:
