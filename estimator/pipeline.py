@@ -242,6 +242,7 @@ class Estimator:
         self.gaps: list[dict] = []  # gaps in the IMU stream: start_s, end_s, duration_s, action
         self.last_temp_degc: float | None = None  # the temperature HIL_SENSOR reported with the latest sample
         self._warm = False
+        self._wmm_last: tuple | None = None
         self._new_run()
 
     # ------------------------------------------------------------------ run state
@@ -822,7 +823,7 @@ class Estimator:
         decl_deg = o.declination_deg
         if decl_deg is None:
             lat, lon, alt = frame.n0_to_geodetic(np.zeros(3))
-            decl_deg = wmm_declination_deg(lat, lon, alt, self.utc_unix_us)
+            decl_deg = self._wmm(lat, lon, alt)[0]
         self.declination_used_deg = decl_deg
         decl = math.radians(decl_deg)
         m_mean = self.static.m_mean if o.use_mag else None
@@ -861,11 +862,20 @@ class Estimator:
         if m_mean is not None:
             # the Earth field from the World Magnetic Model at the reference point (n0 = NED there):
             # with it, the magnetometer bias is told apart from the field and the heading
-            _decl, m_wmm = wmm_field(*frame.n0_to_geodetic(np.zeros(3)), self.utc_unix_us)
+            _decl, m_wmm = self._wmm(*frame.n0_to_geodetic(np.zeros(3)))
             if m_wmm is not None:
                 m_n, sig_mn = m_wmm, i.mag_earth_wmm_uT
         bg = self.static.w_mean - E.qdcm(q).T @ frame.omega_ie_n0
         self._start_filter(t, frame, q, m_n, bg, p_theta, None, how, sig_mn)
+
+    def _wmm(self, lat_deg: float, lon_deg: float, alt_m: float) -> tuple[float, np.ndarray | None]:
+        """`wmm_field` at a point on the stream's date, the last answer kept: the static alignment asks for
+        the declination and the field at the same point (the model costs milliseconds in Python)."""
+        key = (lat_deg, lon_deg, alt_m, self.utc_unix_us)
+        if self._wmm_last is None or self._wmm_last[0] != key:
+            self._wmm_last = (key, wmm_field(lat_deg, lon_deg, alt_m, self.utc_unix_us))
+        decl, field_ned = self._wmm_last[1]
+        return decl, None if field_ned is None else field_ned.copy()
 
     def _launcher_cov(self, q_launcher: np.ndarray) -> np.ndarray:
         """Covariance (3, 3) of the attitude error (global small angle, n0) of the surveyed launcher.
