@@ -225,10 +225,6 @@ class Estimator:
         self.decoder = Decoder(self.opt.signing_key)
         self.stream = StreamTracker(self.opt.restart_back_s)
         self.sinks = list(sinks or [])
-        #: sinks that take the compiled runs' rows in hand-overs (`_hand_over`, `RerunSink.add_blocks`), and
-        #: the others (run by run, in the order of the per-datagram hooks)
-        self._free = [s for s in self.sinks if getattr(s, "order_free", False) and hasattr(s, "add_blocks")]
-        self._ordered = [s for s in self.sinks if s not in self._free]
         #: per compiled run since the last hand-over: (raw rows, estimate times, estimates, innovation records,
         #: truth comparisons)
         self._pending: list[tuple] = []
@@ -244,6 +240,16 @@ class Estimator:
         self._warm = False
         self._wmm_last: tuple | None = None
         self._new_run()
+
+    @property
+    def _free(self) -> list:
+        """The sinks that take the compiled runs' rows in hand-overs (`_hand_over`, `RerunSink.add_blocks`)."""
+        return [s for s in self.sinks if getattr(s, "order_free", False) and hasattr(s, "add_blocks")]
+
+    @property
+    def _ordered(self) -> list:
+        """The other sinks: run by run, in the order of the per-datagram hooks."""
+        return [s for s in self.sinks if not (getattr(s, "order_free", False) and hasattr(s, "add_blocks"))]
 
     # ------------------------------------------------------------------ run state
     def _new_run(self) -> None:

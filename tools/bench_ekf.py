@@ -1,4 +1,4 @@
-"""`python tools/bench.py ekf [--tlog FILE] [--no-rrd] [--per-datagram] [--repeat N]`: estimator replay throughput.
+"""`python tools/bench.py ekf [--tlog FILE | --flight] [--no-rrd] [--per-datagram] [--repeat N]`: estimator replay throughput.
 
 `python tools/bench.py ekf --profiles [--seeds N] [--jobs J] [--only NAME,...] [--json FILE]`: accuracy and
 consistency on the profile suite `configs/profiles/*.toml` (and the survey cases), N seeded real flights
@@ -12,7 +12,10 @@ the real default flight: N seeded runs of simulator -> sensors -> MAVLink -> est
 prints each run's figures, the mean NEES over the runs and its two-sided 95 % chi-square band
 chi2inv(0.025, N n)/N .. chi2inv(0.975, N n)/N (n = 9 dof; reference/sensors.md "Filter consistency").
 
-Replays a recorded flight (default: the committed tests/data/thesis_first25s.tlog.gz, 1 kHz IMU) through
+Replays a recorded flight (default: the committed tests/data/thesis_first25s.tlog.gz, 1 kHz IMU; --flight:
+the whole flight of --config (default: the thesis flight), launch to impact, streamed by the emulator in
+process first, seed --seed0, with that seed's surveyed pad and launcher and the configuration's sensor
+specification, as `rockethil run`'s offline path gives them) through
 `estimator.pipeline.Estimator` -- decoding, filter, Rerun logging to a temporary .rrd -- on one core, in
 batches as `rockethil estimate --replay` feeds it (`Estimator.feed_many`; --per-datagram: `feed`, the live
 path), and prints the speed as a multiple of real time (target >= 200x) and the cost per IMU sample (target
@@ -55,6 +58,8 @@ def _pymavlink_reference_us() -> float:
 def main(argv: list[str]) -> int:
     ap = argparse.ArgumentParser(prog="python tools/bench.py ekf")
     ap.add_argument("--tlog", default=str(DEFAULT_TLOG))
+    ap.add_argument("--flight", action="store_true",
+                    help="replay the whole flight of --config (emulated in process first, seed --seed0)")
     ap.add_argument("--pad", default="38.60,33.60,930.0")
     # the default recording was made with the rail at 87 deg (the thesis configuration now stands it at 89)
     ap.add_argument("--launcher", default="87.0,0.0,0.0", help="surveyed launcher EL,AZ,ROLL deg ('' for none)")
@@ -80,9 +85,12 @@ def main(argv: list[str]) -> int:
     from estimator import tlog
     from estimator.pipeline import Estimator, EstimatorOptions
 
-    datagrams = list(tlog.datagrams(a.tlog))
-    pad = tuple(float(v) for v in a.pad.split(","))
-    launcher = tuple(float(v) for v in a.launcher.split(",")) if a.launcher else None
+    if a.flight:
+        datagrams, opts = _emulated_flight(a.config, a.seed0)
+    else:
+        datagrams = list(tlog.datagrams(a.tlog))
+        opts = {"pad": tuple(float(v) for v in a.pad.split(",")),
+                "launcher_deg": tuple(float(v) for v in a.launcher.split(",")) if a.launcher else None}
 
     def sinks_in(td: str) -> list:
         if a.no_rrd:
@@ -92,9 +100,9 @@ def main(argv: list[str]) -> int:
         return [RerunSink(path=os.path.join(td, "bench.rrd"))]
 
     if a.fingerprint or a.against:
-        return _fingerprint_main(a, datagrams, EstimatorOptions(pad=pad, launcher_deg=launcher))
+        return _fingerprint_main(a, datagrams, EstimatorOptions(**opts))
     with tempfile.TemporaryDirectory() as td:  # warm-up: kernels and lazy imports, outside the timed region
-        warm = Estimator(EstimatorOptions(pad=pad, launcher_deg=launcher), sinks_in(td))
+        warm = Estimator(EstimatorOptions(**opts), sinks_in(td))
         if a.per_datagram:
             for d in datagrams:
                 warm.feed(d)
@@ -105,7 +113,7 @@ def main(argv: list[str]) -> int:
     runs = []
     for _ in range(max(1, a.repeat)):
         with tempfile.TemporaryDirectory() as td:
-            est = Estimator(EstimatorOptions(pad=pad, launcher_deg=launcher), sinks_in(td))
+            est = Estimator(EstimatorOptions(**opts), sinks_in(td))
             w0, c0 = time.perf_counter(), time.process_time()
             if a.per_datagram:
                 for d in datagrams:
@@ -116,7 +124,7 @@ def main(argv: list[str]) -> int:
             wall, cpu = time.perf_counter() - w0, time.process_time() - c0
         n_imu = res["link"]["sensor_received"]
         sim_s = n_imu * (res["link"]["nominal_step_us"] or 1000) * 1e-6
-        r = {"tlog": a.tlog, "imu_samples": n_imu, "sim_s": sim_s, "wall_s": wall, "cpu_s": cpu,
+        r = {"tlog": "whole flight, emulated" if a.flight else a.tlog, "imu_samples": n_imu, "sim_s": sim_s, "wall_s": wall, "cpu_s": cpu,
              "speed_x_wall": sim_s / wall, "speed_x_cpu": sim_s / cpu, "us_per_imu_wall": wall / n_imu * 1e6,
              "us_per_imu_cpu": cpu / n_imu * 1e6, "rerun": not a.no_rrd, "position_rms_m": res["position_rms_m"]}
         runs.append(r["us_per_imu_cpu"])
@@ -138,6 +146,24 @@ def main(argv: list[str]) -> int:
         print(f"  load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores; machine reference: pymavlink parses "
               f"one HIL_SENSOR in {best['pymavlink_parse_us_per_hil_sensor']:.1f} us here (~8-10 us on an idle core)")
     return 0
+
+
+def _emulated_flight(config: str | None, seed: int) -> tuple[list[bytes], dict]:
+    """The datagrams of one whole flight of `config` streamed by the emulator in process (seed `seed`), and
+    the estimator options `rockethil run`'s offline path gives (surveyed pad and launcher of the seed, the
+    configuration's sensor specification)."""
+    from emulator.sensors.config import load_sensor_config
+    from rockethil.config import load_config
+    from rockethil.offline import make_emulator
+    from rockethil.survey import surveyed_site
+
+    raw = load_config(config)
+    site = surveyed_site(raw, seed)
+    datagrams: list[bytes] = []
+    make_emulator(raw, seed, datagrams.append).run()
+    return datagrams, dict(pad=site.pad, launcher_deg=site.launcher, pad_sigma_ned_m=site.pad_sigma_ned_m,
+                           launcher_sigma_deg=site.launcher_sigma_deg, sensor_spec=load_sensor_config(raw),
+                           sensor_spec_source=f"configuration {config or '(built-in thesis)'}")
 
 
 # ---------------------------------------------------------------------------- results fingerprint
