@@ -67,6 +67,10 @@ MOVING_IMU_SAMPLES = 50
 MOVING_GPS_FIXES = 3
 #: datagrams framed and checked at once by `Estimator.feed_many`
 FEED_MANY_CHUNK = 4096
+_NO_T, _NO_X = np.zeros(0, dtype=np.int64), np.zeros((0, S.NX))  # no estimates logged
+#: the sensors of the compiled loop's innovation records: code -> (name, measurement dimension)
+_SENSORS = {FP.SENSOR_MAG: ("mag", 3), FP.SENSOR_BARO: ("baro", 1), FP.SENSOR_RAIL_VEL: ("rail_vel", 3),
+            FP.SENSOR_PAD_POS: ("pad_pos", 3)}
 
 
 @dataclass
@@ -221,6 +225,9 @@ class Estimator:
         self.decoder = Decoder(self.opt.signing_key)
         self.stream = StreamTracker(self.opt.restart_back_s)
         self.sinks = list(sinks or [])
+        #: per compiled run since the last hand-over: (raw rows, estimate times, estimates, innovation records,
+        #: truth comparisons)
+        self._pending: list[tuple] = []
         self.summary = SummaryAccumulator()
         self.gps_dup = 0
         self.truth_without_sensor = 0
@@ -231,7 +238,18 @@ class Estimator:
         self.gaps: list[dict] = []  # gaps in the IMU stream: start_s, end_s, duration_s, action
         self.last_temp_degc: float | None = None  # the temperature HIL_SENSOR reported with the latest sample
         self._warm = False
+        self._wmm_last: tuple | None = None
         self._new_run()
+
+    @property
+    def _free(self) -> list:
+        """The sinks that take the compiled runs' rows in hand-overs (`_hand_over`, `RerunSink.add_blocks`)."""
+        return [s for s in self.sinks if getattr(s, "order_free", False) and hasattr(s, "add_blocks")]
+
+    @property
+    def _ordered(self) -> list:
+        """The other sinks: run by run, in the order of the per-datagram hooks."""
+        return [s for s in self.sinks if not (getattr(s, "order_free", False) and hasattr(s, "add_blocks"))]
 
     # ------------------------------------------------------------------ run state
     def _new_run(self) -> None:
@@ -368,6 +386,7 @@ class Estimator:
         i, n = 0, len(datagrams)
         while i < n:
             if not self._batch_ready():
+                self._hand_over()
                 self.feed(datagrams[i])
                 i += 1
                 continue
@@ -386,10 +405,12 @@ class Estimator:
                             self._process(self.decoder.decode(chunk[k - 1][tail:]), t, [t])
                         j = k
                         continue
+                self._hand_over()
                 self.feed(chunk[j])
                 j += 1
                 if not self._batch_ready() or (d._want_sys, d._want_comp) != sender:  # (a new sender: scan again)
                     break
+            self._hand_over()
             i += j
 
     def _batch_ready(self) -> bool:
@@ -445,6 +466,8 @@ class Estimator:
             self._fp_ip[FP.I_HAS_PAD] = self.rail_f.pad is not None
         log_t, log_x, log_p = self._fp_log
         recs = self._fp_rec
+        # the logged covariances are copied only for a sink that reads them (`Sink.estimate_block`)
+        ip[FP.I_LOG_P] = any(getattr(s, "uses_covariance", True) for s in self.sinks)
         k = FP.advance(j0, b.rows, ip, fp, f.x, f.P, f.acc, f.hist, f.consts, f.qparams, log_t, log_x, log_p,
                        recs, self._fp_truth)
         if k == j0:
@@ -457,16 +480,50 @@ class Estimator:
         n_log = int(ip[FP.I_N_LOG])
         if n_log:
             self.prev_log_t_us = int(ip[FP.I_PREV_LOG])
-        groups = self._innovation_records(int(ip[FP.I_N_REC]))
-        for s in self.sinks:
-            for g in groups:
-                s.innovations(g)
-            if n_log:
-                s.estimate_block(log_t[:n_log], log_x[:n_log], log_p[:n_log])
+        n_rec = int(ip[FP.I_N_REC])
+        recs = self._innovation_records(n_rec) if n_rec else None
+        if n_log:
+            for s in self._ordered:
+                s.estimate_block(log_t[:n_log], log_x[:n_log], log_p[:n_log] if ip[FP.I_LOG_P] else None)
         n_truth = int(ip[FP.I_N_TRUTH])
-        if n_truth:
-            self._truth_rows(n_truth)
+        truth = self._truth_rows(n_truth) if n_truth else None
+        if self._free:
+            self._pending.append((b.rows[j0:k], log_t[:n_log].copy(), log_x[:n_log].copy(), recs, truth))
         return k
+
+    def _hand_over(self) -> None:
+        """Hand the rows of the compiled runs since the last hand-over to the order-free sinks (`add_blocks`)
+        at once: before any datagram goes through `feed`, and at the end of each chunk of `feed_many`."""
+        pend = self._pending
+        if not pend:
+            return
+        self._pending = []
+        raw = np.concatenate([p[0] for p in pend]) if len(pend) > 1 else pend[0][0]
+        raw_ends = np.cumsum([len(p[0]) for p in pend])
+        est_t = np.concatenate([p[1] for p in pend])
+        est_x = np.concatenate([p[2] for p in pend])
+        est_ends = np.cumsum([len(p[1]) for p in pend])
+        recs = [p[3] for p in pend if p[3] is not None]
+        innov = []
+        if recs:
+            recs = np.concatenate(recs)
+            for code, (name, m) in _SENSORS.items():
+                r = recs[recs[:, FP.R_SENSOR] == code]
+                if len(r):
+                    innov.append((name, r[:, FP.R_T].astype(np.int64), r[:, FP.R_R:FP.R_R + m],
+                                  r[:, FP.R_VAR:FP.R_VAR + m], r[:, FP.R_TR]))
+        truths = [p[4] for p in pend if p[4] is not None]
+        truth = None
+        if truths:
+            tb = np.concatenate(truths)
+            truth = (tb[:, FP.T_T].astype(np.int64), tb[:, FP.T_P:FP.T_P + 3], tb[:, FP.T_V:FP.T_V + 3],
+                     tb[:, FP.T_QT:FP.T_QT + 4], tb[:, FP.T_QE:FP.T_QE + 4], tb[:, FP.T_ROW:FP.T_ROW + TABLE_COLS])
+        t_us = raw[:, FP.B_T].astype(np.int64)
+        raw_args = (t_us, raw[:, FP.B_GYRO:FP.B_GYRO + 3], raw[:, FP.B_ACCEL:FP.B_ACCEL + 3],
+                    raw[:, FP.B_MAG:FP.B_MAG + 3], raw[:, FP.B_HAS_MAG] != 0.0, raw[:, FP.B_P],
+                    raw[:, FP.B_HAS_BARO] != 0.0)
+        for s in self._free:
+            s.add_blocks(raw_args, raw_ends, est_t, est_x, est_ends, innov, truth)
 
     def _advance_static(self, b: FP.Batch, j0: int) -> int:
         """`_advance_batch` before the filter starts: `fastpath.advance_static`, then the bookkeeping of the
@@ -490,6 +547,8 @@ class Estimator:
             self.last_truth_t_us = int(ip[FP.I_LAST_TRUTH])
             self.summary.truth_source = "SIM_STATE"
         self._taken(b, j0, k)
+        if self._free:
+            self._pending.append((b.rows[j0:k], _NO_T, _NO_X, None, None))
         return k
 
     def _taken(self, b: FP.Batch, j0: int, k: int) -> None:
@@ -499,74 +558,103 @@ class Estimator:
         st = self.stream
         r = b.rows[j0:k]
         m = k - j0
-        frames = int(r[:, FP.B_FRAMES].sum())
-        c = self.decoder.c
         left = int(ip[FP.I_TAIL_LEFT])  # the last datagram's tail is decoded (and counted) by the caller
-        own = r[:m - left]
+        frames, foreign, n_sim, i_baro, i_mag = FP.taken_counts(r, left)
+        c = self.decoder.c
         c.datagrams += m - left
         self.decoder._trusted_dg = c.datagrams
-        c.foreign_sender += int(own[:, FP.B_FOREIGN].sum())
+        c.foreign_sender += foreign
         c.messages += frames
         c.by_type["HIL_SENSOR"] = c.by_type.get("HIL_SENSOR", 0) + frames
-        n_sim = int(own[:, FP.B_SIM].sum())  # SIM_STATEs the loop took (compared or not due): counted as decoded
-        if n_sim:
+        if n_sim:  # SIM_STATEs the loop took (compared or not due): counted as decoded
             c.messages += n_sim
             c.by_type["SIM_STATE"] = c.by_type.get("SIM_STATE", 0) + n_sim
         t_us = r[:, FP.B_T].astype(np.int64)
-        times = t_us.tolist()
-        t_last = times[-1]
+        t_last = int(t_us[-1])
         st.received += m
         st.last_t_us = t_last
-        st.remember_many(times)
+        st.remember_many(t_us[-st.recent.maxlen:].tolist())
         self.liftoff.count = int(ip[FP.I_LIFTOFF_COUNT])
         self.t_us = t_last
-        has_baro = r[:, FP.B_HAS_BARO] != 0.0
-        has_mag = r[:, FP.B_HAS_MAG] != 0.0
-        hb = np.flatnonzero(has_baro)
-        if hb.size:
-            self.last_baro = (times[hb[-1]], float(r[hb[-1], FP.B_P]))
-        hm = np.flatnonzero(has_mag)
-        if hm.size:
-            self.last_mag = (times[hm[-1]], r[hm[-1], FP.B_MAG:FP.B_MAG + 3].copy())
-        self.prev_imu = (t_last, r[-1, FP.B_GYRO:FP.B_GYRO + 3].copy(), r[-1, FP.B_ACCEL:FP.B_ACCEL + 3].copy())
+        if i_baro >= 0:
+            self.last_baro = (int(t_us[i_baro]), float(r[i_baro, FP.B_P]))
+        if i_mag >= 0:
+            self.last_mag = (int(t_us[i_mag]), r[i_mag, FP.B_MAG:FP.B_MAG + 3].copy())
+        last = r[-1]
+        self.prev_imu = (t_last, last[FP.B_GYRO:FP.B_GYRO + 3].copy(), last[FP.B_ACCEL:FP.B_ACCEL + 3].copy())
         self.sensor_ticks_in_last_datagram = [t_last]
-        for s in self.sinks:
-            s.raw_imu_block(t_us, r[:, FP.B_GYRO:FP.B_GYRO + 3], r[:, FP.B_ACCEL:FP.B_ACCEL + 3],
-                            r[:, FP.B_MAG:FP.B_MAG + 3], has_mag, r[:, FP.B_P], has_baro)
+        if self._ordered:
+            has_mag = r[:, FP.B_HAS_MAG] != 0.0
+            has_baro = r[:, FP.B_HAS_BARO] != 0.0
+            for s in self._ordered:
+                s.raw_imu_block(t_us, r[:, FP.B_GYRO:FP.B_GYRO + 3], r[:, FP.B_ACCEL:FP.B_ACCEL + 3],
+                                r[:, FP.B_MAG:FP.B_MAG + 3], has_mag, r[:, FP.B_P], has_baro)
 
-    def _truth_rows(self, n: int) -> None:
+    def _truth_rows(self, n: int) -> np.ndarray:
         """The first n truth comparisons of `fastpath.advance` into the summary and the sinks (the rest of
-        `_truth` for a SIM_STATE)."""
+        `_truth` for a SIM_STATE): as columns to a sink with `truth_block` (`RerunSink`), else row by row
+        (`Sink.truth`)."""
         self.summary.truth_source = "SIM_STATE"
         flying = self.liftoff.flying
-        for o in self._fp_truth[:n]:
-            t = int(o[FP.T_T])
-            rec = self.summary.add_row(o[FP.T_ROW:FP.T_ROW + TABLE_COLS].copy(), o[FP.T_X:FP.T_X + S.NX].copy(), flying)
-            for s in self.sinks:
-                s.truth(t, o[FP.T_P:FP.T_P + 3].copy(), o[FP.T_V:FP.T_V + 3].copy(),
-                        tuple(o[FP.T_QT:FP.T_QT + 4].tolist()), o[FP.T_QE:FP.T_QE + 4].copy(), rec)
-        self.last_truth_t_us = t
+        tb = self._fp_truth[:n]
+        recs = [self.summary.add_row(o[FP.T_ROW:FP.T_ROW + TABLE_COLS].copy(), o[FP.T_X:FP.T_X + S.NX].copy(), flying)
+                for o in tb]
+        times = tb[:, FP.T_T].astype(np.int64)
+        for s in self._ordered:
+            block = getattr(s, "truth_block", None)
+            if block is not None:
+                block(times, tb[:, FP.T_P:FP.T_P + 3], tb[:, FP.T_V:FP.T_V + 3], tb[:, FP.T_QT:FP.T_QT + 4],
+                      tb[:, FP.T_QE:FP.T_QE + 4], tb[:, FP.T_ROW:FP.T_ROW + TABLE_COLS])
+                continue
+            for i, o in enumerate(tb):
+                s.truth(int(times[i]), o[FP.T_P:FP.T_P + 3].copy(), o[FP.T_V:FP.T_V + 3].copy(),
+                        tuple(o[FP.T_QT:FP.T_QT + 4].tolist()), o[FP.T_QE:FP.T_QE + 4].copy(), recs[i])
+        self.last_truth_t_us = int(times[-1])
+        return tb.copy() if self._free else tb
 
-    def _innovation_records(self, n: int) -> list[list[Innovation]]:
-        """The first n records of `fastpath.advance` counted and turned into Innovations, grouped by sample."""
-        groups: list[list[Innovation]] = []
-        t_prev = None
+    def _innovation_records(self, n: int) -> np.ndarray:
+        """The first n records of `fastpath.advance` counted (in order, as the fusion modules count them) and
+        handed to the sinks: as columns per sensor to a sink with `innovation_block` (`RerunSink`), else
+        as `estimator.fusion.Innovation`s grouped by sample (`Sink.innovations`)."""
+        recs = self._fp_rec[:n]
         sensors = {FP.SENSOR_MAG: ("mag", 3, self.mag_f.count), FP.SENSOR_BARO: ("baro", 1, self.baro_f.count),
                    FP.SENSOR_RAIL_VEL: ("rail_vel", 3, self.rail_f.vel), FP.SENSOR_PAD_POS: ("pad_pos", 3, self.rail_f.pos)}
-        for row in self._fp_rec[:n]:
-            name, m, counter = sensors[float(row[FP.R_SENSOR])]
-            ok = bool(row[FP.R_OK])
-            nis = float(row[FP.R_NIS])
-            counter.count(ok, nis, m)
-            t = int(row[FP.R_T])
-            rec = Innovation(name, t, row[FP.R_Z:FP.R_Z + m].copy(), row[FP.R_R:FP.R_R + m].copy(),
-                             row[FP.R_VAR:FP.R_VAR + m].copy(), nis, float(row[FP.R_TR]), ok)
-            if t == t_prev:
-                groups[-1].append(rec)
-            else:
-                groups.append([rec])
-                t_prev = t
-        return groups
+        present = []
+        for code, (_name, m, counter) in sensors.items():  # `Counter.count` of each record, in order
+            fused, rejected, counter.nis_sum = FP.count_records(recs, code, counter.nis_sum)
+            if fused or rejected:
+                present.append(code)
+                counter.fused += fused
+                counter.rejected += rejected
+                if fused:
+                    counter.dof = m
+        groups: list[list[Innovation]] | None = None
+        for s in self._ordered:
+            block = getattr(s, "innovation_block", None)
+            if block is not None:
+                for code in present:
+                    name, m, _counter = sensors[code]
+                    r = recs[recs[:, FP.R_SENSOR] == code]
+                    block(name, r[:, FP.R_T].astype(np.int64), r[:, FP.R_R:FP.R_R + m], r[:, FP.R_VAR:FP.R_VAR + m],
+                          r[:, FP.R_TR])
+                continue
+            if groups is None:
+                groups = []
+                t_prev = None
+                for row in recs:
+                    name, m, _counter = sensors[float(row[FP.R_SENSOR])]
+                    t = int(row[FP.R_T])
+                    rec = Innovation(name, t, row[FP.R_Z:FP.R_Z + m].copy(), row[FP.R_R:FP.R_R + m].copy(),
+                                     row[FP.R_VAR:FP.R_VAR + m].copy(), float(row[FP.R_NIS]), float(row[FP.R_TR]),
+                                     bool(row[FP.R_OK]))
+                    if t == t_prev:
+                        groups[-1].append(rec)
+                    else:
+                        groups.append([rec])
+                        t_prev = t
+            for g in groups:
+                s.innovations(g)
+        return recs.copy() if self._free else recs
 
     def _merge_secondary(self, tk: SensorTick, others: list[SensorTick] | None) -> None:
         """Use a secondary instance's accelerometer while the primary one saturates (any axis at
@@ -621,6 +709,7 @@ class Estimator:
 
     # ------------------------------------------------------------------ internals
     def _flush_run(self) -> None:
+        self._hand_over()
         for s in self.sinks:
             s.flush()
 
@@ -743,7 +832,7 @@ class Estimator:
         decl_deg = o.declination_deg
         if decl_deg is None:
             lat, lon, alt = frame.n0_to_geodetic(np.zeros(3))
-            decl_deg = wmm_declination_deg(lat, lon, alt, self.utc_unix_us)
+            decl_deg = self._wmm(lat, lon, alt)[0]
         self.declination_used_deg = decl_deg
         decl = math.radians(decl_deg)
         m_mean = self.static.m_mean if o.use_mag else None
@@ -782,11 +871,20 @@ class Estimator:
         if m_mean is not None:
             # the Earth field from the World Magnetic Model at the reference point (n0 = NED there):
             # with it, the magnetometer bias is told apart from the field and the heading
-            _decl, m_wmm = wmm_field(*frame.n0_to_geodetic(np.zeros(3)), self.utc_unix_us)
+            _decl, m_wmm = self._wmm(*frame.n0_to_geodetic(np.zeros(3)))
             if m_wmm is not None:
                 m_n, sig_mn = m_wmm, i.mag_earth_wmm_uT
         bg = self.static.w_mean - E.qdcm(q).T @ frame.omega_ie_n0
         self._start_filter(t, frame, q, m_n, bg, p_theta, None, how, sig_mn)
+
+    def _wmm(self, lat_deg: float, lon_deg: float, alt_m: float) -> tuple[float, np.ndarray | None]:
+        """`wmm_field` at a point on the stream's date, the last answer kept: the static alignment asks for
+        the declination and the field at the same point (the model costs milliseconds in Python)."""
+        key = (lat_deg, lon_deg, alt_m, self.utc_unix_us)
+        if self._wmm_last is None or self._wmm_last[0] != key:
+            self._wmm_last = (key, wmm_field(lat_deg, lon_deg, alt_m, self.utc_unix_us))
+        decl, field_ned = self._wmm_last[1]
+        return decl, None if field_ned is None else field_ned.copy()
 
     def _launcher_cov(self, q_launcher: np.ndarray) -> np.ndarray:
         """Covariance (3, 3) of the attitude error (global small angle, n0) of the surveyed launcher.
