@@ -86,10 +86,10 @@ class NoiseParams:
     # the gyro misalignment and g-sensitivity states to 4e-4 (and the bias walk from 5e-5 to 2e-5), and
     # the accelerometer's from 1e-2 to 5e-3 (30 flights: mean NEES 8.65, 9.18 after lift-off; on the rail
     # it is about 0.5, as the simulated pad and launcher are exact, see README "Known limits").
-    gyro_nd_radps_rthz: float = 4.0e-4
-    accel_nd_mps2_rthz: float = 5.0e-3
+    gyro_nd_radps_rthz: float = 2.87e-4
+    accel_nd_mps2_rthz: float = 2.64e-3
     gyro_bias_rw: float = 2.0e-5  # rad/s/sqrt(s): the temperature drift of the bias (BMI088: 0.015 deg/s/K)
-    accel_bias_rw: float = 1.0e-3  # m/s^2/sqrt(s)
+    accel_bias_rw: float = 1.85e-4  # m/s^2/sqrt(s)
     mag_earth_rw_uT: float = 0.01  # uT/sqrt(s)
     mag_bias_rw_uT: float = 0.01
     baro_bias_rw_m: float = 0.3  # m/sqrt(s)

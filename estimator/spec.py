@@ -13,10 +13,10 @@ BMI088, RM3100, MS5611, u-blox M9-class receiver, the filter's tuning of referen
 The mapping (each figure: the datasheet term plus the model error the state does not carry, added in
 quadrature; the model-error terms are the same for every part, so a better part gives a tighter filter):
 
-* white noise of the strapdown prediction, per axis: q = N^2 + N_model^2, N the one-sided noise density
-  (IEEE Std 952 angle/velocity random walk), N_model `GYRO_MODEL_ND` / `ACCEL_MODEL_ND` (vibration and the
-  gyroscope's temperature-dependent scale factor; tuned on the reference suite for a mean NEES at its
-  expectation over seeded flights);
+* white noise of the strapdown prediction, per axis: q = N^2 + res^2 / (12 rate) + N_model^2, N the
+  one-sided noise density (IEEE Std 952 angle/velocity random walk), the quantization step as white noise,
+  N_model `GYRO_MODEL_ND` / `ACCEL_MODEL_ND` (what the error states leave: the scale factor's temperature
+  drift, the trapezoid's error at high rates; set with the profile suite's mean NEES over 30 seeds);
 * bias random walk: K^2 + 2 sigma_gm^2 / tau (the Gauss-Markov bias instability as the random walk that
   gives the same variance growth over its correlation time; sigma_gm = 0.664 B / 0.6183, as the emulator's
   model, `emulator.sensors.imu`) + (temperature coefficient x `THERMAL_RATE_K_RTS`)^2 (the sensor's
@@ -41,13 +41,13 @@ from typing import Any
 
 G0 = 9.80665
 #: model-error white-noise terms added in quadrature to the datasheet densities (see the module docstring)
-GYRO_MODEL_ND = 3.2e-4  # rad/s/sqrt(Hz): sqrt(4.0e-4^2 - BMI088's 2.44e-4^2), the reference tuning
-ACCEL_MODEL_ND = 4.7e-3  # m/s^2/sqrt(Hz): sqrt(5.0e-3^2 - BMI088's 1.72e-3^2)
+GYRO_MODEL_ND = 1.5e-4  # rad/s/sqrt(Hz)
+ACCEL_MODEL_ND = 2.0e-3  # m/s^2/sqrt(Hz)
 #: the sensor temperature's wander in flight, K/sqrt(s), times the datasheet's temperature coefficient of
 #: the bias gives the bias's temperature walk
 THERMAL_RATE_K_RTS = 0.077
 GYRO_BIAS_RW_FLOOR = 1.0e-6  # rad/s/sqrt(s)
-ACCEL_BIAS_RW_FLOOR = 1.0e-3  # m/s^2/sqrt(s): what a fixed-body model leaves to the accelerometer bias
+ACCEL_BIAS_RW_FLOOR = 1.0e-4  # m/s^2/sqrt(s)
 #: what the magnetometer state does not carry: the field's change along the trajectory between the field
 #: state's random-walk steps and the soft-iron residual of a calibrated installation (0.06 % of 50 uT)
 MAG_MODEL_UT = 0.03  # uT
@@ -66,10 +66,10 @@ class FilterModel:
 
     source: str  # "configuration FILE", "specification", or "built-in defaults"
     imu_preset: str = "bmi088"
-    gyro_nd_radps_rthz: float = 4.0e-4
-    accel_nd_mps2_rthz: float = 5.0e-3
+    gyro_nd_radps_rthz: float = 2.87e-4  # the default suite's BMI088 through `filter_model`
+    accel_nd_mps2_rthz: float = 2.64e-3
     gyro_bias_rw: float = 2.0e-5
-    accel_bias_rw: float = 1.0e-3
+    accel_bias_rw: float = 1.85e-4
     gyro_turn_on_radps: float = 2.0e-3  # rail start (the rest data measure the bias)
     gyro_turn_on_flight_radps: float = 0.02  # in-flight start: the datasheet's zero-rate offset
     accel_turn_on_mps2: float = 0.2
@@ -170,8 +170,10 @@ def filter_model(spec, imu_instance: int = 0, source: str = "specification") -> 
         raise ValueError(f"sensor specification: no IMU instance {imu_instance} with a gyroscope")
     a, g = imu.accel, imu.gyro
     m.imu_preset = imu.preset
-    m.gyro_nd_radps_rthz = math.hypot(g.noise_density, GYRO_MODEL_ND)
-    m.accel_nd_mps2_rthz = math.hypot(a.noise_density, ACCEL_MODEL_ND)
+    q_g = g.resolution**2 / 12.0 / imu.rate_hz  # quantization as white noise, (unit)^2/Hz
+    q_a = a.resolution**2 / 12.0 / imu.rate_hz
+    m.gyro_nd_radps_rthz = math.sqrt(g.noise_density**2 + q_g + GYRO_MODEL_ND**2)
+    m.accel_nd_mps2_rthz = math.sqrt(a.noise_density**2 + q_a + ACCEL_MODEL_ND**2)
     m.gyro_bias_rw = _bias_rw(g, GYRO_BIAS_RW_FLOOR)
     m.accel_bias_rw = _bias_rw(a, ACCEL_BIAS_RW_FLOOR)
     m.gyro_turn_on_flight_radps = max(_vmax(g.turn_on_bias), 1e-4)
