@@ -1,10 +1,11 @@
 """Rerun recording (rerun-sdk 0.41) of one estimator run, logged in columns, with a layout for reading it.
 
 Logging. Everything is buffered in Python lists and sent with `rr.send_columns` (integer-nanosecond
-`rr.TimeColumn("sim_time", duration=...)`) when the buffered span exceeds `flush_sim_s` (20 s) of simulation
-time or `flush_wall_s` (1 s) of wall time, so logging costs a few microseconds per sample and a hard kill loses
-at most about a second. (Each flush costs about a millisecond per entity in rerun: a replay at tens of times
-real time flushes on the wall clock, not every few seconds of simulation.) `close()` flushes, sends the final
+`rr.TimeColumn("sim_time", duration=...)`) when the buffered span exceeds `flush_sim_s` (60 s) of simulation
+time or `flush_wall_s` (1 s) of wall time, so logging costs about a microsecond per IMU sample and a hard kill
+loses at most about a second. (Each flush costs about 0.1 ms per entity in rerun, some 40 entities: a replay at
+a hundred times real time flushes on the simulation clock, every 60 s of flight; a flush with nothing new
+sends nothing.) `close()` flushes, sends the final
 layout (the camera framed on the whole trajectory, one tab per flight phase) and disconnects (the file's footer
 is written). A file that cannot be created, or a viewer URL rerun refuses, raises OSError with rerun's reason.
 
@@ -541,8 +542,11 @@ def _decimate(t_us: np.ndarray, last_us: int, period_us: int) -> tuple[np.ndarra
 class RerunSink(Sink):
     """The estimator's recording (see the module docstring for entities and layout)."""
 
+    #: the logged estimates' covariances are not recorded (`Estimator.feed_many` need not copy them)
+    uses_covariance = False
+
     def __init__(self, path: str | None = None, viewer: str | None = None, app_id: str = APP_ID,
-                 flush_sim_s: float = 20.0, flush_wall_s: float = 1.0, path_rate_hz: float = 10.0):
+                 flush_sim_s: float = 60.0, flush_wall_s: float = 1.0, path_rate_hz: float = 10.0):
         self.rec = rr.RecordingStream(app_id)
         self.live = bool(viewer)
         bp = blueprint()
@@ -566,6 +570,7 @@ class RerunSink(Sink):
         self.last_path_est = self.last_path_true = -(10**18)
         self.last_flush_wall = time.monotonic()
         self.last_flush_t_us: int | None = None
+        self._sent_paths = (0, 0)  # lengths of the 3-D paths at the last flush
         self.last_t_us = 0
         # per reference line (gate, NEES band): (time of its last row, last time of its data), us
         self.ref_t_us: dict[str, tuple] = {}
@@ -613,6 +618,7 @@ class RerunSink(Sink):
     def new_run(self) -> None:
         self.flush()
         self.path_est, self.path_true = [], []
+        self._sent_paths = (0, 0)
 
     def raw_imu(self, t_us, gyro, accel, mag_uT, pressure_pa) -> None:
         """Raw channels: mag and baro at their rates, the IMU decimated to 100 Hz (gyro/accel: 3-sequences)."""
@@ -630,6 +636,12 @@ class RerunSink(Sink):
         """`raw_imu` for consecutive rows (see `Sink.raw_imu_block`): the magnetometer and barometer rows at
         once, then the IMU decimated to 100 Hz; one flush check for the block."""
         t_us = np.asarray(t_us, dtype=np.int64)
+        keep = self._add_raw(t_us, gyro, accel, mag_uT, has_mag, pressure_pa, has_baro)
+        if keep.size:
+            self._tick_block(int(t_us[keep[-1]]), keep.size)
+
+    def _add_raw(self, t_us, gyro, accel, mag_uT, has_mag, pressure_pa, has_baro) -> np.ndarray:
+        """The buffering of `raw_imu_block`; returns the indices of the IMU rows kept."""
         if has_mag.any():
             self._mag.add_block(t_us[has_mag], mag_uT[has_mag])
         if has_baro.any():
@@ -638,7 +650,44 @@ class RerunSink(Sink):
         if keep.size:
             self._gyro.add_block(t_us[keep], gyro[keep])
             self._accel.add_block(t_us[keep], accel[keep])
-            self._tick_block(int(t_us[keep[-1]]), keep.size)
+        return keep
+
+    #: `Estimator.feed_many` may hand this sink the rows of several compiled runs at once (`add_blocks`), later
+    #: than the per-datagram hooks of the samples in between: every stream is put back in time order at the
+    #: flush, and nothing here depends on the order of the hooks but the raw and estimate decimations, whose
+    #: rows never come from both paths between two hand-overs
+    order_free = True
+
+    def add_blocks(self, raw: tuple, raw_ends: np.ndarray, est_t: np.ndarray, est_x: np.ndarray, est_ends: np.ndarray,
+                   innovations: list, truth: tuple | None) -> None:
+        """The rows of consecutive compiled runs at once (`Estimator.feed_many`), as `raw_imu_block`,
+        `innovation_block`, `estimate_block` and `truth_block` on each run in turn would buffer them, with
+        one flush check at the end: raw = the arguments of `raw_imu_block` for all runs, raw_ends (runs,)
+        the end of each run's rows; est_t (k,), est_x (k, NX) the logged estimates and est_ends their ends
+        per run; innovations [(sensor, t, innovation, variance, test ratio)]; truth the arguments of
+        `truth_block` or None. The time of the last flush check is that of the last run with a kept raw row
+        or an estimate (its last estimate if it has one), as the hooks run by run would leave it."""
+        t_raw = raw[0]
+        keep = self._add_raw(*raw)
+        for args in innovations:
+            self.innovation_block(*args)
+        if truth is not None:
+            self.truth_block(*truth)
+        if len(est_t):
+            self._est.add_block(est_t, est_x[:, :_EST_LEN].copy())
+            k, self.last_path_est = _decimate(est_t, self.last_path_est, self.path_period_us)
+            self.path_est.extend(est_x[k, S.XP:S.XP + 3].astype(np.float32))
+        n = keep.size + len(est_t)
+        if not n:
+            return
+        kept_ends = np.searchsorted(keep, raw_ends)
+        for b in range(len(raw_ends) - 1, -1, -1):
+            if est_ends[b] > (est_ends[b - 1] if b else 0):
+                self._tick_block(int(est_t[est_ends[b] - 1]), n)
+                return
+            if kept_ends[b] > (kept_ends[b - 1] if b else 0):
+                self._tick_block(int(t_raw[keep[kept_ends[b] - 1]]), n)
+                return
 
     def initialised(self, frame, t_us) -> None:
         self.frame = frame
@@ -678,15 +727,33 @@ class RerunSink(Sink):
             self._s(f"innovation/{r.sensor}").add(r.t_us, np.concatenate((r.innovation, r.variance)))
             self._s(f"test_ratio/{r.sensor}").add(r.t_us, (r.test_ratio,))
 
+    def innovation_block(self, sensor: str, t_us: np.ndarray, innovation: np.ndarray, variance: np.ndarray,
+                         test_ratio: np.ndarray) -> None:
+        """`innovations` for the records of one sensor at once (`Estimator.feed_many`): times (k,), innovations
+        and their variances (k, m), test ratios (k,)."""
+        if not len(t_us):
+            return
+        self._s(f"innovation/{sensor}").add_block(t_us, np.concatenate((innovation, variance), axis=1))
+        self._s(f"test_ratio/{sensor}").add_block(t_us, test_ratio.reshape(-1, 1).copy())
+
     def truth(self, t_us, p_true, v_true, q_true_ned, q_est_ned, rec) -> None:
         v = v_true if v_true is not None else (math.nan,) * 3
         row = np.concatenate([p_true, v, q_true_ned,
                               rec["err_pos_ned_m"], rec["sig_pos_ned_m"], rec["err_vel_ned_mps"], rec["sig_vel_ned_mps"],
                               rec["err_att_ned_rad"], rec["sig_att_ned_rad"], [rec["nees"]]])
-        self._s("truth").add(t_us, row)
-        if t_us - self.last_path_true >= 1_000_000:  # truth: a dot per second
-            self.last_path_true = t_us
-            self.path_true.append(np.asarray(p_true, dtype=np.float32))
+        self._s("truth").add(t_us, row)  # (the 3-D dots, one per second, are taken at the flush)
+
+    def truth_block(self, t_us: np.ndarray, p_true: np.ndarray, v_true: np.ndarray, q_true_ned: np.ndarray,
+                    q_est_ned: np.ndarray, rows: np.ndarray) -> None:
+        """`truth` for consecutive comparisons at once (`Estimator.feed_many`): times (k,), true position and
+        velocity n0 (k, 3), true and estimated attitude body to NED (k, 4), and the summary's rows
+        (`estimator.summary.truth_row`, (k, TABLE_COLS): the errors, sigmas and NEES that `truth` takes from
+        the record). The arrays are copied."""
+        if not len(t_us):
+            return
+        block = np.concatenate((p_true, v_true, q_true_ned, rows[:, 2:5], rows[:, 12:15], rows[:, 5:8],
+                                rows[:, 15:18], rows[:, 8:11], rows[:, 18:21], rows[:, 11:12]), axis=1)
+        self._s("truth").add_block(np.array(t_us, dtype=np.int64), block)
 
     # ---------------------------------------------------------------- sending
     def flush(self) -> None:
@@ -694,6 +761,9 @@ class RerunSink(Sink):
             return
         self.last_flush_wall = time.monotonic()
         self.last_flush_t_us = self.last_t_us
+        sent = (len(self.path_est), len(self.path_true))
+        if sent == self._sent_paths and not any(self.streams.values()):
+            return  # nothing new since the last flush
         rec, styled = self.rec, self.styled
         spans: dict[str, tuple[int, int]] = {}
         for name, s in self.streams.items():
@@ -707,6 +777,10 @@ class RerunSink(Sink):
                            styled=styled)
                 self._phases(t, pos, vel)
             elif name == "truth":
+                # the truth's 3-D dots: one per second, over the rows in time order (rows the batched path
+                # handed over late are in place here)
+                keep, self.last_path_true = _decimate(t, self.last_path_true, 1_000_000)
+                self.path_true.extend(v[keep, _TR_P:_TR_P + 3].astype(np.float32))
                 log_source(rec, TRUTH, t, p_n0_m=v[:, _TR_P:_TR_P + 3], v_ned_mps=v[:, _TR_V:_TR_V + 3],
                            q_body_to_ned=v[:, _TR_Q:_TR_Q + 4], styled=styled)
                 # truth attitude is body-to-local-NED; near the pad that is the n0 frame (display only)
@@ -739,6 +813,7 @@ class RerunSink(Sink):
             _path_style(rec, TRUTH, styled)
             rec.send_columns(path3d(TRUTH), indexes=tl,
                              columns=rr.Points3D.columns(positions=np.array(self.path_true)).partition([len(self.path_true)]))
+        self._sent_paths = (len(self.path_est), len(self.path_true))
         rec.flush()
 
     def _references(self, spans: dict[str, tuple[int, int]], end: bool = False) -> None:
