@@ -8,6 +8,7 @@ import math
 
 import numpy as np
 
+from earthmodel.atmosphere import pressure_pa, temperature_at_pressure_k
 from estimator import ekf as E
 from estimator import state as S
 from estimator.align import euler_to_quat
@@ -105,12 +106,12 @@ def test_baro_bias_is_a_pressure_offset_hand_computed():
     there (rho g = 7.21 Pa/m), and dz/db is the density ratio 1.636."""
     frame = LocalFrame(*PAD)
     x = S.initial_nominal()
-    p_pad = B._pressure_pa(170.0)
+    p_pad = pressure_pa(170.0)
     b = B.pressure_altitude_m(p_pad) - B.pressure_altitude_m(p_pad + 50.0)
     assert abs(b - 4.230) < 2e-3
     x[S.XBB] = b
     x[S.XP:S.XP + 3] = frame.geodetic_to_n0(PAD[0], PAD[1], 5000.0)
-    p = B._pressure_pa(5000.0) - 50.0  # reads 50 Pa low: higher
+    p = pressure_pa(5000.0) - 50.0  # reads 50 Pa low: higher
     z, hz, H = B.predict(x, frame.consts(), p)
     assert abs((z[0] - 5000.0) - 6.932) < 5e-3
     assert abs((hz[0] - 5000.0) - 6.932) < 5e-3

@@ -35,7 +35,18 @@ def test_the_filter_model_comes_from_the_presets_and_changes_with_them(tmp_path)
     built with the hobby specification runs on those numbers, not on the default's."""
     ref = filter_model(load_sensor_spec(_write(tmp_path, "")))
     assert ref.imu_preset == "bmi088" and ref.accel_range_mps2 == pytest.approx(0.995 * 24 * G0)
-    assert ref.gyro_nd_radps_rthz == pytest.approx(math.hypot(0.014 * math.pi / 180, GYRO_MODEL_ND))
+    # noise density, the quantization step as white noise (res^2 / 12 / rate) and the model term
+    res_g = math.radians(1.0) / 16.384
+    assert ref.gyro_nd_radps_rthz == pytest.approx(
+        math.sqrt(math.radians(0.014) ** 2 + res_g**2 / 12 / 1000.0 + GYRO_MODEL_ND**2))
+    # the built-in model is the default suite's
+    from estimator.spec import FilterModel
+
+    b = FilterModel.builtin()
+    assert b.gyro_nd_radps_rthz == pytest.approx(ref.gyro_nd_radps_rthz, rel=2e-3)
+    assert b.accel_nd_mps2_rthz == pytest.approx(ref.accel_nd_mps2_rthz, rel=2e-3)
+    assert b.accel_bias_rw == pytest.approx(ref.accel_bias_rw, rel=2e-3)
+    assert b.mag_noise_uT == pytest.approx(ref.mag_noise_uT, rel=2e-2)
     assert ref.gps_tau_s == pytest.approx(100.0) and ref.gps_sigma_h_m == pytest.approx(1.27)
     hobby = load_sensor_spec(_write(tmp_path, """
 [[sensors.imu]]
@@ -52,7 +63,8 @@ rate_hz = 1.0
 """))
     m = filter_model(hobby)
     assert m.imu_preset == "icm42688" and m.accel_range_mps2 == pytest.approx(0.995 * 16 * G0)
-    assert m.accel_nd_mps2_rthz == pytest.approx(math.hypot(70e-6 * G0, ACCEL_MODEL_ND))
+    res_a = hobby.imu[0].accel.resolution
+    assert m.accel_nd_mps2_rthz == pytest.approx(math.sqrt((70e-6 * G0) ** 2 + res_a**2 / 12 / 1000.0 + ACCEL_MODEL_ND**2))
     res_uT = 1e-4 / 6842.0 * 1e6
     assert m.mag_noise_uT == pytest.approx(math.sqrt(0.32**2 + res_uT**2 / 12 + MAG_MODEL_UT**2))
     assert m.mag_rate_hz == 40.0 and m.gps_rate_hz == 1.0
