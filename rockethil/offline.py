@@ -167,6 +167,73 @@ class TruthFigures:
         if self.at_impact is None and int(truth.phase) == 5:  # FlightPhase.LANDED
             self.at_impact = truth
 
+    def update(self, traj) -> None:
+        """`__call__` on every row of `traj` (a `sim.truth.Trajectory`, rows in time order), in columns:
+        the same figures bit for bit (the same IEEE operations in the same order; the squares that
+        `__call__` takes with ``**`` are taken so again for the rows that can hold the maximum)."""
+        import numpy as np
+
+        n = len(traj.t_us)
+        if n == 0:
+            return
+        t_us = np.asarray(traj.t_us)
+        h = -np.asarray(traj.ned_m)[:, 2]
+        hh = np.where(np.isnan(h), -math.inf, h)
+        i = int(np.argmax(hh))  # the first of the highest (strict > in __call__)
+        if hh[i] > self.h_max:
+            self.h_max = float(h[i])
+            self.t_apogee = int(t_us[i]) * 1e-6
+        v = np.asarray(traj.v_ned_mps)
+        self.v2_max = self._max_square_sum(v, self.v2_max)
+        mach = np.asarray(traj.mach)
+        m = float(np.max(np.where(np.isnan(mach), -math.inf, mach)))
+        if m > self.mach_max:
+            self.mach_max = m
+        f = np.asarray(traj.f_body_mps2)
+        f0, f1, f2 = f[:, 0], f[:, 1], f[:, 2]
+        f2n = f0 * f0 + f1 * f1 + f2 * f2
+        k = int(np.argmax(np.where(np.isnan(f2n), -math.inf, f2n)))
+        if f2n[k] > self.f2_max:
+            self.f2_max = float(f2n[k])
+        if self.limit2 != math.inf:
+            q = np.asarray(traj.q_body_to_ned)
+            w, x, y, z = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
+            g = np.asarray(traj.g_ned_mps2)
+            g0, g1, g2 = g[:, 0], g[:, 1], g[:, 2]
+            a0 = (w * w + x * x - y * y - z * z) * f0 + 2.0 * (x * y - w * z) * f1 + 2.0 * (x * z + w * y) * f2 + g0
+            a1 = 2.0 * (x * y + w * z) * f0 + (w * w - x * x + y * y - z * z) * f1 + 2.0 * (y * z - w * x) * f2 + g1
+            a2 = 2.0 * (x * z - w * y) * f0 + 2.0 * (y * z + w * x) * f1 + (w * w - x * x - y * y + z * z) * f2 + g2
+            over = np.flatnonzero(a0 * a0 + a1 * a1 + a2 * a2 > self.limit2)
+            for t in t_us[over].tolist():
+                t = t * 1e-6
+                if self.over_limit and t <= self.over_limit[-1][1]:
+                    self.over_limit[-1][1] = t + self.reacq_s
+                else:
+                    self.over_limit.append([t, t + self.reacq_s])
+        self.last = traj.row(n - 1)
+        if self.at_impact is None:
+            landed = np.flatnonzero(np.asarray(traj.phase) == 5)  # FlightPhase.LANDED
+            if landed.size:
+                self.at_impact = traj.row(int(landed[0]))
+
+    @staticmethod
+    def _max_square_sum(v, current: float) -> float:
+        """max(current, max of float(v0) ** 2 + float(v1) ** 2 + float(v2) ** 2 over the rows), with
+        Python's ``**`` (libm pow) on the rows within a few ulp of the column-wise maximum."""
+        import numpy as np
+
+        s = v[:, 0] * v[:, 0] + v[:, 1] * v[:, 1] + v[:, 2] * v[:, 2]
+        s = np.where(np.isnan(s), -math.inf, s)
+        top = float(np.max(s))
+        if top < current * (1.0 - 1e-12):
+            return current
+        near = np.flatnonzero(s >= top * (1.0 - 1e-12))
+        for a, b, c in v[near].tolist():
+            x = a ** 2 + b ** 2 + c ** 2
+            if x > current:
+                current = x
+        return current
+
     def result(self, events=()) -> dict[str, float]:
         out = {
             "apogee_m": self.h_max,
@@ -212,13 +279,15 @@ SUMMARY_KEYS = ("position_rms_m", "position_max_m", "velocity_rms_mps", "tilt_rm
                 "outside3_gpsloss_max")
 
 
-def run_flight(raw: RawConfig, seed: int, surveyed=None) -> tuple[dict[str, Any], dict[str, float]]:
+def run_flight(raw: RawConfig, seed: int, surveyed=None, *, per_tick: bool = False) -> tuple[dict[str, Any], dict[str, float]]:
     """Fly `raw` once through emulator and estimator in this process.
 
     The estimator is given the surveyed pad and launcher of run seed `seed` (`rockethil.survey`; or
-    `surveyed`, a `Surveyed`, when given). Returns (estimator summary with ``datagrams``/``bytes``
-    counts, the ``survey`` block (`Surveyed.as_dict`) and the consistency figures of
-    `consistency_figures` added; truth figures of `TruthFigures`).
+    `surveyed`, a `Surveyed`, when given). The link's datagrams come from `emulator.link.bulk.BulkEmulator`
+    (the open-loop flight in bulk: byte for byte the datagrams of the per-tick `Emulator`, which
+    `per_tick` selects instead). Returns (estimator summary with ``datagrams``/``bytes`` counts, the
+    ``survey`` block (`Surveyed.as_dict`) and the consistency figures of `consistency_figures` added;
+    truth figures of `TruthFigures`).
     """
     from rockethil.survey import surveyed_site
 
@@ -226,23 +295,36 @@ def run_flight(raw: RawConfig, seed: int, surveyed=None) -> tuple[dict[str, Any]
     est = make_estimator(raw, site.pad, site.launcher, pad_sigma_ned_m=site.pad_sigma_ned_m,
                          launcher_sigma_deg=site.launcher_sigma_deg)
     counts = {"datagrams": 0, "bytes": 0}
-    pending: list[bytes] = []  # the estimator takes the stream in batches (Estimator.feed_many)
-
-    def sink(datagram: bytes) -> None:
-        counts["datagrams"] += 1
-        counts["bytes"] += len(datagram)
-        pending.append(datagram)
-        if len(pending) >= 2000:
-            est.feed_many(pending)
-            pending.clear()
 
     from emulator.sensors.config import load_sensor_config
 
     gps = load_sensor_config(raw).gps
     figures = TruthFigures(gps[0].max_accel_mps2, gps[0].reacquisition_s) if gps else TruthFigures()
-    emu = make_emulator(raw, seed, sink, truth_sink=figures)
-    emu.run()
-    est.feed_many(pending)
+    if per_tick:
+        pending: list[bytes] = []  # the estimator takes the stream in batches (Estimator.feed_many)
+
+        def sink(datagram: bytes) -> None:
+            counts["datagrams"] += 1
+            counts["bytes"] += len(datagram)
+            pending.append(datagram)
+            if len(pending) >= 2000:
+                est.feed_many(pending)
+                pending.clear()
+
+        emu = make_emulator(raw, seed, sink, truth_sink=figures)
+        emu.run()
+        est.feed_many(pending)
+        events = getattr(emu.sim, "events", ())
+    else:
+        from emulator.link.bulk import BulkEmulator
+
+        bulk = BulkEmulator(raw, seed=seed)
+        for datagrams, rows in bulk.chunks():
+            figures.update(rows)
+            est.feed_many(datagrams)
+        counts["datagrams"] = bulk.datagrams_sent
+        counts["bytes"] = bulk.bytes_sent
+        events = bulk.events
     summary = dict(est.finish() or {})
     summary.update(counts)
     summary["survey"] = site.as_dict()
@@ -256,7 +338,7 @@ def run_flight(raw: RawConfig, seed: int, surveyed=None) -> tuple[dict[str, Any]
             inside |= (table[:, 0] >= a) & (table[:, 0] <= b)
         summary.update({k.replace("outside3_", "outside3_gpsloss_"): v
                         for k, v in consistency_figures(table[inside]).items()})
-    return summary, figures.result(getattr(emu.sim, "events", ()))
+    return summary, figures.result(events)
 
 
 #: axes of the consistency figures: (name, error column, sigma column) of `SummaryAccumulator.table`

@@ -121,6 +121,20 @@ class SensorSuite:
         Equal, bit for bit, to calling `step` on every row of `traj` with a fresh suite of the same seed.
         Returns {sensor name: {column: array with a leading sample axis}} (see the module docstring).
         """
+        out = self.measure_rows(traj)
+        t_last = int(np.asarray(traj.t_us)[-1]) if len(traj.t_us) else -1
+        for name, kind, _model, _period in self.sensors:
+            rec = out[name]
+            if kind == "gps" and rec:
+                keep = rec["t_deliver_us"] <= t_last
+                out[name] = {k: v[keep] for k, v in rec.items()}
+        return out
+
+    def measure_rows(self, traj) -> dict[str, dict[str, np.ndarray]]:
+        """The readings measured at the rows of `traj` (ticks in time order), continuing this suite's
+        streams and state: consecutive slices of a flight give the readings of the whole flight, so a
+        flight can be sensed chunk by chunk. Unlike `batch`, every GPS fix measured in `traj` is returned,
+        also those delivered (``t_deliver_us``) after its last row: the caller delivers them."""
         parts: dict[str, list[dict]] = {name: [] for name, *_ in self.sensors}
         n = len(traj.t_us)
         t_all = np.asarray(traj.t_us, dtype=np.int64)
@@ -140,7 +154,6 @@ class SensorSuite:
                         continue
                 cols = {k: np.asarray(getattr(traj, k))[idx] for k in NEEDS[kind]}
                 parts[name].append(model.measure(cols))
-        t_last = int(t_all[-1]) if n else -1
         out = {}
         for name, kind, model, period in self.sensors:
             chunks = parts[name]
@@ -148,9 +161,5 @@ class SensorSuite:
                 rec = chunks[0] if len(chunks) == 1 else {k: np.concatenate([c[k] for c in chunks]) for k in chunks[0]}
             else:
                 rec = {}
-            if kind == "gps" and rec:
-                keep = rec["t_deliver_us"] <= t_last
-                rec = {k: v[keep] for k, v in rec.items()}
             out[name] = rec
         return out
-
