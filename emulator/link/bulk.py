@@ -542,8 +542,10 @@ class BulkEmulator:
             frames[j] = msg.pack(mav)
             self.counts[msg.get_type()] += 1
         mav.seq = self._seq
-        self.counts["HIL_SENSOR"] += n_hs
-        self.counts["SIM_STATE"] += n_ss
+        if n_hs:
+            self.counts["HIL_SENSOR"] += n_hs
+        if n_ss:
+            self.counts["SIM_STATE"] += n_ss
         rare_len = np.array([len(f) for f in frames], np.int64)
         rare_start = np.zeros(n_r + 1, np.int64)
         np.cumsum(rare_len, out=rare_start[1:])
