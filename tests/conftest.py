@@ -15,4 +15,5 @@ def pytest_sessionstart(session):
 
     # 12 s of the default flight: rail wait, ignition, rail exit, the first GPS and baro fusions.
     raw = load_config(None, overrides={"simulation": {"t_end_s": 12.0}})
-    run_flight(raw, seed=0)
+    run_flight(raw, seed=0)  # the bulk path (emulator.link.bulk)
+    run_flight(load_config(None, overrides={"simulation": {"t_end_s": 1.0}}), seed=0, per_tick=True)  # tick kernels

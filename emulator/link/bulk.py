@@ -83,9 +83,24 @@ def _payload_lengths(pay):
     return out
 
 
+def _x25_table() -> np.ndarray:
+    """CRC-16/MCRF4XX (MAVLink's X.25 CRC) of every byte value from a zero register, for the
+    byte-at-a-time table form crc = (crc >> 8) ^ T[(crc ^ b) & 0xFF] of pymavlink's `x25crc.accumulate`."""
+    t = np.zeros(256, np.int64)
+    for v in range(256):
+        crc = 0
+        tmp = (v ^ (crc & 0xFF)) & 0xFF
+        tmp = (tmp ^ (tmp << 4)) & 0xFF
+        t[v] = ((crc >> 8) ^ (tmp << 8) ^ (tmp << 3) ^ (tmp >> 4)) & 0xFFFF
+    return t
+
+
+_X25 = _x25_table()
+
+
 @njit(cache=True)
 def _write_frames(out, starts, kind, row, seq, pay0, len0, id0, ex0, pay1, len1, id1, ex1, rare, rare_start,
-                  sysid, compid):
+                  sysid, compid, table):
     """Frame every record into `out` at `starts`: kind 0/1 a row of payload table 0/1 (HIL_SENSOR,
     SIM_STATE) framed here (MAVLink 2 header, truncated payload, X.25 CRC over header[1:] + payload +
     CRC_EXTRA, as pymavlink's MAVLink_message._pack); kind 2 a frame made by pymavlink, copied."""
@@ -123,14 +138,55 @@ def _write_frames(out, starts, kind, row, seq, pay0, len0, id0, ex0, pay1, len1,
         else:
             for j in range(plen):
                 out[p + 10 + j] = pay1[r, j]
-        crc = 0xFFFF
-        for j in range(1, 10 + plen + 1):
-            b8 = out[p + j] if j < 10 + plen else extra
-            tmp = (b8 ^ (crc & 0xFF)) & 0xFF
-            tmp = (tmp ^ (tmp << 4)) & 0xFF
-            crc = ((crc >> 8) ^ (tmp << 8) ^ (tmp << 3) ^ (tmp >> 4)) & 0xFFFF
-        out[p + 10 + plen] = crc & 0xFF
-        out[p + 11 + plen] = crc >> 8
+    # the CRCs, four frames at a time: four independent dependency chains keep the core busy (one table
+    # lookup per byte is latency-bound)
+    m_all = kind.shape[0]
+    idx = np.empty(4, np.int64)
+    a = np.empty(4, np.int64)
+    e = np.empty(4, np.int64)
+    crc = np.empty(4, np.int64)
+    g = 0
+    while g < m_all:
+        while g < m_all and kind[g] == 2:
+            g += 1
+        if g >= m_all:
+            break
+        cnt = 0
+        h = g
+        while h < m_all and cnt < 4:
+            if kind[h] != 2:
+                idx[cnt] = h
+                cnt += 1
+            h += 1
+        g = h
+        shortest = 1 << 30
+        for c in range(cnt):
+            mm = idx[c]
+            plen = len0[row[mm]] if kind[mm] == 0 else len1[row[mm]]
+            a[c] = starts[mm] + 1
+            e[c] = starts[mm] + 10 + plen
+            crc[c] = 0xFFFF
+            if e[c] - a[c] < shortest:
+                shortest = e[c] - a[c]
+        if cnt == 4:
+            a0, a1, a2, a3 = a[0], a[1], a[2], a[3]
+            c0 = c1 = c2 = c3 = 0xFFFF
+            for j in range(shortest):
+                c0 = (c0 >> 8) ^ table[(c0 ^ out[a0 + j]) & 0xFF]
+                c1 = (c1 >> 8) ^ table[(c1 ^ out[a1 + j]) & 0xFF]
+                c2 = (c2 >> 8) ^ table[(c2 ^ out[a2 + j]) & 0xFF]
+                c3 = (c3 >> 8) ^ table[(c3 ^ out[a3 + j]) & 0xFF]
+            crc[0], crc[1], crc[2], crc[3] = c0, c1, c2, c3
+            for c in range(4):
+                a[c] += shortest
+        for c in range(cnt):
+            cc = crc[c]
+            for j in range(a[c], e[c]):
+                cc = (cc >> 8) ^ table[(cc ^ out[j]) & 0xFF]
+            mm = idx[c]
+            cc = (cc >> 8) ^ table[(cc ^ (ex0 if kind[mm] == 0 else ex1)) & 0xFF]
+            out[e[c]] = cc & 0xFF
+            out[e[c] + 1] = cc >> 8
 
 
 @njit(cache=True)
@@ -360,7 +416,7 @@ class BulkEmulator:
             dgs = self._encode_chunk(traj)
             self.ticks += len(traj.t_us)
             self.datagrams_sent += len(dgs)
-            self.bytes_sent += sum(map(len, dgs))
+            self.bytes_sent += self._chunk_bytes
             yield dgs, traj
 
     # ------------------------------------------------------------------ one chunk's stream
@@ -524,10 +580,13 @@ class BulkEmulator:
         sub = np.concatenate([hs_sub, np.zeros(n_ss, np.int64), np.array([r[2] for r in rare], np.int64)])
         kind = np.concatenate([np.zeros(n_hs, np.int64), np.ones(n_ss, np.int64), np.full(n_r, 2, np.int64)])
         src = np.concatenate([np.arange(n_hs), np.arange(n_ss), np.arange(n_r)])
-        order = np.lexsort((sub, slot, tick))
+        order = np.argsort(tick * 8 + slot, kind="stable")  # within a slot: HIL_SENSORs by instance, GPS in order
+        if n_r and not (np.diff(sub[order][slot[order] == 3]) >= 0).all():  # (the order rare was built in)
+            order = np.lexsort((sub, slot, tick))
         tick, kind, src = tick[order], kind[order], src[order]
         m_total = len(order)
         if m_total == 0:
+            self._chunk_bytes = 0
             return []
         seq = (self._seq + np.arange(m_total)) % 256
         self._seq = (self._seq + m_total) % 256
@@ -561,11 +620,12 @@ class BulkEmulator:
         out = np.empty(int(starts[-1]), np.uint8)
         _write_frames(out, starts, kind, src, seq.astype(np.int64), hs, len0, HIL_SENSOR.id, HIL_SENSOR.crc_extra,
                       ss, len1, SIM_STATE.id, SIM_STATE.crc_extra, rare_flat, rare_start,
-                      self.cfg.system_id, self.cfg.component_id)
+                      self.cfg.system_id, self.cfg.component_id, _X25)
         # one datagram per tick with messages: the frames of its records
         cut = np.flatnonzero(np.diff(tick)) + 1
         bounds = starts[np.concatenate([[0], cut, [m_total]])].tolist()
         blob = out.tobytes()
+        self._chunk_bytes = len(blob)
         return [blob[a:b] for a, b in zip(bounds[:-1], bounds[1:])]
 
     def _deliver_gps(self, read, t_all, local, rare) -> None:
