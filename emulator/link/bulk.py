@@ -98,78 +98,74 @@ def _x25_table() -> np.ndarray:
 _X25 = _x25_table()
 
 
+#: record kinds of `_write_frames`
+K_HIL_SENSOR, K_SIM_STATE, K_PAYLOAD, K_FRAME = 0, 1, 2, 3
+
+
 @njit(cache=True)
-def _write_frames(out, starts, kind, row, seq, pay0, len0, id0, ex0, pay1, len1, id1, ex1, rare, rare_start,
-                  sysid, compid, table):
-    """Frame every record into `out` at `starts`: kind 0/1 a row of payload table 0/1 (HIL_SENSOR,
-    SIM_STATE) framed here (MAVLink 2 header, truncated payload, X.25 CRC over header[1:] + payload +
-    CRC_EXTRA, as pymavlink's MAVLink_message._pack); kind 2 a frame made by pymavlink, copied."""
-    for m in range(kind.shape[0]):
+def _write_frames(out, starts, kind, row, seq, plen, msg_id, extra, pay0, pay1, flat, flat_start, sysid, compid,
+                  table):
+    """Frame every record m into `out` at starts[m]: a MAVLink 2 frame (header with seq[m], the payload
+    truncated to plen[m] bytes, X.25 CRC over header[1:] + payload + CRC_EXTRA extra[m], as pymavlink's
+    MAVLink_message._pack) whose payload is row row[m] of table pay0 (kind 0, HIL_SENSOR) or pay1
+    (kind 1, SIM_STATE) or bytes flat[flat_start[r]:] (kind 2); kind 3 copies a ready frame
+    flat[flat_start[r]:flat_start[r + 1]]."""
+    n = kind.shape[0]
+    for m in range(n):
         p = starts[m]
         r = row[m]
         k = kind[m]
-        if k == 2:
-            a = rare_start[r]
-            b = rare_start[r + 1]
-            for j in range(b - a):
-                out[p + j] = rare[a + j]
+        if k == 3:
+            a = flat_start[r]
+            for j in range(flat_start[r + 1] - a):
+                out[p + j] = flat[a + j]
             continue
-        if k == 0:
-            plen = len0[r]
-            msg_id = id0
-            extra = ex0
-        else:
-            plen = len1[r]
-            msg_id = id1
-            extra = ex1
+        pl = plen[m]
+        mid = msg_id[m]
         out[p] = 253
-        out[p + 1] = plen
+        out[p + 1] = pl
         out[p + 2] = 0
         out[p + 3] = 0
         out[p + 4] = seq[m]
         out[p + 5] = sysid
         out[p + 6] = compid
-        out[p + 7] = msg_id & 0xFF
-        out[p + 8] = (msg_id >> 8) & 0xFF
-        out[p + 9] = (msg_id >> 16) & 0xFF
+        out[p + 7] = mid & 0xFF
+        out[p + 8] = (mid >> 8) & 0xFF
+        out[p + 9] = (mid >> 16) & 0xFF
         if k == 0:
-            for j in range(plen):
+            for j in range(pl):
                 out[p + 10 + j] = pay0[r, j]
-        else:
-            for j in range(plen):
+        elif k == 1:
+            for j in range(pl):
                 out[p + 10 + j] = pay1[r, j]
+        else:
+            a = flat_start[r]
+            for j in range(pl):
+                out[p + 10 + j] = flat[a + j]
     # the CRCs, four frames at a time: four independent dependency chains keep the core busy (one table
     # lookup per byte is latency-bound)
-    m_all = kind.shape[0]
     idx = np.empty(4, np.int64)
-    a = np.empty(4, np.int64)
-    e = np.empty(4, np.int64)
+    a4 = np.empty(4, np.int64)
+    e4 = np.empty(4, np.int64)
     crc = np.empty(4, np.int64)
     g = 0
-    while g < m_all:
-        while g < m_all and kind[g] == 2:
-            g += 1
-        if g >= m_all:
-            break
+    while g < n:
         cnt = 0
-        h = g
-        while h < m_all and cnt < 4:
-            if kind[h] != 2:
-                idx[cnt] = h
+        while g < n and cnt < 4:
+            if kind[g] != 3:
+                idx[cnt] = g
                 cnt += 1
-            h += 1
-        g = h
+            g += 1
         shortest = 1 << 30
         for c in range(cnt):
             mm = idx[c]
-            plen = len0[row[mm]] if kind[mm] == 0 else len1[row[mm]]
-            a[c] = starts[mm] + 1
-            e[c] = starts[mm] + 10 + plen
+            a4[c] = starts[mm] + 1
+            e4[c] = starts[mm] + 10 + plen[mm]
             crc[c] = 0xFFFF
-            if e[c] - a[c] < shortest:
-                shortest = e[c] - a[c]
+            if e4[c] - a4[c] < shortest:
+                shortest = e4[c] - a4[c]
         if cnt == 4:
-            a0, a1, a2, a3 = a[0], a[1], a[2], a[3]
+            a0, a1, a2, a3 = a4[0], a4[1], a4[2], a4[3]
             c0 = c1 = c2 = c3 = 0xFFFF
             for j in range(shortest):
                 c0 = (c0 >> 8) ^ table[(c0 ^ out[a0 + j]) & 0xFF]
@@ -178,15 +174,14 @@ def _write_frames(out, starts, kind, row, seq, pay0, len0, id0, ex0, pay1, len1,
                 c3 = (c3 >> 8) ^ table[(c3 ^ out[a3 + j]) & 0xFF]
             crc[0], crc[1], crc[2], crc[3] = c0, c1, c2, c3
             for c in range(4):
-                a[c] += shortest
+                a4[c] += shortest
         for c in range(cnt):
             cc = crc[c]
-            for j in range(a[c], e[c]):
+            for j in range(a4[c], e4[c]):
                 cc = (cc >> 8) ^ table[(cc ^ out[j]) & 0xFF]
-            mm = idx[c]
-            cc = (cc >> 8) ^ table[(cc ^ (ex0 if kind[mm] == 0 else ex1)) & 0xFF]
-            out[e[c]] = cc & 0xFF
-            out[e[c] + 1] = cc >> 8
+            cc = (cc >> 8) ^ table[(cc ^ extra[idx[c]]) & 0xFF]
+            out[e4[c]] = cc & 0xFF
+            out[e4[c] + 1] = cc >> 8
 
 
 @njit(cache=True)
@@ -372,7 +367,6 @@ class BulkEmulator:
         self._baros = [(name, model) for name, kind, model, _ in self.sensors.sensors if kind == "baro"]
         self._gpss = [(name, model) for name, kind, model, _ in self.sensors.sensors if kind == "gps"]
         self._pending = [_Pending() for _ in self._gpss]
-        self._heartbeat_msg = enc.heartbeat()
 
     # ------------------------------------------------------------------ simulation in chunks
     def _fly(self):
@@ -558,27 +552,33 @@ class BulkEmulator:
         ss = (sim_state_payloads(traj, ss_ticks, self.truth_point_m) if ss_ticks.size
               else np.zeros((0, SIM_STATE_DTYPE.itemsize), np.uint8))
 
-        # --- the rare messages: (tick, slot, sub, message)
-        rare: list[tuple[int, int, int, object]] = []
+        # --- the rare messages: (tick, slot, sub, message class, field values) (field values None: a
+        # pymavlink message object in the class's place, framed by pymavlink)
+        rare: list[tuple] = []
         if self.hsq_every.period_us > 0:
             from emulator.link.emulator import truth_at_point
 
             for i in np.flatnonzero(_due(self.hsq_every, t_all)).tolist():
                 rare.append((i, 2, 0, enc.hil_state_quaternion(truth_at_point(traj.row(i), self.truth_point_m),
-                                                               sat=self.sat)))
+                                                               sat=self.sat), None))
         self._deliver_gps(read, t_all, local, rare)
         for i in np.flatnonzero(_due(self.heartbeat_every, t_all)).tolist():
-            rare.append((i, 4, 0, self._heartbeat_msg))
+            rare.append((i, 4, 0, enc.HEARTBEAT, enc.HEARTBEAT_FIELDS))
         for i in np.flatnonzero(_due(self.systime_every, t_all)).tolist():
-            rare.append((i, 5, 0, enc.system_time(self.utc_start, int(t_all[i]))))
+            rare.append((i, 5, 0, enc.SYSTEM_TIME, enc.system_time_fields(self.utc_start, int(t_all[i]))))
 
         # --- the stream: records in tick order, then slot (HIL_SENSOR, SIM_STATE, HIL_STATE_QUATERNION,
         # GPS, HEARTBEAT, SYSTEM_TIME, as `Emulator._encode`), then sub-order
         n_hs, n_ss, n_r = len(hs_tick_a), len(ss_ticks), len(rare)
-        tick = np.concatenate([hs_tick_a, ss_ticks, np.array([r[0] for r in rare], np.int64)])
-        slot = np.concatenate([np.zeros(n_hs, np.int64), np.ones(n_ss, np.int64), np.array([r[1] for r in rare], np.int64)])
-        sub = np.concatenate([hs_sub, np.zeros(n_ss, np.int64), np.array([r[2] for r in rare], np.int64)])
-        kind = np.concatenate([np.zeros(n_hs, np.int64), np.ones(n_ss, np.int64), np.full(n_r, 2, np.int64)])
+        r_tick = np.array([r[0] for r in rare], np.int64)
+        r_slot = np.array([r[1] for r in rare], np.int64)
+        r_sub = np.array([r[2] for r in rare], np.int64)
+        r_ready = np.array([r[4] is None for r in rare], bool)
+        tick = np.concatenate([hs_tick_a, ss_ticks, r_tick])
+        slot = np.concatenate([np.zeros(n_hs, np.int64), np.ones(n_ss, np.int64), r_slot])
+        sub = np.concatenate([hs_sub, np.zeros(n_ss, np.int64), r_sub])
+        kind = np.concatenate([np.full(n_hs, K_HIL_SENSOR, np.int64), np.full(n_ss, K_SIM_STATE, np.int64),
+                               np.where(r_ready, K_FRAME, K_PAYLOAD).astype(np.int64)])
         src = np.concatenate([np.arange(n_hs), np.arange(n_ss), np.arange(n_r)])
         order = np.argsort(tick * 8 + slot, kind="stable")  # within a slot: HIL_SENSORs by instance, GPS in order
         if n_r and not (np.diff(sub[order][slot[order] == 3]) >= 0).all():  # (the order rare was built in)
@@ -588,38 +588,60 @@ class BulkEmulator:
         if m_total == 0:
             self._chunk_bytes = 0
             return []
-        seq = (self._seq + np.arange(m_total)) % 256
+        seq = (self._seq + np.arange(m_total, dtype=np.int64)) % 256
         self._seq = (self._seq + m_total) % 256
-        # pymavlink frames the rare messages, each with the sequence number it takes in the stream
-        rare_pos = np.flatnonzero(kind == 2)
-        frames: list[bytes] = [b""] * n_r
+        # the rare messages' payloads (`encode.payload`), or frames by pymavlink with their sequence number
+        blobs: list[bytes] = [b""] * n_r
+        r_plen = np.zeros(n_r, np.int64)
+        r_id = np.zeros(n_r, np.int64)
+        r_extra = np.zeros(n_r, np.int64)
+        r_pos = np.empty(n_r, np.int64)
+        r_pos[src[kind >= K_PAYLOAD]] = np.flatnonzero(kind >= K_PAYLOAD)
         mav = self.mav
-        for pos in rare_pos.tolist():
-            j = int(src[pos])
-            msg = rare[j][3]
-            mav.seq = int(seq[pos])
-            frames[j] = msg.pack(mav)
-            self.counts[msg.get_type()] += 1
+        for j, (_t, _s, _u, cls, fields) in enumerate(rare):
+            if fields is None:  # a message object
+                mav.seq = int(seq[r_pos[j]])
+                blobs[j] = cls.pack(mav)
+                self.counts[cls.get_type()] += 1
+                continue
+            pay = enc.payload(cls, fields)
+            k = len(pay)
+            while k > 1 and pay[k - 1] == 0:  # MAVLink 2 trailing-zero truncation
+                k -= 1
+            blobs[j] = pay
+            r_plen[j], r_id[j], r_extra[j] = k, cls.id, cls.crc_extra
+            self.counts[cls.msgname] += 1
         mav.seq = self._seq
         if n_hs:
             self.counts["HIL_SENSOR"] += n_hs
         if n_ss:
             self.counts["SIM_STATE"] += n_ss
-        rare_len = np.array([len(f) for f in frames], np.int64)
-        rare_start = np.zeros(n_r + 1, np.int64)
-        np.cumsum(rare_len, out=rare_start[1:])
-        rare_flat = np.frombuffer(b"".join(frames), np.uint8) if n_r else np.zeros(0, np.uint8)
+        flat_start = np.zeros(n_r + 1, np.int64)
+        np.cumsum([len(b_) for b_ in blobs], out=flat_start[1:])
+        flat = np.frombuffer(b"".join(blobs), np.uint8) if n_r else np.zeros(0, np.uint8)
         len0 = _payload_lengths(hs)
         len1 = _payload_lengths(ss)
-        flen = np.empty(m_total, np.int64)
-        for k_, lens in ((0, len0 + 12), (1, len1 + 12), (2, rare_len)):
+        plen = np.empty(m_total, np.int64)
+        msg_id = np.empty(m_total, np.int64)
+        extra = np.empty(m_total, np.int64)
+        for k_, lens, mid, ex in ((K_HIL_SENSOR, len0, HIL_SENSOR.id, HIL_SENSOR.crc_extra),
+                                  (K_SIM_STATE, len1, SIM_STATE.id, SIM_STATE.crc_extra),
+                                  (K_PAYLOAD, r_plen, r_id, r_extra), (K_FRAME, r_plen, r_id, r_extra)):
             sel = kind == k_
-            flen[sel] = lens[src[sel]]
+            if not sel.any():
+                continue
+            s_ = src[sel]
+            plen[sel] = lens[s_]
+            msg_id[sel] = mid if np.ndim(mid) == 0 else mid[s_]
+            extra[sel] = ex if np.ndim(ex) == 0 else ex[s_]
+        flen = plen + 12
+        ready = kind == K_FRAME
+        if ready.any():
+            flen[ready] = np.diff(flat_start)[src[ready]]
         starts = np.zeros(m_total + 1, np.int64)
         np.cumsum(flen, out=starts[1:])
         out = np.empty(int(starts[-1]), np.uint8)
-        _write_frames(out, starts, kind, src, seq.astype(np.int64), hs, len0, HIL_SENSOR.id, HIL_SENSOR.crc_extra,
-                      ss, len1, SIM_STATE.id, SIM_STATE.crc_extra, rare_flat, rare_start,
+        _write_frames(out, starts, kind, src, seq, plen, msg_id, extra, hs, ss, flat, flat_start,
                       self.cfg.system_id, self.cfg.component_id, _X25)
         # one datagram per tick with messages: the frames of its records
         cut = np.flatnonzero(np.diff(tick)) + 1
@@ -656,6 +678,6 @@ class BulkEmulator:
             g = _gps_sample(cols, i, self._gpss[s][1].cfg.instance)
             tick = int(local(t_del))
             if cfg.hil_gps:
-                rare.append((tick, 3, 2 * order, enc.hil_gps(g, sat=self.sat)))
+                rare.append((tick, 3, 2 * order, enc.HIL_GPS, enc.hil_gps_fields(g, sat=self.sat)))
             if cfg.gps_input:
-                rare.append((tick, 3, 2 * order + 1, enc.gps_input(g, self.utc_start, sat=self.sat)))
+                rare.append((tick, 3, 2 * order + 1, enc.GPS_INPUT, enc.gps_input_fields(g, self.utc_start, sat=self.sat)))

@@ -192,25 +192,26 @@ def hil_gps_velocity_fits(gps) -> bool:
     return all(abs(float(v)) * 100.0 < INT16_MAX_VALID + 0.5 for v in gps.v_ned_mps)
 
 
-def hil_gps(gps, *, sat: Saturation, time_usec: int | None = None):
+def hil_gps_fields(gps, *, sat: Saturation, time_usec: int | None = None) -> tuple:
     """HIL_GPS (#113) from a `GpsSample`: degE7, mm, cm/s (int16 saturating), eph/epv 1-sigma cm.
 
     `time_usec` is the fix's time of validity on the simulation timeline (the default), or the value
     given: PX4 stores this field as the fix's UTC time, so its link passes the UNIX time in us of the
     time of validity (`utc_unix_us`). Without a fix (fix_type < 2) the position, velocity and accuracy
-    fields carry their 'unknown' values.
+    fields carry their 'unknown' values. The field values in the message's constructor order (`hil_gps`
+    makes the message).
     """
     t_field = int(gps.t_us) if time_usec is None else int(time_usec)
     sats = int(gps.satellites) if 0 <= int(gps.satellites) < 255 else 255
     if not _gps_has_fix(gps):
-        return mavlink.MAVLink_hil_gps_message(
+        return (
             t_field, int(gps.fix_type), 0, 0, 0, UINT16_UNKNOWN, UINT16_UNKNOWN, UINT16_UNKNOWN,
             0, 0, 0, UINT16_UNKNOWN, sats, int(gps.instance), 0,
         )
     vn, ve, vd = (float(v) for v in gps.v_ned_mps)
     ground_mps = math.hypot(vn, ve)
     cog_cdeg = int(round(math.degrees(math.atan2(ve, vn)) * 100.0)) % 36000
-    return mavlink.MAVLink_hil_gps_message(
+    return (
         t_field,
         int(gps.fix_type),
         clip_int32(gps.lat_deg * 1e7, "HIL_GPS.lat", sat),
@@ -229,23 +230,29 @@ def hil_gps(gps, *, sat: Saturation, time_usec: int | None = None):
     )
 
 
-def gps_input(gps, utc_start: datetime, *, sat: Saturation):
+def hil_gps(gps, *, sat: Saturation, time_usec: int | None = None):
+    """HIL_GPS (#113) from a `GpsSample` (`hil_gps_fields`)."""
+    return mavlink.MAVLink_hil_gps_message(*hil_gps_fields(gps, sat=sat, time_usec=time_usec))
+
+
+def gps_input_fields(gps, utc_start: datetime, *, sat: Saturation) -> tuple:
     """GPS_INPUT (#232): the same fix with float m/s velocities (full range) and accuracies in m.
 
     `time_usec` is the time of validity (simulation time, as HIL_GPS); `time_week`/`time_week_ms` are
     GPS time of the fix for a run that starts at `utc_start`. hdop/vdop are not modelled (ignored).
+    The field values in the message's constructor order (`gps_input` makes the message).
     """
     unix_us = utc_unix_us(utc_start, gps.t_us)
     gps_ms = (unix_us // 1000) - GPS_EPOCH_UNIX_S * 1000 + GPS_LEAP_S * 1000
     week, week_ms = divmod(gps_ms, 7 * 24 * 3600 * 1000)
     sats = int(gps.satellites) if 0 <= int(gps.satellites) < 255 else 255
     if not _gps_has_fix(gps):
-        return mavlink.MAVLink_gps_input_message(
+        return (
             int(gps.t_us), int(gps.instance), GPS_INPUT_IGNORE_ALL, int(week_ms), int(week), int(gps.fix_type),
             0, 0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, sats, 0,
         )
     vn, ve, vd = (float(v) for v in gps.v_ned_mps)
-    return mavlink.MAVLink_gps_input_message(
+    return (
         int(gps.t_us),
         int(gps.instance),
         GPS_INPUT_IGNORE_HDOP_VDOP,
@@ -266,6 +273,11 @@ def gps_input(gps, utc_start: datetime, *, sat: Saturation):
         sats,
         0,
     )
+
+
+def gps_input(gps, utc_start: datetime, *, sat: Saturation):
+    """GPS_INPUT (#232) from a `GpsSample` (`gps_input_fields`)."""
+    return mavlink.MAVLink_gps_input_message(*gps_input_fields(gps, utc_start, sat=sat))
 
 
 def sim_state_fields(truth) -> tuple:
@@ -321,14 +333,23 @@ def hil_state_quaternion(truth, *, sat: Saturation):
     )
 
 
+#: HEARTBEAT field values: a rocket (MAV_TYPE_ROCKET) without an autopilot (MAV_AUTOPILOT_INVALID), active
+HEARTBEAT_FIELDS = (MAV_TYPE_ROCKET, MAV_AUTOPILOT_INVALID, 0, 0, MAV_STATE_ACTIVE, 3)
+
+
 def heartbeat():
     """HEARTBEAT (#0): a rocket (MAV_TYPE_ROCKET) without an autopilot (MAV_AUTOPILOT_INVALID), active."""
-    return mavlink.MAVLink_heartbeat_message(MAV_TYPE_ROCKET, MAV_AUTOPILOT_INVALID, 0, 0, MAV_STATE_ACTIVE, 3)
+    return mavlink.MAVLink_heartbeat_message(*HEARTBEAT_FIELDS)
+
+
+def system_time_fields(utc_start: datetime, t_us: int) -> tuple:
+    """SYSTEM_TIME field values of `system_time`."""
+    return (utc_unix_us(utc_start, t_us), int(t_us) // 1000)
 
 
 def system_time(utc_start: datetime, t_us: int):
     """SYSTEM_TIME (#2): UTC of simulation time `t_us` (us) and time since boot (ms)."""
-    return mavlink.MAVLink_system_time_message(utc_unix_us(utc_start, t_us), int(t_us) // 1000)
+    return mavlink.MAVLink_system_time_message(*system_time_fields(utc_start, t_us))
 
 
 def command_ack(command: int, result: int, target_system: int, target_component: int):
@@ -355,6 +376,25 @@ def _direct_ok(cls) -> bool:
 
 HIL_SENSOR = mavlink.MAVLink_hil_sensor_message
 SIM_STATE = mavlink.MAVLink_sim_state_message
+HIL_GPS = mavlink.MAVLink_hil_gps_message
+GPS_INPUT = mavlink.MAVLink_gps_input_message
+HEARTBEAT = mavlink.MAVLink_heartbeat_message
+SYSTEM_TIME = mavlink.MAVLink_system_time_message
+
+_WIRE_INDEX: dict = {}
+
+
+def payload(cls, fields: tuple) -> bytes:
+    """The (untruncated) MAVLink payload of message class `cls` with field values `fields` in its
+    constructor order: the bytes pymavlink's ``cls(*fields).pack`` puts between header and CRC before
+    MAVLink 2 truncation. Scalar fields only (no arrays)."""
+    idx = _WIRE_INDEX.get(cls)
+    if idx is None:
+        if any(cls.array_lengths):
+            raise ValueError(f"{cls.msgname}: array fields; pack it with pymavlink")
+        names = list(cls.fieldnames)
+        idx = _WIRE_INDEX[cls] = tuple(names.index(n) for n in cls.ordered_fieldnames)
+    return cls.unpacker.pack(*[fields[i] for i in idx])
 
 
 class Packer:

@@ -154,3 +154,34 @@ def test_packets_are_mavlink2_with_sequence():
     hb = decode_all(a)[0]
     assert (hb.type, hb.autopilot) == (9, 8)
     assert (hb.get_srcSystem(), hb.get_srcComponent()) == (1, 51)
+
+
+def test_payload_and_bulk_framing_equal_pymavlink_frames():
+    """`encode.payload` (constructor-order fields -> wire order) framed by the bulk framer
+    (`emulator.link.bulk._write_frames`: MAVLink 2 header, truncation, X.25 CRC) gives pymavlink's frames."""
+    from emulator.link import bulk
+
+    start = enc.parse_utc("2024-06-01")
+    sat = enc.Saturation()
+    msgs = [(enc.HIL_GPS, enc.hil_gps_fields(gps(), sat=sat)), (enc.HIL_GPS, enc.hil_gps_fields(gps(fix=0), sat=sat)),
+            (enc.GPS_INPUT, enc.gps_input_fields(gps(v=(50.0, 20.0, -800.0)), start, sat=sat)),
+            (enc.GPS_INPUT, enc.gps_input_fields(gps(fix=0), start, sat=sat)),
+            (enc.HEARTBEAT, enc.HEARTBEAT_FIELDS), (enc.SYSTEM_TIME, enc.system_time_fields(start, 123_456_789))]
+    mav = new_mav(250, 51)
+    mav.seq = 254  # the sequence number wraps
+    ref = enc.Packer(mav)
+    want = [ref.pack(cls(*fields)) for cls, fields in msgs]
+    pays = [enc.payload(cls, fields) for cls, fields in msgs]
+    plen = np.array([len(p.rstrip(b"\0")) or 1 for p in pays], np.int64)
+    assert (plen < np.array([len(p) for p in pays])).any()  # some payloads are truncated
+    flat_start = np.concatenate([[0], np.cumsum([len(p) for p in pays])]).astype(np.int64)
+    n = len(msgs)
+    starts = np.concatenate([[0], np.cumsum(plen + 12)]).astype(np.int64)
+    out = np.zeros(int(starts[-1]), np.uint8)
+    empty = np.zeros((0, 1), np.uint8)
+    bulk._write_frames(out, starts, np.full(n, bulk.K_PAYLOAD, np.int64), np.arange(n, dtype=np.int64),
+                       (254 + np.arange(n, dtype=np.int64)) % 256, plen,
+                       np.array([c.id for c, _ in msgs], np.int64), np.array([c.crc_extra for c, _ in msgs], np.int64),
+                       empty, empty, np.frombuffer(b"".join(pays), np.uint8), flat_start, 250, 51, bulk._X25)
+    got = [out[a:b].tobytes() for a, b in zip(starts[:-1], starts[1:])]
+    assert got == want
