@@ -225,7 +225,8 @@ def truth_at_point_rows(traj, rows: np.ndarray, position_m) -> dict[str, np.ndar
     r[:, 0] = np.asarray(traj.cg_from_nose_m)[rows] - position_m[0]
     r[:, 1] = position_m[1]
     r[:, 2] = position_m[2]
-    moved = r.any(axis=1)
+    cg_rate = np.asarray(traj.cg_rate_mps)[rows]
+    moved = r.any(axis=1) | (cg_rate != 0)  # `truth_at_point` returns the truth itself for neither
     if not moved.any():
         return out
     q = np.asarray(traj.q_body_to_ned)[rows]
@@ -246,6 +247,7 @@ def truth_at_point_rows(traj, rows: np.ndarray, position_m) -> dict[str, np.ndar
     wxr[:, 0] = om[:, 1] * r[:, 2] - om[:, 2] * r[:, 1]
     wxr[:, 1] = om[:, 2] * r[:, 0] - om[:, 0] * r[:, 2]
     wxr[:, 2] = om[:, 0] * r[:, 1] - om[:, 1] * r[:, 0]
+    wxr[:, 0] += cg_rate  # r' = [cg', 0, 0]: the structure moves relative to the centre of mass
     dv = np.matmul(c, wxr[:, :, None])[:, :, 0]
     a, e2 = 6378137.0, 6.69437999014e-3
     lat_l = lat.tolist()
