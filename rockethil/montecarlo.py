@@ -69,10 +69,8 @@ def prepare(config: str | None, runs: int | None, seed: int | None):
 
 
 def _client(workers: int | None, scheduler: str | None):
-    """(client, cluster or None). Local cluster: processes, one thread each, no dashboard."""
-    import logging
-
-    from distributed import Client, LocalCluster
+    """(client, cluster or None). Local cluster: `local_cluster`."""
+    from distributed import Client
 
     if scheduler is not None:
         try:
@@ -86,13 +84,30 @@ def _client(workers: int | None, scheduler: str | None):
     k = workers if workers is not None else max(1, os.cpu_count() or 1)
     if k < 1:
         raise UserError(f"--workers {k}: expected an integer >= 1")
+    cluster = local_cluster(k)
+    return Client(cluster), cluster
+
+
+#: scheduler settings of the local cluster: hand a worker its next run only when it is free (the default
+#: worker-saturation 1.1 sends a one-thread worker two tasks, so near the end of a study a run can wait
+#: behind another on a busy worker while a second worker idles)
+SCHEDULER_CONFIG = {"distributed.scheduler.worker-saturation": 1.0}
+
+
+def local_cluster(workers: int):
+    """A `LocalCluster` of `workers` single-threaded worker processes on 127.0.0.1, no dashboard, its
+    scheduler handing out runs one at a time (`SCHEDULER_CONFIG`)."""
+    import logging
     import warnings
 
-    with warnings.catch_warnings():  # "Port 8787 is already in use": another cluster on this machine; harmless
+    import dask
+    from distributed import LocalCluster
+
+    with warnings.catch_warnings(), dask.config.set(SCHEDULER_CONFIG):
+        # "Port 8787 is already in use": another cluster on this machine; harmless
         warnings.filterwarnings("ignore", message="Port .* is already in use", category=UserWarning)
-        cluster = LocalCluster(n_workers=k, threads_per_worker=1, processes=True, dashboard_address=None,
-                               host="127.0.0.1", silence_logs=logging.ERROR)
-    return Client(cluster), cluster
+        return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
+                            host="127.0.0.1", silence_logs=logging.ERROR)
 
 
 def run_study(raw, mc, runs: int, base: int, client, *, first: int = 0, progress: bool = True,
@@ -106,7 +121,7 @@ def run_study(raw, mc, runs: int, base: int, client, *, first: int = 0, progress
 
     from rockethil.offline import run_dispersed
 
-    data = raw.data
+    data = client.scatter(raw.data, broadcast=True)  # sent to each worker once, not with every run
     directory = str(raw.directory)
     futures = {}
     for i in range(first, first + runs):

@@ -4,7 +4,8 @@
 
 Each measured run is a full offline run (`rockethil.offline.run_dispersed`: dispersed simulator,
 sensors, MAVLink encoding and the estimator) of the configuration's `[montecarlo]` study. For each
-worker count K a fresh `LocalCluster` of K single-threaded processes is started; every worker first
+worker count K a fresh local cluster of K single-threaded processes is started as `rockethil montecarlo`
+starts it (`rockethil.montecarlo.local_cluster`: a worker gets its next run when it is free); every worker first
 flies one warm-up run (imports, numba compilation/cache loading), then the same N*K_max runs (run
 indices 0 .. N*K_max - 1, whatever K) are timed from submission to the last result, so every K flies
 exactly the same flights (dispersed flights differ in length; different runs per K would bias the
@@ -20,7 +21,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import logging
 import os
 import sys
 import time
@@ -29,8 +29,8 @@ from pathlib import Path
 
 def _parse(argv):
     p = argparse.ArgumentParser(prog="python tools/bench.py montecarlo", description=__doc__.split("\n\n")[0])
-    p.add_argument("--runs", type=int, default=4, help="timed runs per worker of the largest worker count "
-                   "(default 4): every worker count flies the same runs")
+    p.add_argument("--runs", type=int, default=10, help="timed runs per worker of the largest worker count "
+                   "(default 10: on 2 workers the 20 runs of a default study): every worker count flies the same runs")
     p.add_argument("--config", default=None, help="configuration (default: the built-in thesis rocket)")
     p.add_argument("--workers", default="1,2", help="comma-separated worker counts (default 1,2)")
     p.add_argument("--seed", type=int, default=0, help="base seed (default 0)")
@@ -39,23 +39,25 @@ def _parse(argv):
 
 
 def measure(raw, base: int, workers: int, n: int) -> dict:
-    """Time runs 0 .. n - 1 on a fresh local cluster of `workers` processes (after one warm-up run per
-    worker)."""
-    from distributed import Client, LocalCluster, wait
+    """Time runs 0 .. n - 1 on a fresh local cluster of `workers` processes, set up as `rockethil
+    montecarlo` sets it up (`rockethil.montecarlo.local_cluster`, the configuration scattered to the
+    workers once), after one warm-up run per worker."""
+    from distributed import Client, wait
 
+    from rockethil.montecarlo import local_cluster
     from rockethil.offline import run_dispersed
 
-    with LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
-                      host="127.0.0.1", silence_logs=logging.ERROR) as cluster, Client(cluster) as client:
+    with local_cluster(workers) as cluster, Client(cluster) as client:
         client.wait_for_workers(workers)
         addrs = sorted(client.scheduler_info()["workers"])
-        warm = [client.submit(run_dispersed, raw.data, str(raw.directory), base, 10_000 + k, workers=[a],
+        data = client.scatter(raw.data, broadcast=True)
+        warm = [client.submit(run_dispersed, data, str(raw.directory), base, 10_000 + k, workers=[a],
                               allow_other_workers=False, pure=False) for k, a in enumerate(addrs)]
         wait(warm)
         warm_rows = [f.result() for f in warm]
         load0 = os.getloadavg()[0]
         t0 = time.perf_counter()
-        futs = [client.submit(run_dispersed, raw.data, str(raw.directory), base, i, pure=False) for i in range(n)]
+        futs = [client.submit(run_dispersed, data, str(raw.directory), base, i, pure=False) for i in range(n)]
         rows = client.gather(futs)
         wall = time.perf_counter() - t0
         load1 = os.getloadavg()[0]
