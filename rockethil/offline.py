@@ -1,10 +1,11 @@
 """One whole flight in one process, without sockets: simulator -> sensors -> link -> estimator.
 
-The same code paths as `rockethil run`, only the transport differs: the emulator
-(`emulator.link.emulator.Emulator`) encodes every tick's MAVLink datagrams exactly as it would for
-UDP, and an in-process transport hands each datagram to the estimator's `feed` (the estimator's
-decoder, filter and summary are the ones `rockethil estimate` runs). No pacing: as fast as the
-CPU goes.
+The stream is the one `rockethil run` sends: without an autopilot in the loop the flight is open loop,
+so `emulator.link.bulk.BulkEmulator` makes it in bulk (the simulator in chunks of ticks, the sensors in
+batch, the MAVLink frames column-wise), byte for byte the datagrams the per-tick emulator
+(`emulator.link.emulator.Emulator` with the in-process transport; ``run_flight(..., per_tick=True)``)
+sends, in the same order; the estimator's decoder, filter and summary are the ones `rockethil estimate`
+runs, fed the datagrams in batches (`Estimator.feed_many`). No pacing: as fast as the CPU goes.
 
 `run_dispersed` is the Monte Carlo task a dask worker executes: it rebuilds run `index`'s
 configuration from (nominal data, base seed, index) alone, so any worker reproduces any run.
