@@ -185,3 +185,12 @@ def test_nan_free_figures_and_equal_run_flight_summaries():
         for k in x:
             same = x[k] == y[k] or (isinstance(x[k], float) and math.isnan(x[k]) and math.isnan(y[k]))
             assert same, (k, x[k], y[k])
+
+
+def test_a_suite_without_imus_byte_for_byte():
+    """No IMU: no HIL_SENSOR and so no SIM_STATE; the magnetometer and barometer samples have nothing to
+    ride with (dropped, as per tick); GPS, HEARTBEAT, SYSTEM_TIME and HIL_STATE_QUATERNION still go."""
+    raw = shortened(None, 3.0, {"sensors": {"imu": []}, "link": {"state_quaternion_rate_hz": 50.0}})
+    _, be = assert_same_stream(raw, seed=9, chunk_ticks=1000)
+    assert "HIL_SENSOR" not in be.counts and "SIM_STATE" not in be.counts
+    assert be.counts["HIL_STATE_QUATERNION"] == 151 and be.counts["HIL_GPS"] == 29  # t = 1 ms, then every 20 ms
