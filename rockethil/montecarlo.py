@@ -88,22 +88,32 @@ def _client(workers: int | None, scheduler: str | None):
     return Client(cluster), cluster
 
 
-#: scheduler settings of the local cluster: hand a worker its next run only when it is free (the default
-#: worker-saturation 1.1 sends a one-thread worker two tasks, so near the end of a study a run can wait
-#: behind another on a busy worker while a second worker idles)
-SCHEDULER_CONFIG = {"distributed.scheduler.worker-saturation": 1.0}
+#: dask settings of the local cluster:
+#: - hand a worker its next run only when it is free (the default worker-saturation 1.1 sends a one-thread
+#:   worker two tasks, so near the end of a study a run can wait behind another on a busy worker while a
+#:   second worker idles);
+#: - glibc malloc in the worker processes: dask's default MALLOC_TRIM_THRESHOLD_=65536 also switches off
+#:   glibc's adaptive mmap threshold, so every array above 128 KiB is a fresh mmap whose pages fault in on
+#:   first use and go back to the kernel when freed: a run of the thesis flight then takes about 60,000 page
+#:   faults and half again its CPU time. Arrays up to 32 MiB come from the heap and up to 128 MiB of free
+#:   heap stay with the worker instead.
+CLUSTER_CONFIG = {
+    "distributed.scheduler.worker-saturation": 1.0,
+    "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": 128 << 20,
+    "distributed.nanny.pre-spawn-environ.MALLOC_MMAP_THRESHOLD_": 32 << 20,
+}
 
 
 def local_cluster(workers: int):
     """A `LocalCluster` of `workers` single-threaded worker processes on 127.0.0.1, no dashboard, its
-    scheduler handing out runs one at a time (`SCHEDULER_CONFIG`)."""
+    scheduler handing out runs one at a time, the workers' malloc set for large arrays (`CLUSTER_CONFIG`)."""
     import logging
     import warnings
 
     import dask
     from distributed import LocalCluster
 
-    with warnings.catch_warnings(), dask.config.set(SCHEDULER_CONFIG):
+    with warnings.catch_warnings(), dask.config.set(CLUSTER_CONFIG):
         # "Port 8787 is already in use": another cluster on this machine; harmless
         warnings.filterwarnings("ignore", message="Port .* is already in use", category=UserWarning)
         return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,

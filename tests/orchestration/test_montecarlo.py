@@ -187,3 +187,23 @@ def test_montecarlo_on_a_scheduler_and_reproducible_on_any_worker(tmp_path, shor
                 continue
             same = first[k] == v or (first[k] is None and isinstance(v, float) and math.isnan(v))
             assert same, (k, first[k], v)
+
+
+def _worker_settings():
+    return (os.environ.get("MALLOC_TRIM_THRESHOLD_"), os.environ.get("MALLOC_MMAP_THRESHOLD_"),
+            os.environ.get("OMP_NUM_THREADS"))
+
+
+def test_local_cluster_workers_run_one_task_at_a_time_with_heap_malloc():
+    """The local cluster `rockethil montecarlo` starts: one run at a time per worker (worker-saturation 1.0)
+    and the workers' glibc malloc keeping large arrays on the heap (not dask's trim threshold of 64 KiB,
+    which makes every large array a fresh mmap), numerical libraries still single-threaded."""
+    from distributed import Client
+
+    from rockethil.montecarlo import local_cluster
+
+    with local_cluster(1) as cluster, Client(cluster) as client:
+        client.wait_for_workers(1)
+        settings = list(client.run(_worker_settings).values())
+        assert settings == [(str(128 << 20), str(32 << 20), "1")]
+        assert cluster.scheduler.WORKER_SATURATION == 1.0
