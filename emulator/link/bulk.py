@@ -8,8 +8,9 @@ the sensor suite measures them in batch (`SensorSuite.measure_rows`: bit for bit
 tick mode), and the link's messages are encoded column-wise (HIL_SENSOR and SIM_STATE payloads as numpy
 structured arrays) and framed by one compiled loop (MAVLink 2 header, trailing-zero truncation, X.25
 CRC with the message's CRC_EXTRA). The messages that come a few times a second (HIL_GPS, GPS_INPUT,
-HEARTBEAT, SYSTEM_TIME, HIL_STATE_QUATERNION) go through the very encoders of `emulator.link.encode`
-and pymavlink's framing, given the sequence number they take in the stream.
+HEARTBEAT, SYSTEM_TIME) take their field values from the very encoders of `emulator.link.encode`
+(`hil_gps_fields`, ...; `encode.payload` packs them) into the same framing loop; HIL_STATE_QUATERNION
+(only when configured) is framed by pymavlink with the sequence number it takes in the stream.
 
 Contract (tests/link/test_bulk.py): for a configuration and seed, `BulkEmulator.chunks` yields the
 datagrams `Emulator(raw, seed=seed, transport=CallbackTransport(...), speed=None).run()` sends, in the
