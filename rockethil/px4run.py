@@ -498,6 +498,8 @@ def public(summary: dict) -> dict:
 # ---------------------------------------------------------------------------- the job
 def build_emulate_argv(args, out: Path, port: int, sysid: int, emu_opts: set[str]) -> list[str]:
     """argv of ``rockethil emulate --px4`` for this run."""
+    from rockethil.run import flight_args
+
     emu = [sys.executable, "-m", "rockethil.cli", "emulate", "--px4", "--px4-port", str(port),
            "--tlog", str(out / "flight.tlog")]
     if "--peer" in emu_opts:
@@ -510,16 +512,7 @@ def build_emulate_argv(args, out: Path, port: int, sysid: int, emu_opts: set[str
         emu += ["--lockstep-timeout", repr(LOCKSTEP_TIMEOUT_S)]
     if "--connect-timeout" in emu_opts:
         emu += ["--connect-timeout", repr(PX4_START_S)]
-    if args.config:
-        emu += ["--config", str(args.config)]
-    if args.seed is not None:
-        emu += ["--seed", str(args.seed)]
-    if args.speed is not None:
-        emu += ["--speed", repr(float(args.speed))]
-    elif args.lockstep:
-        emu += ["--speed", "max"]  # the lockstep with PX4 paces the flight
-    if args.duration is not None:
-        emu += ["--duration", repr(float(args.duration))]
+    emu += flight_args(args, emu_opts)  # under --lockstep PX4 paces the flight
     if "--truth-csv" in emu_opts:
         emu += ["--truth-csv", str(out / "truth.csv")]
     if "--summary-json" in emu_opts:

@@ -224,6 +224,23 @@ def spec_args(args, est_opts: set[str]) -> list[str]:
     return [f"--config={args.config or builtin_config_path('thesis')}"]
 
 
+def flight_args(args, emu_opts: set[str]) -> list[str]:
+    """The emulator's flight arguments of `run` and `run --px4`: the configuration, the seed, the pace
+    (`--speed`; unpaced under `--lockstep`, where the peer paces the flight) and the duration."""
+    emu: list[str] = []
+    if args.config:
+        emu += ["--config", str(args.config)]
+    if args.seed is not None:
+        emu += ["--seed", str(args.seed)]
+    if args.speed is not None:
+        emu += ["--speed", repr(float(args.speed))]
+    elif args.lockstep and "--speed" in emu_opts:
+        emu += ["--speed", "max"]
+    if args.duration is not None:
+        emu += ["--duration", repr(float(args.duration))]
+    return emu
+
+
 def sender_ids_of(config_path: str | None) -> tuple[int, int] | None:
     """The emulator's MAVLink (system id, component id) of the configuration (`[link] system_id`,
     `component_id`), which `rockethil run` pins the estimator to; None when the link package is absent."""
@@ -512,16 +529,7 @@ def build_commands(args, out: Path, port: int, emu_opts: set[str], est_opts: set
         est += ["--sysid", str(sender[0]), "--compid", str(sender[1])]
     est += spec_args(args, est_opts)
     emu = py + ["emulate", "--target", f"udp:127.0.0.1:{port}", "--tlog", str(out / "flight.tlog")]
-    if args.config:
-        emu += ["--config", str(args.config)]
-    if args.seed is not None:
-        emu += ["--seed", str(args.seed)]
-    if args.speed is not None:
-        emu += ["--speed", repr(float(args.speed))]
-    elif args.lockstep:
-        emu += ["--speed", "max"] if "--speed" in emu_opts else []
-    if args.duration is not None:
-        emu += ["--duration", repr(float(args.duration))]
+    emu += flight_args(args, emu_opts)
     if args.lockstep:
         if "--lockstep" not in emu_opts:
             raise UserError("--lockstep: this build's `rockethil emulate` has no UDP lockstep (--lockstep)")
