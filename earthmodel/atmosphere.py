@@ -50,16 +50,23 @@ def geometric_m(H_m):
     return R0_GEOPOTENTIAL_M * H_m / (R0_GEOPOTENTIAL_M - H_m)
 
 
+@jit(inline="always")
+def layer_at_pressure(p_pa):
+    """The `LAYERS` row whose pressure range holds p_pa (the lowest layer at and above sea-level pressure,
+    the top layer below the top base pressure)."""
+    layer = LAYERS[0]
+    for row in LAYERS:
+        if p_pa <= row[3]:
+            layer = row
+    return layer
+
+
 @jit
 def pressure_altitude_geopotential_m(p_pa):
     """Geopotential pressure altitude (m') of static pressure p_pa (Pa > 0): the layer equations
     inverted (module docstring); below the lowest layer's base pressure, the lowest layer's formula,
     above the top layer's base the top layer's."""
-    layer = LAYERS[0]
-    for row in LAYERS:
-        if p_pa <= row[3]:
-            layer = row
-    hb, tb, lapse, pb = layer
+    hb, tb, lapse, pb = layer_at_pressure(p_pa)
     if lapse == 0.0:
         return hb - R_AIR * tb / G0_MPS2 * math.log(p_pa / pb)
     return hb + tb / lapse * ((p_pa / pb) ** (-lapse * R_AIR / G0_MPS2) - 1.0)
@@ -75,15 +82,10 @@ def pressure_altitude_m(p_pa):
 def temperature_at_pressure_k(p_pa):
     """US 1976 temperature (K) at static pressure p_pa (Pa > 0): the layer of `pressure_altitude_m` and
     the temperature at its geopotential height."""
-    layer = LAYERS[0]
-    for row in LAYERS:
-        if p_pa <= row[3]:
-            layer = row
-    hb, tb, lapse, pb = layer
+    hb, tb, lapse, pb = layer_at_pressure(p_pa)
     if lapse == 0.0:
         return tb
-    H = hb + tb / lapse * ((p_pa / pb) ** (-lapse * R_AIR / G0_MPS2) - 1.0)
-    return tb + lapse * (H - hb)
+    return tb + lapse * (pressure_altitude_geopotential_m(p_pa) - hb)
 
 
 @jit
