@@ -12,7 +12,7 @@ names a configuration key by its dotted path and the distribution of its value::
     "launch.elevation_deg"  = { dist = "normal", sigma = 0.5 }                     # absolute, degrees
     "launch.azimuth_deg"    = { dist = "uniform", half_width = 3.0 }               # nominal +- 3
     "environment.wind_ned_mps" = { dist = "normal", sigma = [3.0, 3.0, 0.0], nominal = [0.0, 0.0, 0.0] }
-    "vehicle.cg_from_nose_m" = { dist = "uniform", low = 1.60, high = 1.70 }
+    "vehicle.cg_final_from_nose_m" = { dist = "uniform", low = 1.45, high = 1.55 }
 
 Fields of an entry:
 - ``dist``: ``"normal"`` (needs ``sigma``) or ``"uniform"`` (needs ``low`` and ``high``, or ``half_width``
