@@ -1,7 +1,7 @@
 """MAVLink 2 -> SI: the only place in the estimator that knows wire units.
 
 Parses one UDP datagram at a time with a parser whose buffer is reset per datagram (a truncated
-datagram must not swallow the next good one; see /work/shared/reference/mavlink-hil.md). Signature
+datagram must not swallow the next good one, as it does when the buffer spans datagrams). Signature
 checks are done here, on each frame's bytes, *before* trusting it: the signature first, then the
 timestamp (pymavlink's own check records a forged packet's timestamp before comparing the signature).
 

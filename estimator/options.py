@@ -24,10 +24,8 @@ class NoiseParams:
     # white noises are 2.5-3 times the datasheet's (gyro 2.4e-4 rad/s/sqrt(Hz), accelerometer 1.7e-3
     # m/s^2/sqrt(Hz)) to cover what the state does not carry: the IMU's lever arm to the centre of mass
     # (the truth point) under the fin manoeuvre, the gyro's temperature-dependent scale factor, vibration.
-    # With the accelerometer misalignment states in, the gyro noise came down from 3e-3 to 1.5e-3; with
-    # the gyro misalignment and g-sensitivity states to 4e-4 (and the bias walk from 5e-5 to 2e-5), and
-    # the accelerometer's from 1e-2 to 5e-3 (30 flights: mean NEES 8.65, 9.18 after lift-off; on the rail
-    # it is about 0.5, as the simulated pad and launcher are exact, see README "Known limits").
+    # The misalignment and g-sensitivity states carry what these noises would otherwise have to cover,
+    # which keeps them within a few times the datasheet's.
     gyro_nd_radps_rthz: float = 2.87e-4
     accel_nd_mps2_rthz: float = 2.64e-3
     gyro_bias_rw: float = 2.0e-5  # rad/s/sqrt(s): the temperature drift of the bias (BMI088: 0.015 deg/s/K)

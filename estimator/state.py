@@ -54,7 +54,7 @@ the turn over at apogee (y, z) and the burn against GPS (accelerometer x) observ
 
 The first 22 states are the thesis's insfilterMARG set (with a baro bias instead of nothing); the three
 Gauss-Markov GPS-error states model the correlated GPS error so the filter stays consistent
-(``/work/shared/reference/sensors.md``: a white-noise GPS model is inconsistent).
+(a white-noise GPS model is inconsistent: the GNSS error is nearly a slow bias).
 """
 
 from __future__ import annotations

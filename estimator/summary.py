@@ -3,8 +3,8 @@
 Errors are truth minus estimate. Position/velocity errors are reported in the local NED frame at the
 vehicle (N, E, D); attitude as the global small angle dtheta with q_true = Exp(dtheta) (x) q_est, split
 into tilt (|dtheta_N, dtheta_E|) and heading (dtheta_D). NEES = e^T P^-1 e on the 9 error states
-(attitude 3, velocity 3, position 3; the 3-dof attitude error, not 4 quaternion components, as
-/work/shared/reference/sensors.md prescribes); its expectation is 9 for a consistent filter.
+(attitude 3, velocity 3, position 3; the 3-dof attitude error, not 4 quaternion components);
+its expectation is 9 for a consistent filter.
 """
 
 from __future__ import annotations

@@ -16,7 +16,7 @@ from rockethil.errors import UserError
 
 from sim.truth import Trajectory
 
-#: CSV columns (issue 2): name -> (unit/meaning). Order is the file's column order.
+#: CSV columns: name -> (unit/meaning). Order is the file's column order.
 CSV_COLUMNS = (
     "t_s", "phase", "lat_deg", "lon_deg", "alt_m", "n_m", "e_m", "d_m", "vn_mps", "ve_mps", "vd_mps",
     "qw", "qx", "qy", "qz", "roll_deg", "pitch_deg", "yaw_deg", "p_radps", "q_radps", "r_radps",

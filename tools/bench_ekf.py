@@ -61,7 +61,7 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--flight", action="store_true",
                     help="replay the whole flight of --config (emulated in process first, seed --seed0)")
     ap.add_argument("--pad", default="38.60,33.60,930.0")
-    # the default recording was made with the rail at 87 deg (the thesis configuration now stands it at 89)
+    # the committed recording's rail stands at 87 deg (the thesis configuration's at 89)
     ap.add_argument("--launcher", default="87.0,0.0,0.0", help="surveyed launcher EL,AZ,ROLL deg ('' for none)")
     ap.add_argument("--no-rrd", action="store_true")
     ap.add_argument("--per-datagram", action="store_true",

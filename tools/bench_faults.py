@@ -1,4 +1,4 @@
-"""`python tools/bench.py faults`: the fault-injection scenarios of issues 7 and 16, as a table.
+"""`python tools/bench.py faults`: every fault-injection scenario of `docs/faults.md`, as a table.
 
 One real `rockethil emulate` run is captured over UDP (the default flight with 4 s on the rail, 20 s, or
 `--flight` for the whole default flight); each scenario alters that stream with the proxy's fault model
@@ -230,7 +230,7 @@ class Bench:
 
 
     def foreign_first(self):
-        """One plausible HIL_SENSOR from system 99 before the stream (issue 16): the stream is still taken."""
+        """One plausible HIL_SENSOR from system 99 before the stream: the stream is still taken."""
         import test_hostile_use as H
 
         _e, s = self.h.feed([H.sensor_frame(5_000_000)] + self.d)

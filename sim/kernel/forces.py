@@ -1,6 +1,6 @@
 """Forces, moments and the state derivative of the 6-DOF vehicle (inertial frame).
 
-Equations (thesis = ../shared/reference/thesis-seed.txt, chapter 2; NESC = NASA/TM-2015-218675):
+Equations (thesis = Demir 2021, ITU graduation project, chapter 2; NESC = NASA/TM-2015-218675):
 - translation in the inertial frame, dv/dt = F/m + gravitation (eq. 2.9; the body-axis form 2.19-2.26
   is the same law written in rotating axes, with sign slips in 2.30-2.32 that are not copied);
 - rotation, I dw/dt = M - w x (I w) (eqs. 2.43-2.48 for a diagonal inertia; the full cross product

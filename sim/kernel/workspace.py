@@ -12,8 +12,8 @@ from numba import njit
 # counting off (`_nrt=False`). None of them allocates an array; they only read and write the arrays
 # `run_packed` receives and views of them. With reference counting on, each call of a compiled
 # function that passes arrays, and each slice, made atomic increments and decrements of the arrays'
-# reference counts: four derivative evaluations per tick with six arrays each. perf put 14 % of the
-# offline flight in numba's NRT_incref/NRT_decref; without them the flight ran about 20 % faster in
+# reference counts: four derivative evaluations per tick with six arrays each. perf puts 14 % of the
+# offline flight in numba's NRT_incref/NRT_decref; without them the flight runs about 20 % faster in
 # paired runs, with a bit-identical trajectory. A function that allocates fails to
 # compile under this flag (a typing error), it does not misbehave.
 _kernel = partial(njit, cache=True, error_model="numpy", _nrt=False)

@@ -1,7 +1,7 @@
 """The estimator on the profile suite's hard cases, through the offline path (simulator -> sensors ->
 MAVLink -> estimator in one process; `rockethil.offline.run_flight`), cut short to keep them quick:
 the spin of `configs/profiles/highlat_spin.toml` and the high-g fix loss of
-`configs/profiles/highg_supersonic.toml`. One seed each: regressions of the fixes, not the 30-seed
+`configs/profiles/highg_supersonic.toml`. One seed each: quick guards of the models these flights need, not the 30-seed
 acceptance (`python tools/bench.py ekf --profiles --seeds 30`)."""
 
 from __future__ import annotations

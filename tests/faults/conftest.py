@@ -1,4 +1,4 @@
-"""tests/faults: the fault-injection harness (tools/faultproxy.py) and the scenarios of issue 7.
+"""tests/faults: the fault-injection harness (tools/faultproxy.py) and the scenarios of the fault table (docs/faults.md).
 
 The proxy and the benchmark live in tools/ (a folder of scripts, not a package): put it on sys.path,
 and this folder too, for the shared helpers (`harness.py`); pytest runs with --import-mode=importlib.

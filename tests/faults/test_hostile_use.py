@@ -1,4 +1,4 @@
-"""Hostile and careless use (issue 16): each scenario failed before the change it tests.
+"""Hostile and careless use, each scenario with real processes:
 
 - one plausible HIL_SENSOR from another system before the stream does not take the estimator; `rockethil
   run` pins the configuration's ids; a run whose estimator took none of the stream fails, saying why;
@@ -311,8 +311,8 @@ def test_run_force_deletes_the_earlier_outputs_first(tmp_path):
 
 
 def test_montecarlo_never_replaces_an_earlier_study_silently(tmp_path):
-    """`montecarlo --first 1 --out` on a study of runs 0..1: refused before any worker starts (before: its
-    runs.parquet was replaced by a table of the one new run)."""
+    """`montecarlo --first 1 --out` on a study of runs 0..1: refused before any worker starts, its
+    runs.parquet kept whole."""
     from rockethil import study
 
     out = tmp_path / "mc"

@@ -61,7 +61,7 @@ def check_proxied_run(tmp: Path, counts: Path, est) -> int:
     return ticks
 
 
-#: the fault proxy's lossy link of issue 7: 20 % loss, 2 % duplicates, 5 % reordered within 20 ms
+#: the fault table's lossy link: 20 % loss, 2 % duplicates, 5 % reordered within 20 ms
 LOSSY = ("--drop", "0.2", "--duplicate", "0.02", "--reorder", "0.05", "--reorder-window", "0.02")
 
 
