@@ -45,6 +45,9 @@ def wmm_declination_deg(lat_deg: float, lon_deg: float, alt_m: float, utc_unix_u
     return wmm_field(lat_deg, lon_deg, alt_m, utc_unix_us)[0]
 
 
+#: the launcher check's gate in sigmas of the tilt difference: exp(-k^2 / 2) = 1e-6 (`_try_init`)
+LAUNCHER_GATE_SIGMA = math.sqrt(2.0 * math.log(1e6))
+G0_MPS2 = 9.80665
 #: before initialisation: this many IMU samples in a row that do not look static (50 ms at 1 kHz), or this
 #: many GPS fixes in a row faster than 2 m/s, mean the vehicle moves (no static alignment; align in flight)
 MOVING_IMU_SAMPLES = 50
@@ -76,9 +79,12 @@ class Initialisation:
             el, az, roll = (math.radians(v) for v in o.launcher_deg)
             q_launcher = euler_to_quat(roll, el, az)
             # check it against the accelerometer: the launcher's down in body axes against the measured
-            # -f direction. They may differ by the accelerometer bias (prior i.accel_bias_mps2: 1.2 deg
-            # for 20 mg) and the survey; beyond 3 sigma of both (3.5 deg) the launcher given is not this
-            # one (another rail, a typo, a stale configuration) and is not used
+            # -f direction. They differ by the accelerometer bias (prior i.accel_bias_mps2: 1.15 deg for
+            # 20 mg) and the survey's tilt error: a two-axis Gaussian difference whose length is Rayleigh
+            # distributed, P(r > k sigma) = exp(-k^2 / 2). Beyond LAUNCHER_GATE_SIGMA (a false refusal
+            # once in 1e6 runs; 6.1 deg for 20 mg) the launcher given is not this one (another rail, a
+            # typo, a stale configuration) and is not used (a 3-sigma gate would refuse one good survey in 90
+            # and leave the filter with a levelling error of the bias's size)
             down_b = E.qdcm(q_launcher).T @ np.array([0.0, 0.0, 1.0])
             f = self.static.f_mean
             cos_a = float(-f @ down_b) / max(float(np.linalg.norm(f)), 1e-9)
@@ -86,7 +92,7 @@ class Initialisation:
             p_theta = self._launcher_cov(q_launcher)
             # the largest tilt sigma of the survey (the horizontal block of its covariance)
             tilt_sig = math.sqrt(max(float(np.linalg.eigvalsh(p_theta[0:2, 0:2])[-1]), 0.0))
-            limit = math.degrees(3.0 * math.hypot(i.accel_bias_mps2 / 9.80665, tilt_sig))
+            limit = math.degrees(LAUNCHER_GATE_SIGMA * math.hypot(i.accel_bias_mps2 / G0_MPS2, tilt_sig))
             self.launcher_check = {"tilt_difference_deg": round(diff, 3), "limit_deg": round(limit, 3),
                                    "used": diff <= limit}
             if diff > limit:
@@ -98,7 +104,10 @@ class Initialisation:
             how = "launcher"
         else:
             q, m_n = coarse_alignment(self.static.f_mean, m_mean, decl)
-            p_theta = np.diag([i.tilt_rad**2, i.tilt_rad**2, i.heading_rad**2])
+            # levelling reads the horizontal accelerometer bias as tilt (Groves 2013, sec. 5.6.2):
+            # its error is at least the bias prior over g
+            tilt = max(i.tilt_rad, i.accel_bias_mps2 / G0_MPS2)
+            p_theta = np.diag([tilt**2, tilt**2, i.heading_rad**2])
             how = "static"
         sig_mn = i.mag_earth_uT
         if m_mean is not None:
