@@ -165,6 +165,10 @@ BENCHES = [
     Bench("ekf-nees", ["tools/bench.py", "ekf", "--nees-runs", "30", "--jobs", "2", "--json"], _parse_ekf_nees),
     Bench("profiles", ["tools/bench.py", "ekf", "--profiles", "--seeds", "30", "--jobs", "2"], _parse_profiles,
           json_file=True, timeout_s=5400.0),
+    # the same profiles over 100 seeds: a consistent filter's error is correlated over a whole flight, so
+    # the share outside 3 sigma of 30 runs moves with the one or two runs whose noise draw sits near 3 sigma
+    Bench("profiles-100", ["tools/bench.py", "ekf", "--profiles", "--seeds", "100", "--jobs", "2",
+                           "--no-survey-cases"], _parse_profiles, json_file=True, timeout_s=7200.0),
     Bench("montecarlo", ["tools/bench.py", "montecarlo"], _parse_montecarlo, json_file=True),
     Bench("faults", ["tools/bench.py", "faults"], _parse_faults),
 ]
