@@ -8,8 +8,10 @@ The main job. It
 3. starts ``rockethil emulate`` sending to that port, recording ``flight.tlog`` (and ``truth.csv``),
 4. shows one progress line (sim time, flight phase, current position error) from the children's
    status lines on stderr,
-5. when the emulator has flown the whole flight, lets the estimator drain and stop, then prints the
-   estimator's summary; the exit status is non-zero when either process failed.
+5. when the emulator has flown the whole flight, waits while the estimator reads what is still queued
+   in its socket (as long as it makes progress: `wait_estimator_drain`), lets it stop, then prints the
+   estimator's summary; the exit status is non-zero when either process failed or the estimator had to
+   be stopped before it had read the whole stream.
 
 Real time by default (HIL); ``--speed N`` runs N times faster; ``--lockstep`` paces the emulator by the
 estimator (one sensor step per reply, as fast as the estimator goes).
@@ -48,10 +50,14 @@ ESTIMATE_MODULE = "estimator.cli"
 
 #: how long each child gets to stop after a forwarded signal, before SIGTERM, then SIGKILL (s)
 STOP_GRACE_S = 10.0
-#: after the emulator has finished, the estimator is told to stop once it has been quiet (no new
-#: output line) for DRAIN_QUIET_S, or after DRAIN_MAX_S at the latest; with `--idle-timeout` it stops itself
+#: after the emulator has finished, the estimator reads what is still queued in its socket and stops
+#: itself (`--idle-timeout`: IDLE_TIMEOUT_S after its last datagram). It is waited for as long as it
+#: makes progress (`EstimatorProgress`); it is told to stop (SIGINT) when it has read everything and has
+#: been quiet for DRAIN_QUIET_S (plus its idle timeout), when it has made no progress for DRAIN_STALL_S,
+#: or after DRAIN_MAX_S at the latest (the last two with a one-line message: its result is incomplete)
 DRAIN_QUIET_S = 1.5
-DRAIN_MAX_S = 120.0
+DRAIN_STALL_S = 30.0
+DRAIN_MAX_S = 300.0
 IDLE_TIMEOUT_S = 2.0
 #: how long the estimator may take to start listening (s): the first run after an install compiles the
 #: filter's kernels first (about a minute on 2 cores)
@@ -320,6 +326,8 @@ class Child:
             self.signalled = True
             try:
                 os.killpg(self.proc.pid, sig)
+                if sig != signal.SIGKILL and hasattr(signal, "SIGCONT"):  # a stopped child handles it now
+                    os.killpg(self.proc.pid, signal.SIGCONT)
             except ProcessLookupError:
                 pass
 
@@ -343,6 +351,113 @@ class Child:
         self._thread.join(timeout=2.0)
         if not self.log.closed:
             self.log.close()
+
+
+# ---------------------------------------------------------------------------- the estimator's drain
+_RECEIVED_RE = re.compile(r"\breceived=(\d+)")
+
+
+def udp_queue(port: int, host: str = "127.0.0.1") -> tuple[int, int] | None:
+    """(bytes queued, datagrams dropped) of the UDP socket bound to `host`:`port` (or to any address), from
+    /proc/net/udp (Linux): what its owner has not read yet, and what the kernel dropped because its
+    buffer was full. None when not known (not Linux, or no such socket)."""
+    try:
+        with open("/proc/net/udp") as fh:
+            lines = fh.read().splitlines()[1:]
+    except OSError:
+        return None
+    want = {f"{_hex_ip(host)}:{port:04X}", f"00000000:{port:04X}"}
+    for line in lines:
+        f = line.split()  # sl local rem st tx_queue:rx_queue tr:when retrnsmt uid timeout inode ref pointer drops
+        if len(f) > 12 and f[1] in want:
+            try:
+                return int(f[4].split(":")[1], 16), int(f[12])
+            except (IndexError, ValueError):
+                return None
+    return None
+
+
+def cpu_ticks(pid: int) -> int | None:
+    """User + system CPU time of process `pid` in clock ticks (/proc/PID/stat, Linux); None when not known."""
+    try:
+        with open(f"/proc/{pid}/stat", "rb") as fh:
+            stat = fh.read()
+        fields = stat[stat.rindex(b")") + 2:].split()  # after "pid (comm) ": state ppid ... utime stime
+        return int(fields[11]) + int(fields[12])
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+class EstimatorProgress:
+    """Whether the estimator is still working through the stream after the emulator has finished.
+
+    Progress is any of: a new output line, more CPU time used, fewer bytes waiting in its UDP socket.
+    `caught_up` is True when its socket holds nothing unread (unknown off Linux: then taken as True,
+    and its output lines alone tell progress). `received` is the last count its status lines gave.
+    """
+
+    def __init__(self, child: "Child", port: int, host: str = "127.0.0.1"):
+        self.child, self.port, self.host = child, port, host
+        self.received: int | None = None
+        self.queued: int | None = None
+        self.drops: int | None = None
+        self._last = None
+        self.last_progress = time.monotonic()
+        self.last_busy = self.last_progress  # the last time its socket held data, or it printed a line
+
+    def on_line(self, line: str) -> None:
+        m = _RECEIVED_RE.search(line)
+        if m:
+            self.received = int(m.group(1))
+
+    def poll(self) -> None:
+        now = time.monotonic()
+        q = udp_queue(self.port, self.host)
+        self.queued, self.drops = (None, None) if q is None else q
+        state = (self.child.last_line, cpu_ticks(self.child.proc.pid), self.queued)
+        if self._last is None or state[0] != self._last[0] or state[1] != self._last[1] or (
+                state[2] is not None and self._last[2] is not None and state[2] < self._last[2]):
+            self.last_progress = now
+        if self.queued or self.child.last_line > self.last_busy:
+            self.last_busy = max(now if self.queued else 0.0, self.child.last_line)
+        self._last = state
+
+    @property
+    def caught_up(self) -> bool:
+        return not self.queued
+
+    def describe(self) -> str:
+        parts = []
+        if self.queued is not None:
+            parts.append(f"{self.queued} bytes still unread on UDP {self.host}:{self.port}")
+        if self.drops:
+            parts.append(f"{self.drops} datagrams dropped by the kernel (socket buffer full)")
+        if self.received is not None:
+            parts.append(f"its last status: received={self.received}")
+        return "; ".join(parts)
+
+
+def wait_estimator_drain(progress: EstimatorProgress, *, quiet_s: float, stall_s: float = DRAIN_STALL_S,
+                         max_s: float = DRAIN_MAX_S, interrupted=(), poll_s: float = 0.05) -> str | None:
+    """After the emulator has finished: wait while the estimator reads the rest of the stream (see
+    `EstimatorProgress`), until it exits (by its idle timeout), or has read everything and been quiet for
+    `quiet_s`, or has made no progress for `stall_s`, or `max_s` have passed, or `interrupted` is non-empty.
+    Returns None, or the one-line reason why it is stopped before it has read the whole stream."""
+    child = progress.child
+    t0 = progress.last_progress = progress.last_busy = time.monotonic()
+    while child.poll() is None and not interrupted:
+        progress.poll()
+        now = time.monotonic()
+        if progress.caught_up and now - progress.last_busy > quiet_s:
+            return None
+        if now - progress.last_progress > stall_s:
+            return (f"the estimator made no progress for {stall_s:g} s after the emulator finished "
+                    f"({progress.describe() or 'no progress information'}); stopping it")
+        if now - t0 > max_s:
+            return (f"the estimator was still reading the stream {max_s:g} s after the emulator finished "
+                    f"({progress.describe() or 'no progress information'}); stopping it")
+        time.sleep(poll_s)
+    return None
 
 
 # ---------------------------------------------------------------------------- progress
@@ -620,6 +735,7 @@ def main(args) -> int:
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     estimator = emulator = None
+    drain_failed = None
     try:
         print(f"rockethil run: output {out}/  (UDP 127.0.0.1:{port}, "
               f"{'lockstep' if args.lockstep else f'speed x{args.speed:g}' if args.speed else 'real time'})",
@@ -629,9 +745,13 @@ def main(args) -> int:
         def on_estimator_line(name: str, line: str) -> None:
             if line.startswith("estimate: listening on"):
                 listening.set()
+            if est_progress is not None:
+                est_progress.on_line(line)
             progress.feed(name, line)
 
+        est_progress = None
         estimator = Child("estimate", est_argv, out / "estimate.log", on_estimator_line)
+        est_progress = EstimatorProgress(estimator, port)
         # wait until the estimator listens (or dies): it binds the port once its compiled kernels are
         # loaded, which on the first run after an install means compiled (about a minute), and then says
         # so. The line, not the port, is the signal: its check that the port is free holds the port for
@@ -673,12 +793,13 @@ def main(args) -> int:
             emu_rc = emulator.proc.wait() if emulator and emulator.poll() is not None else None
             if emulator is not None and emu_rc is None:  # the estimator died first
                 emu_rc = emulator.stop(signal.SIGINT)
-            # the emulator has finished: let the estimator drain its socket, then tell it to finish
-            t_end = time.monotonic() + DRAIN_MAX_S
-            while estimator.poll() is None and time.monotonic() < t_end and not interrupted:
-                if time.monotonic() - estimator.last_line > DRAIN_QUIET_S + (IDLE_TIMEOUT_S if "--idle-timeout" in est_opts else 0):
-                    break
-                time.sleep(0.05)
+            # the emulator has finished: let the estimator read the rest of the stream (as long as it
+            # makes progress), then tell it to finish
+            quiet_s = DRAIN_QUIET_S + (IDLE_TIMEOUT_S if "--idle-timeout" in est_opts else 0)
+            drain_failed = wait_estimator_drain(est_progress, quiet_s=quiet_s, interrupted=interrupted)
+            if drain_failed:
+                progress.end()
+                print(f"rockethil run: {drain_failed}", file=sys.stderr)
             est_rc = estimator.stop(signal.SIGINT)
             if emulator is not None:
                 emulator.close()
@@ -737,6 +858,8 @@ def main(args) -> int:
         print("summary:")
         print(_fmt_summary(summary) or json.dumps(summary, indent=2))
         print("  " + _fmt_survey(site))
+    if verdict is None and drain_failed:
+        verdict = "the estimator was stopped before it had read the whole stream (see above)"
     if verdict is not None:
         print(f"rockethil run: failed: {verdict}", file=sys.stderr)
     if interrupted:
