@@ -239,7 +239,8 @@ def main(args) -> int:
 
 
 def _background_stderr():
-    """A `BackgroundWriter` on (a duplicate of) stderr's file descriptor, None when stderr has none."""
+    """A `BackgroundWriter` on (a duplicate of) stderr's file descriptor, None when stderr has none: a pipe
+    that `rockethil run` reads late (or a terminal that scrolls slowly) never holds up a tick."""
     import os
 
     from emulator.link.filewriter import BackgroundWriter
@@ -256,7 +257,7 @@ class TruthCsv:
     """The flown truth as `rockethil simulate`'s CSV, at the simulator's output rate (plus the last tick),
     written while the flight runs. The rows are formatted in batches of FLUSH_ROWS (or after FLUSH_S of
     wall time, whichever comes first), a tenth of a millisecond each right after a tick's send, and the
-    text goes to the file from a writer thread (`filewriter.BackgroundWriter`): a tick never waits on the
+    text goes to the file from a writer process (`filewriter.BackgroundWriter`): a tick never waits on the
     disk, and a kill -9 leaves a file readable up to a fraction of a second before it (whole rows only).
     A write error (a full disk) stops the writing and is reported, one line, when the run ends."""
 

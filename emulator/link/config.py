@@ -28,6 +28,8 @@ connect_timeout_s = 120.0        # how long --px4 waits for PX4 to connect
 spin_us = 300.0                  # pacing: sleep until this long before a deadline, then spin
 tick_slice_us = 100.0            # real-time runs: the CPU time slice the tick thread asks for (Linux >= 6.12,
                                  # no privilege needed; prompt wake-ups on a busy machine); 0 = kernel default
+tick_rt_priority = 10            # real-time runs: the SCHED_FIFO priority the tick thread asks for (Linux;
+                                 # needs CAP_SYS_NICE or an RLIMIT_RTPRIO, else quietly the slice above); 0 = never
 late_threshold_us = 500.0        # a tick released later than this counts as late
 utc_start = ""                   # UTC of t = 0 (ISO); "" = the flight date at 12:00 UTC
 
@@ -69,6 +71,7 @@ class LinkConfig:
     connect_timeout_s: float = 120.0
     spin_us: float = 300.0
     tick_slice_us: float = 100.0
+    tick_rt_priority: int = 10
     late_threshold_us: float = 500.0
     utc_start: str = ""
     servo: ServoConfig = field(default_factory=ServoConfig)
@@ -98,6 +101,7 @@ def load_link_config(raw) -> LinkConfig:
         connect_timeout_s=s.float("connect_timeout_s", d.connect_timeout_s, gt=0),
         spin_us=s.float("spin_us", d.spin_us, ge=0),
         tick_slice_us=s.float("tick_slice_us", d.tick_slice_us, ge=0, le=100_000),
+        tick_rt_priority=s.int("tick_rt_priority", d.tick_rt_priority, ge=0, le=99),
         late_threshold_us=s.float("late_threshold_us", d.late_threshold_us, gt=0),
         utc_start=s.str("utc_start", d.utc_start),
     )

@@ -522,7 +522,8 @@ class Emulator:
         gc_ctl = self.tick_gc
         try:
             if self.realtime and self.thread_hints is None:
-                self.thread_hints = tick_thread_hints(self.tick_slice_us)
+                self.thread_hints = tick_thread_hints(self.tick_slice_us,
+                                                      rt_priority=self.cfg.tick_rt_priority if self.speed is not None else 0)
             if gc_ctl is not None:
                 gc_ctl.start()
             pacer, paced, clock = self.pacer, self.speed is not None, time.perf_counter_ns
@@ -679,6 +680,8 @@ def format_summary(s: dict) -> str:
             parts.append(f"garbage collector frozen, {g['collections']} collections between ticks "
                          f"(max {g['collect_max_ms']:.2f} ms)")
         if h is not None:
+            if h.get("rt_priority") is not None:
+                parts.append(f"SCHED_FIFO priority {h['rt_priority']}")
             if h.get("timer_slack_ns") is not None:
                 parts.append(f"timer slack {h['timer_slack_ns']} ns")
             if h.get("slice_us") is not None:

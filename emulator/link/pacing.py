@@ -20,8 +20,17 @@ What else stalls a tick, and what the run loop does about it (`TickGc`, `tick_th
   slice (``sched_setattr`` ``sched_runtime`` under SCHED_OTHER, no privilege needed); a short slice gives
   it an earlier virtual deadline, so that on waking it preempts a CPU-bound task at once instead of
   waiting for that task's slice (~3 ms) to end. It is a latency request, not a priority: the thread still
-  gets only its fair share of the CPU. SCHED_FIFO (`set_realtime_priority`, ``--rt-priority``) does more
-  and needs privileges.
+  gets only its fair share of the CPU. SCHED_FIFO does more: the tick thread asks for it itself
+  (``[link] tick_rt_priority``; ``--rt-priority`` sets the whole process) and, where it is not permitted
+  (no CAP_SYS_NICE, no RLIMIT_RTPRIO), quietly keeps SCHED_OTHER with the short slice. Under SCHED_FIFO
+  the wake-up no longer waits for other processes at all (``tools/trace_ticks.py`` on 2 cores at load 7:
+  lateness p99 0.5 us instead of 5.7 ms). The policy is the tick thread's alone, with
+  SCHED_RESET_ON_FORK: threads and processes it starts do not inherit it, and the kernel's RT throttling
+  (sched_rt_runtime_us) keeps a runaway from locking a core.
+- other Python threads of the process: after a sleep or a send (both release the GIL) the tick thread
+  must take the GIL back, and waits while another thread holds it, also while that thread waits for a
+  CPU (a priority inversion: 10 ms stalls measured). The file writers are therefore processes, not
+  threads (`filewriter.BackgroundWriter`).
 """
 
 from __future__ import annotations
@@ -245,18 +254,27 @@ class ThreadHints:
     def __init__(self):
         self.timer_slack_ns: int | None = None  # as set (None: not set)
         self.slice_ns: int | None = None
+        self.rt_priority: int | None = None  # SCHED_FIFO priority taken (None: not asked for, or refused)
         self._old_slack: int | None = None
         self._old_slice: int | None = None
         self._restored = False
 
     def summary(self) -> dict:
-        return {"timer_slack_ns": self.timer_slack_ns, "slice_us": None if self.slice_ns is None else self.slice_ns / 1000}
+        return {"timer_slack_ns": self.timer_slack_ns, "slice_us": None if self.slice_ns is None else self.slice_ns / 1000,
+                "rt_priority": self.rt_priority}
 
     def restore(self) -> None:
         libc = _libc()
         if libc is None or self._restored:
             return
         self._restored = True
+        if self.rt_priority is not None:
+            import os
+
+            try:
+                os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+            except OSError:
+                pass
         if self._old_slack is not None and self.timer_slack_ns is not None:
             libc.prctl(_PR_SET_TIMERSLACK, self._old_slack, 0, 0, 0)
         if self._old_slice is not None and self.slice_ns is not None:
@@ -281,12 +299,29 @@ def _set_slice(libc, slice_ns: int) -> bool:
     return libc.syscall(nr, 0, ctypes.byref(new), 0) == 0
 
 
-def tick_thread_hints(slice_us: float = 100.0, timer_slack_ns: int = 1) -> ThreadHints:
-    """Ask the kernel for prompt wake-ups of the calling thread (see the module docstring): timer slack
-    `timer_slack_ns`, and under SCHED_OTHER a time slice of `slice_us` (0 = leave the kernel's default; the
-    kernel takes 100 us .. 100 ms). Neither needs a privilege; whatever the kernel refuses is left as it was
-    (not Linux, a kernel before 6.12 takes the slice and ignores it). A thread under SCHED_FIFO
-    (``--rt-priority``) keeps its policy: the slice is not asked for."""
+def _try_fifo(priority: int) -> bool:
+    """Put the calling thread under SCHED_FIFO at `priority` (its children and new threads not: reset on
+    fork), if it is under SCHED_OTHER and the system permits it; False (nothing changed) otherwise."""
+    import os
+
+    if not hasattr(os, "SCHED_FIFO") or not 1 <= priority <= 99:
+        return False
+    try:
+        if os.sched_getscheduler(0) != os.SCHED_OTHER:
+            return False
+        os.sched_setscheduler(0, os.SCHED_FIFO | getattr(os, "SCHED_RESET_ON_FORK", 0), os.sched_param(priority))
+    except (OSError, AttributeError):
+        return False
+    return True
+
+
+def tick_thread_hints(slice_us: float = 100.0, timer_slack_ns: int = 1, rt_priority: int = 0) -> ThreadHints:
+    """Ask the kernel for prompt wake-ups of the calling thread (see the module docstring): SCHED_FIFO at
+    `rt_priority` (0 = not asked for) where the system permits it, timer slack `timer_slack_ns`, and under
+    SCHED_OTHER a time slice of `slice_us` (0 = leave the kernel's default; the kernel takes 100 us ..
+    100 ms). Slack and slice need no privilege; whatever the kernel refuses is left as it was (not Linux,
+    no CAP_SYS_NICE for SCHED_FIFO; a kernel before 6.12 takes the slice and ignores it). A thread already
+    under SCHED_FIFO (``--rt-priority``) keeps its policy: the slice is not asked for."""
     h = ThreadHints()
     libc = _libc()
     if libc is None:
@@ -294,6 +329,9 @@ def tick_thread_hints(slice_us: float = 100.0, timer_slack_ns: int = 1) -> Threa
     old = get_timer_slack_ns()
     if old is not None and timer_slack_ns > 0 and libc.prctl(_PR_SET_TIMERSLACK, int(timer_slack_ns), 0, 0, 0) == 0:
         h._old_slack, h.timer_slack_ns = old, int(timer_slack_ns)
+    if rt_priority > 0 and _try_fifo(int(rt_priority)):
+        h.rt_priority = int(rt_priority)
+        return h
     if slice_us > 0:
         old_slice = get_sched_slice_ns()
         if old_slice is not None and _set_slice(libc, int(round(slice_us * 1000))):

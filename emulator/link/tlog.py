@@ -3,8 +3,8 @@ microseconds, then the raw packet bytes. `pymavlink.mavutil.mavlink_connection(p
 (as do MAVProxy, QGroundControl and Mission Planner).
 
 Records collect in memory and go to the file in chunks of about `TlogWriter.CHUNK` bytes (a fraction of
-a second of the stream), written by a thread of their own (`filewriter.BackgroundWriter`): the real-time
-loop never waits on the disk."""
+a second of the stream), written by a process of their own (`filewriter.BackgroundWriter`): the real-time
+loop never waits on the disk, nor on another thread for the GIL."""
 
 from __future__ import annotations
 

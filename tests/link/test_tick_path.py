@@ -1,5 +1,6 @@
 """What the real-time loop keeps off its ticks: the garbage collector (frozen, collected between ticks),
-file writes (.tlog, truth CSV: a writer thread), and the tick thread's scheduling hints. Real emulator,
+file writes (.tlog, truth CSV: writer processes fed through non-blocking pipes), and the tick thread's
+scheduling hints (SCHED_FIFO where permitted, timer slack, time slice). Real emulator,
 real files; no timing figures are asserted (the machine may be busy), only where the work happens."""
 
 from __future__ import annotations
@@ -111,7 +112,8 @@ def test_thread_hints_hold_on_the_tick_thread_during_a_realtime_run():
     seen = []
     emu = _emulator([], speed=1.0, duration_s=0.2, truth_sink=lambda t: seen.append(pacing.get_timer_slack_ns()))
     s = emu.run()
-    assert set(seen) == {1}
+    # a thread under SCHED_FIFO (taken where permitted) has no timer slack at all: the kernel reports 0
+    assert set(seen) == ({0} if s["tick_thread"]["hints"]["rt_priority"] else {1})
     assert s["tick_thread"]["hints"]["timer_slack_ns"] == 1
     assert pacing.get_timer_slack_ns() == slack0
 
@@ -129,20 +131,27 @@ def _record_writes(monkeypatch):
     return calls
 
 
-def test_tlog_and_truth_csv_written_off_the_tick_thread_same_bytes(tmp_path, monkeypatch):
+def test_tlog_and_truth_csv_written_by_writer_processes_same_bytes(tmp_path, monkeypatch):
+    """The files are written by copier processes: this process (its tick thread, or any thread of it that
+    would share the GIL) never writes to them; it only puts chunks into the copiers' pipes."""
     calls = _record_writes(monkeypatch)
     tick = threading.get_ident()
+    threads_before = threading.active_count()
     sent: list[bytes] = []
     truths = TruthCsv(str(tmp_path / "truth.csv"))
     emu = _emulator(sent, speed=1.0, duration_s=0.6, tlog_path=tmp_path / "f.tlog", truth_sink=truths.add)
     truths.start(emu)
     truths.add(emu.truth)
-    tlog_fd, csv_fd = emu.tlog.writer.fd, truths.out.fd
+    writers = (emu.tlog.writer, truths.out)
+    assert all(w.mode == "process" and w.pid not in (None, os.getpid()) for w in writers)
+    assert threading.active_count() == threads_before  # no writer thread
+    tlog_fd, csv_fd = (w.fd for w in writers)
+    pipes = {w._pipe for w in writers}
     emu.run()
     truths.close()
-    fds = {fd for _, fd in calls}
-    assert {tlog_fd, csv_fd} <= fds
-    assert not [c for c in calls if c[0] == tick and c[1] in (tlog_fd, csv_fd)]  # none from the tick thread
+    assert not [c for c in calls if c[1] in (tlog_fd, csv_fd)]  # the files: never written from this process
+    assert {fd for t, fd in calls if t == tick} & pipes  # the chunks went into the pipes
+    assert writers[0].bytes_written == (tmp_path / "f.tlog").stat().st_size
 
     # the .tlog holds every datagram's packets, whole and in order: 8-byte time + packet, concatenated
     data = (tmp_path / "f.tlog").read_bytes()
@@ -193,16 +202,27 @@ def test_truth_csv_rows_match_simulate(tmp_path):
     assert body == buf.getvalue()
 
 
-def test_background_writer_keeps_order_and_reports_a_full_disk(tmp_path):
+@pytest.mark.parametrize("mode", ["process", "thread"])
+def test_background_writer_keeps_order_and_reports_a_full_disk(tmp_path, mode):
     path = tmp_path / "x.bin"
-    w = BackgroundWriter(os.open(path, os.O_WRONLY | os.O_CREAT), "test")
+    w = BackgroundWriter(os.open(path, os.O_WRONLY | os.O_CREAT), "test", mode=mode)
+    assert w.mode == mode
     chunks = [bytes([k % 256]) * (k + 1) for k in range(300)]
     for c in chunks:
         w.write(c)
     w.close()
     assert path.read_bytes() == b"".join(chunks) and w.error is None
     assert w.bytes_written == sum(map(len, chunks))
-    assert threading.get_ident() not in w.thread_ids
+    if mode == "thread":
+        assert threading.get_ident() not in w.thread_ids
+    else:
+        assert w.pid != os.getpid()
+
+    if os.path.exists("/dev/full"):
+        w = BackgroundWriter(os.open("/dev/full", os.O_WRONLY), "test", mode=mode)
+        w.write(b"x" * 100_000)
+        w.close()
+        assert w.error is not None and w.error.errno == 28 and w.bytes_written == 0
 
     if os.path.exists("/dev/full"):
         t = TlogWriter("/dev/full")
@@ -210,6 +230,80 @@ def test_background_writer_keeps_order_and_reports_a_full_disk(tmp_path):
             t.write(b"\xfd" + bytes(40))
         with pytest.raises(UserError, match="--tlog.*no space left"):
             t.close()
+
+
+@pytest.mark.skipif(not hasattr(os, "set_blocking") or not sys.platform.startswith("linux"), reason="POSIX pipes")
+def test_writer_never_blocks_on_a_copier_that_does_not_read(tmp_path):
+    """A copier that is stopped (SIGSTOP: a disk that takes nothing) does not hold up `write`: what its pipe
+    cannot take waits in memory, and all of it reaches the file once the copier runs again."""
+    import signal
+    import time
+
+    path = tmp_path / "x.bin"
+    w = BackgroundWriter(os.open(path, os.O_WRONLY | os.O_CREAT), "test")
+    os.kill(w.pid, signal.SIGSTOP)
+    try:
+        chunk = bytes(range(256)) * 64  # 16 KiB, a .tlog chunk
+        t0 = time.monotonic()
+        for _ in range(400):  # 6.4 MiB: several times what any pipe holds
+            w.write(chunk)
+        assert time.monotonic() - t0 < 5.0  # returned (a blocking write would hang here for ever)
+        assert len(w._pending) > 0
+    finally:
+        os.kill(w.pid, signal.SIGCONT)
+    w.close()
+    assert path.stat().st_size == 400 * len(chunk) == w.bytes_written
+
+
+def test_writer_process_outlives_a_ctrl_c_to_the_process_group(tmp_path):
+    """SIGINT to the copier (as `rockethil run` signals the emulator's whole process group) does not cut
+    the file short: the copier ends when its pipe does."""
+    import signal
+    import time
+
+    path = tmp_path / "x.bin"
+    w = BackgroundWriter(os.open(path, os.O_WRONLY | os.O_CREAT), "test")
+    w.write(b"a" * 1000)
+    time.sleep(0.5)  # the copier is up (its signal dispositions set)
+    os.kill(w.pid, signal.SIGINT)
+    w.write(b"b" * 1000)
+    w.close()
+    assert path.read_bytes() == b"a" * 1000 + b"b" * 1000
+
+
+@linux
+def test_tick_thread_takes_sched_fifo_where_permitted_and_gives_it_back():
+    """A real-time run's tick thread asks for SCHED_FIFO ([link] tick_rt_priority); where the system refuses
+    it (no CAP_SYS_NICE) it keeps SCHED_OTHER (and the short slice). Either way the policy is the tick
+    thread's alone: a thread it starts does not inherit it, and the run ends under SCHED_OTHER again."""
+    import subprocess
+
+    probe = subprocess.run([sys.executable, "-c", "import os; os.sched_setscheduler(0, os.SCHED_FIFO, "
+                            "os.sched_param(10))"], capture_output=True, timeout=60)
+    permitted = probe.returncode == 0
+    seen, child = [], []
+
+    def policy():
+        return os.sched_getscheduler(0) & ~getattr(os, "SCHED_RESET_ON_FORK", 0)
+
+    def sink(truth):
+        seen.append(policy())
+        if not child:
+            th = threading.Thread(target=lambda: child.append(os.sched_getscheduler(0)))
+            th.start()
+            th.join()
+
+    emu = _emulator([], speed=1.0, duration_s=0.2, truth_sink=sink)
+    s = emu.run()
+    assert os.sched_getscheduler(0) == os.SCHED_OTHER
+    assert child == [os.SCHED_OTHER]
+    if permitted:
+        assert set(seen) == {os.SCHED_FIFO} and s["tick_thread"]["hints"]["rt_priority"] == 10
+    else:
+        assert set(seen) == {os.SCHED_OTHER} and s["tick_thread"]["hints"]["rt_priority"] is None
+    unpaced = _emulator([], speed=None, duration_s=0.05, truth_sink=lambda t: seen.append(policy()))
+    unpaced.run()
+    assert seen[-1] == os.SCHED_OTHER  # as fast as possible: nothing to be on time for
 
 
 @linux
