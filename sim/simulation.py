@@ -406,6 +406,13 @@ class Simulation:
         self._blk_views = [list(blk[:, i:i + n]) for _name, i, n in _SLICES]
         self._blk_j = 0
 
+    def prefetch(self) -> None:
+        """Make the next block of `step` rows now when the next `step` would have to: a caller with idle
+        time (the real-time link, right after a send) spares that tick the work (~0.3 ms, 512 ticks apart).
+        The trajectory does not change."""
+        if self._blk_j >= _BLOCK_ROWS:
+            self._new_block()
+
     def _truth_at(self, j: int, t_us: int, v: list) -> Truth:
         """The `Truth` of block row j (v: that row as a list of floats)."""
         re, ned, vned, q, w, wdot, f, g, fin = self._blk_views

@@ -324,9 +324,10 @@ def main(argv: list[str]) -> int:
         tt = e.get("tick_thread") or {}
         g, h = tt.get("gc") or {}, tt.get("hints") or {}
         if g or h:
+            sched = (f"SCHED_FIFO priority {h['rt_priority']}" if h.get("rt_priority") else
+                     f"SCHED_OTHER (SCHED_FIFO not permitted), time slice {h.get('slice_us')} us (None: not available here)")
             print(f"    tick thread: garbage collector frozen, {g.get('collections', 0)} collections between ticks "
-                  f"(max {g.get('collect_max_ms', float('nan')):.2f} ms); timer slack {h.get('timer_slack_ns')} ns, "
-                  f"time slice {h.get('slice_us')} us (None: not available here)")
+                  f"(max {g.get('collect_max_ms', float('nan')):.2f} ms); {sched}; timer slack {h.get('timer_slack_ns')} ns")
     if not a.skip_lockstep:
         r = lockstep_bench(raw, a.lockstep_duration, a.rt_priority)
         e = r["emulator"]

@@ -90,8 +90,10 @@ def truth_at_point(truth, position_m):
                   [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
                   [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
     d = c @ r
-    wxr = np.cross(truth.omega_body_radps, r)
-    wxr[0] += truth.cg_rate_mps
+    # omega x r, the same products and differences as np.cross (a tenth of its cost on a 3-vector)
+    o0, o1, o2 = (float(v) for v in truth.omega_body_radps)
+    r0, r1, r2 = float(r[0]), float(r[1]), float(r[2])
+    wxr = np.array([o1 * r2 - o2 * r1 + truth.cg_rate_mps, o2 * r0 - o0 * r2, o0 * r1 - o1 * r0])
     dv = c @ wxr
     lat = float(truth.lat_rad)
     n_rad, m_rad = radii_of_curvature.py_func(WGS84_A_M, WGS84_E2, math.sin(lat))
@@ -527,9 +529,13 @@ class Emulator:
             if gc_ctl is not None:
                 gc_ctl.start()
             pacer, paced, clock = self.pacer, self.speed is not None, time.perf_counter_ns
+            prefetch = [f for f in (getattr(self.sim, "prefetch", None), getattr(self.sensors, "prefetch", None))
+                        if f is not None] if paced else []
             while not self.stop_requested and self.step() is not None:
                 if gc_ctl is not None:  # after the send: the time left to the next tick's deadline
                     gc_ctl.after_send(pacer.deadline_ns(self.truth.t_us + self.sim.dt_us) - clock() if paced else None)
+                for f in prefetch:  # the next ticks' blocks of rows / random numbers, made in this idle time
+                    f()
             self._stop_clock()
             if self.stop_requested:
                 self.interrupted = True

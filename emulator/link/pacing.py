@@ -27,6 +27,11 @@ What else stalls a tick, and what the run loop does about it (`TickGc`, `tick_th
   lateness p99 0.5 us instead of 5.7 ms). The policy is the tick thread's alone, with
   SCHED_RESET_ON_FORK: threads and processes it starts do not inherit it, and the kernel's RT throttling
   (sched_rt_runtime_us) keeps a runaway from locking a core.
+- work that comes in blocks: the simulator makes its truth rows 512 ticks at a time (~0.3 ms, up to 1.8 ms
+  on a loaded machine) and each sensor draws its random normals 1024 samples at a time; the run loop has
+  both made right after a send, in the idle time before the next deadline (``prefetch``), not by the tick
+  that needs them (same numbers, same stream). With that, ``tools/trace_ticks.py`` (20 s, load 5.7 on 2
+  cores, SCHED_FIFO) saw 4 ticks later than 0.5 ms and a maximum of 1.7 ms, from 55 and 4.9 ms.
 - other Python threads of the process: after a sleep or a send (both release the GIL) the tick thread
   must take the GIL back, and waits while another thread holds it, also while that thread waits for a
   CPU (a priority inversion: 10 ms stalls measured). The file writers are therefore processes, not

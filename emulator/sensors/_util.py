@@ -60,6 +60,13 @@ class NormalStream:
         self._pos = n
         return self._buf[:n]
 
+    def prefetch(self, rows: int = 1) -> None:
+        """Draw the next block now if fewer than `rows` rows are left (the same numbers, drawn earlier: a
+        caller with idle time, the real-time link after a send, spares the tick that would draw them)."""
+        if self._buf.shape[0] - self._pos < rows:
+            self._buf = np.concatenate([self._buf[self._pos:], self.rng.standard_normal((self.block, self.cols))])
+            self._pos = 0
+
 
 def mat3_apply(m: np.ndarray, v: np.ndarray) -> np.ndarray:
     """y = m @ v for v of shape (N, 3) and a fixed (3, 3) matrix m, by explicit element-wise sums."""

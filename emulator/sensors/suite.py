@@ -115,6 +115,18 @@ class SensorSuite:
                 self._pending = [g for g in pend if g.t_deliver_us > t]
         return out
 
+    def prefetch(self) -> None:
+        """Draw the random numbers the next ticks need ahead, where a block of them is used up (see
+        `_util.NormalStream.prefetch`; the samples do not change): for a caller with idle time."""
+        streams = getattr(self, "_streams", None)
+        if streams is None:
+            from emulator.sensors._util import NormalStream
+
+            streams = self._streams = [v for _, _, model, _ in self.sensors for v in vars(model).values()
+                                       if isinstance(v, NormalStream)]
+        for st in streams:
+            st.prefetch(2)
+
     # ------------------------------------------------------------ batch mode
     def batch(self, traj) -> dict[str, dict[str, np.ndarray]]:
         """Readings of every sensor over a whole `sim.truth.Trajectory` (rows in time order, one per tick).

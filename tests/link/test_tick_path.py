@@ -174,6 +174,49 @@ def test_tlog_and_truth_csv_written_by_writer_processes_same_bytes(tmp_path, mon
     assert len(rows) >= 60
 
 
+def test_blocks_of_rows_and_random_numbers_are_made_after_a_send_not_in_a_tick():
+    """The simulator's block of truth rows (512 ticks) and the sensors' blocks of random normals (1024
+    samples) are made in the idle time after a send (`prefetch`), not by the tick that would need them;
+    the stream is byte for byte that of an unpaced run, which makes them inside its ticks."""
+    import inspect
+
+    from emulator.sensors._util import NormalStream
+
+    where = {"in_tick": 0, "ahead": 0}
+
+    def watch(emu):
+        real_block = emu.sim._new_block
+
+        def new_block():
+            ahead = inspect.stack()[1].function == "prefetch"
+            if emu.ticks > 0:
+                where["ahead" if ahead else "in_tick"] += 1
+            real_block()
+
+        emu.sim._new_block = new_block
+        for _, _, model, _ in emu.sensors.sensors:
+            for st in (v for v in vars(model).values() if isinstance(v, NormalStream)):
+                real = st.rng.standard_normal
+
+                class Rng:  # numpy's Generator does not take attributes: a proxy counts its calls
+                    def standard_normal(self, *a, _real=real, **k):
+                        if emu.ticks > 0:
+                            ahead = inspect.stack()[1].function == "prefetch"
+                            where["ahead" if ahead else "in_tick"] += 1
+                        return _real(*a, **k)
+
+                st.rng = Rng()
+
+    paced: list[bytes] = []
+    emu = _emulator(paced, speed=10.0, duration_s=2.2)
+    watch(emu)
+    emu.run()
+    assert where["in_tick"] == 0 and where["ahead"] >= 4  # 4 blocks of rows by 2.2 s, and normals
+    unpaced: list[bytes] = []
+    _emulator(unpaced, speed=None, duration_s=2.2).run()
+    assert paced == unpaced
+
+
 def test_truth_csv_rows_match_simulate(tmp_path):
     """The rows written in batches from the run are byte for byte those of `rockethil simulate`'s table."""
     import io
