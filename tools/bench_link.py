@@ -228,6 +228,23 @@ def stage_costs(raw, seconds: float = 3.0) -> dict:
     return out
 
 
+def cpu_times() -> tuple[int, int] | None:
+    """(total, steal) CPU time of the machine in clock ticks (/proc/stat, Linux): steal is the time a virtual
+    machine's CPUs were runnable but the hypervisor ran something else (no priority inside helps then)."""
+    try:
+        with open("/proc/stat") as fh:
+            f = [int(x) for x in fh.readline().split()[1:]]
+    except (OSError, ValueError):
+        return None
+    return sum(f[:8]), (f[7] if len(f) > 7 else 0)
+
+
+def steal_share(before, after) -> float | None:
+    if before is None or after is None or after[0] <= before[0]:
+        return None
+    return (after[1] - before[1]) / (after[0] - before[0])
+
+
 def stream_bench(raw, duration_s: float, rt_priority: int | None = None) -> dict:
     from emulator.link.emulator import Emulator
     from emulator.link.transport import UdpTransport
@@ -244,9 +261,11 @@ def stream_bench(raw, duration_s: float, rt_priority: int | None = None) -> dict
     os.unlink(portfile)
     with UdpTransport(("127.0.0.1", port), bind=("127.0.0.1", 0)) as tr:
         emu = Emulator(raw, seed=0, transport=tr, speed=1.0, duration_s=duration_s)
+        c0 = cpu_times()
         summary = emu.run()
+        steal = steal_share(c0, cpu_times())
     out, _ = rx.communicate(timeout=60)
-    return {"emulator": summary, "receiver": json.loads(out.strip().splitlines()[-1])}
+    return {"emulator": summary, "receiver": json.loads(out.strip().splitlines()[-1]), "steal": steal}
 
 
 def lockstep_bench(raw, duration_s: float, rt_priority: int | None = None) -> dict:
@@ -321,6 +340,9 @@ def main(argv: list[str]) -> int:
               f"pacing: {p_['late_ticks']} late ticks of {p_['ticks']} (> {p_['late_threshold_us']:g} us), "
               f"lateness p99 {p_['lateness_p99_us']:.1f} us, max {p_['lateness_max_us']:.1f} us "
               f"(target p99 <= 300 us, max <= 5000 us)")
+        if r.get("steal") is not None:
+            print(f"    hypervisor steal during the stream: {100 * r['steal']:.1f} % of the machine's CPU time "
+                  f"(a virtual machine's CPU taken away: no priority inside the machine helps then)")
         tt = e.get("tick_thread") or {}
         g, h = tt.get("gc") or {}, tt.get("hints") or {}
         if g or h:

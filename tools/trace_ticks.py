@@ -138,6 +138,10 @@ def main(argv: list[str]) -> int:
             gc_ctl.after_send = after_send
 
     emu_mod.Emulator.__init__ = init
+    sys.path.insert(0, str(ROOT / "tools"))
+    from bench_link import cpu_times, steal_share
+
+    c0 = cpu_times()
     sink = subprocess.Popen([sys.executable, "-c", SINK], stdout=subprocess.PIPE, text=True)
     port = int(sink.stdout.readline())
     with tempfile.TemporaryDirectory() as tmp:
@@ -159,6 +163,7 @@ def main(argv: list[str]) -> int:
             emu_cli.main(parser.parse_args(args))
         finally:
             sys.stderr = old_err
+    steal = steal_share(c0, cpu_times())
     got = int(sink.communicate(timeout=30)[0].split()[-1])
     t = np.array(rows, dtype=float)
     if a.out:
@@ -166,7 +171,8 @@ def main(argv: list[str]) -> int:
     late = t[:, 1]
     print(f"trace: {len(t)} ticks, {got} datagrams received; lateness p50 {np.percentile(late, 50):.1f} us, "
           f"p99 {np.percentile(late, 99):.1f} us, p99.9 {np.percentile(late, 99.9):.1f} us, max {late.max():.1f} us; "
-          f"{int(np.sum(late > 500))} ticks > 500 us; load average {os.getloadavg()[0]:.2f}")
+          f"{int(np.sum(late > 500))} ticks > 500 us; load average {os.getloadavg()[0]:.2f}, hypervisor steal "
+          f"{'n/a' if steal is None else f'{100 * steal:.1f} %'}")
     sel = late > a.late_us
     print(f"  {int(sel.sum())} ticks later than {a.late_us:g} us; mean over all ticks -> over those ticks:")
     for c in ("gap_us", "before_us", "sim_us", "sensors_us", "encode_us", "send_us", "sink_us", "progress", "gc",
