@@ -393,7 +393,9 @@ class EstimatorProgress:
 
     Progress is any of: a new output line, more CPU time used, fewer bytes waiting in its UDP socket.
     `caught_up` is True when its socket holds nothing unread (unknown off Linux: then taken as True,
-    and its output lines alone tell progress). `received` is the last count its status lines gave.
+    and its output lines alone tell progress). `received` is the last count of the emulator's samples its
+    status lines gave (``received=N``): a count that stays put over a status line tells that what still
+    arrives is not the emulator's stream (another sender's datagrams, which keep its socket busy).
     """
 
     def __init__(self, child: "Child", port: int, host: str = "127.0.0.1"):
@@ -404,11 +406,27 @@ class EstimatorProgress:
         self._last = None
         self.last_progress = time.monotonic()
         self.last_busy = self.last_progress  # the last time its socket held data, or it printed a line
+        self.count_changed = self.last_progress  # the last time `received` changed
+        self.count_line = None  # the time of the last status line with a count
 
     def on_line(self, line: str) -> None:
         m = _RECEIVED_RE.search(line)
         if m:
-            self.received = int(m.group(1))
+            now = time.monotonic()
+            n = int(m.group(1))
+            if n != self.received:
+                self.received, self.count_changed = n, now
+            self.count_line = now
+
+    def stream_read(self, quiet_s: float) -> bool:
+        """True when the estimator has read the emulator's whole stream, as far as can be seen: its socket
+        is empty and it has been quiet (no line, nothing queued) for `quiet_s`, or its status lines have
+        reported the same count of the emulator's samples for `quiet_s`."""
+        now = time.monotonic()
+        if self.caught_up and now - self.last_busy > quiet_s:
+            return True
+        return (self.count_line is not None and self.count_line > self.count_changed
+                and now - self.count_changed > quiet_s)
 
     def poll(self) -> None:
         now = time.monotonic()
@@ -440,15 +458,16 @@ class EstimatorProgress:
 def wait_estimator_drain(progress: EstimatorProgress, *, quiet_s: float, stall_s: float = DRAIN_STALL_S,
                          max_s: float = DRAIN_MAX_S, interrupted=(), poll_s: float = 0.05) -> str | None:
     """After the emulator has finished: wait while the estimator reads the rest of the stream (see
-    `EstimatorProgress`), until it exits (by its idle timeout), or has read everything and been quiet for
-    `quiet_s`, or has made no progress for `stall_s`, or `max_s` have passed, or `interrupted` is non-empty.
+    `EstimatorProgress`), until it exits (by its idle timeout), or has read everything
+    (`EstimatorProgress.stream_read`), or has made no progress for `stall_s`, or `max_s` have passed, or
+    `interrupted` is non-empty.
     Returns None, or the one-line reason why it is stopped before it has read the whole stream."""
     child = progress.child
-    t0 = progress.last_progress = progress.last_busy = time.monotonic()
+    t0 = progress.last_progress = progress.last_busy = progress.count_changed = time.monotonic()
     while child.poll() is None and not interrupted:
         progress.poll()
         now = time.monotonic()
-        if progress.caught_up and now - progress.last_busy > quiet_s:
+        if progress.stream_read(quiet_s):
             return None
         if now - progress.last_progress > stall_s:
             return (f"the estimator made no progress for {stall_s:g} s after the emulator finished "

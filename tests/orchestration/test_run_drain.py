@@ -138,6 +138,74 @@ def test_a_reader_that_never_catches_up_is_stopped_at_the_overall_limit(tmp_path
     assert reads(lines) < 100
 
 
+#: a reader that reads everything at once and prints the estimator's status line every 0.2 s with a count
+#: that no longer moves (the emulator's stream is over; another sender's datagrams keep arriving)
+STATUS_READER = r"""
+import signal, socket, time
+stop = []
+signal.signal(signal.SIGINT, lambda *a: stop.append(1))
+s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+s.bind(("127.0.0.1", 0))
+print("listening", s.getsockname()[1], flush=True)
+s.settimeout(0.05)
+t_line = 0.0
+while not stop:
+    try:
+        s.recv(65535)
+    except socket.timeout:
+        pass
+    if time.monotonic() - t_line > 0.2:
+        t_line = time.monotonic()
+        print("estimate: t=14.0 s received=14000 lost=0 rejected=0 foreign=123", flush=True)
+print("read", 0, flush=True)
+"""
+
+
+def test_a_foreign_flood_after_the_stream_does_not_keep_the_run_waiting(tmp_path):
+    """Another sender keeps the estimator's socket busy after the emulator has finished: its status lines
+    show that the emulator's samples stopped coming, and the wait ends after the quiet time."""
+    lines: list[str] = []
+    child = run.Child("estimate", [sys.executable, "-c", STATUS_READER], tmp_path / "est.log",
+                      lambda _name, line: lines.append(line))
+    t_end = time.monotonic() + 30
+    while not lines:
+        assert time.monotonic() < t_end and child.poll() is None
+        time.sleep(0.01)
+    port = int(lines[0].split()[1])
+    p = run.EstimatorProgress(child, port)
+    child_lines = lines
+
+    def on_line():  # the run feeds the estimator's lines to the progress probe
+        seen = 0
+        while child.poll() is None:
+            while seen < len(child_lines):
+                p.on_line(child_lines[seen])
+                seen += 1
+            time.sleep(0.01)
+
+    stop = threading.Event()
+
+    def flood():
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            while not stop.is_set():
+                s.sendto(b"\xfd" + bytes(60), ("127.0.0.1", port))
+                time.sleep(0.002)
+
+    threads = [threading.Thread(target=on_line, daemon=True), threading.Thread(target=flood, daemon=True)]
+    for th in threads:
+        th.start()
+    try:
+        t0 = time.monotonic()
+        why = run.wait_estimator_drain(p, quiet_s=1.0, stall_s=5.0, max_s=20.0)
+        waited = time.monotonic() - t0
+    finally:
+        stop.set()
+        child.stop(signal.SIGINT, grace_s=5)
+    assert why is None
+    assert 1.0 <= waited < 5.0
+    assert p.received == 14000
+
+
 #: the short flight with one IMU at 100 Hz, so that the whole stream of its 3.2 s fits any socket buffer
 #: (~330 datagrams; Linux's default maximum holds ~330 of ~1.3 kB each)
 LOW_RATE_TOML = """\
