@@ -259,7 +259,8 @@ class ThreadHints:
     def __init__(self):
         self.timer_slack_ns: int | None = None  # as set (None: not set)
         self.slice_ns: int | None = None
-        self.rt_priority: int | None = None  # SCHED_FIFO priority taken (None: not asked for, or refused)
+        self.rt_priority: int | None = None  # SCHED_FIFO priority in force (None: not asked for, or refused)
+        self._took_fifo = False  # taken by `tick_thread_hints` (given back by `restore`)
         self._old_slack: int | None = None
         self._old_slice: int | None = None
         self._restored = False
@@ -273,7 +274,7 @@ class ThreadHints:
         if libc is None or self._restored:
             return
         self._restored = True
-        if self.rt_priority is not None:
+        if self._took_fifo:
             import os
 
             try:
@@ -335,8 +336,15 @@ def tick_thread_hints(slice_us: float = 100.0, timer_slack_ns: int = 1, rt_prior
     if old is not None and timer_slack_ns > 0 and libc.prctl(_PR_SET_TIMERSLACK, int(timer_slack_ns), 0, 0, 0) == 0:
         h._old_slack, h.timer_slack_ns = old, int(timer_slack_ns)
     if rt_priority > 0 and _try_fifo(int(rt_priority)):
-        h.rt_priority = int(rt_priority)
+        h.rt_priority, h._took_fifo = int(rt_priority), True
         return h
+    import os
+
+    try:  # already real-time (--rt-priority): said in the summary, left as it is
+        if os.sched_getscheduler(0) & ~getattr(os, "SCHED_RESET_ON_FORK", 0) in (os.SCHED_FIFO, os.SCHED_RR):
+            h.rt_priority = int(os.sched_getparam(0).sched_priority)
+    except (OSError, AttributeError):
+        pass
     if slice_us > 0:
         old_slice = get_sched_slice_ns()
         if old_slice is not None and _set_slice(libc, int(round(slice_us * 1000))):

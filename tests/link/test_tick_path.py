@@ -347,6 +347,12 @@ def test_tick_thread_takes_sched_fifo_where_permitted_and_gives_it_back():
     unpaced = _emulator([], speed=None, duration_s=0.05, truth_sink=lambda t: seen.append(policy()))
     unpaced.run()
     assert seen[-1] == os.SCHED_OTHER  # as fast as possible: nothing to be on time for
+    if permitted:  # a process already under SCHED_FIFO (--rt-priority 20) keeps it, and the summary says so
+        code = ("import os; from emulator.link import pacing; os.sched_setscheduler(0, os.SCHED_FIFO, "
+                "os.sched_param(20)); h = pacing.tick_thread_hints(rt_priority=10); h.restore(); "
+                "print(h.summary()['rt_priority'], os.sched_getscheduler(0) == os.SCHED_FIFO)")
+        out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=True)
+        assert out.stdout.split() == ["20", "True"]
 
 
 @linux
