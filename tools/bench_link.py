@@ -307,7 +307,7 @@ def main(argv: list[str]) -> int:
     sys.path.insert(0, str(ROOT))
     raw, name = _config(a.config)
     load = os.getloadavg()
-    rt = "default scheduling" if a.rt_priority is None else f"SCHED_FIFO priority {a.rt_priority}"
+    rt = "no --rt-priority (the tick thread's own scheduling: see below)" if a.rt_priority is None else f"SCHED_FIFO priority {a.rt_priority}"
     print(f"bench link: config {name}; {os.cpu_count()} cores, load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}; {rt}")
     print("  (the cores are shared with other work: jitter and CPU figures measured under load are pessimistic)")
     c = stage_costs(raw)
