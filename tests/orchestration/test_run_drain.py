@@ -206,8 +206,8 @@ def test_a_foreign_flood_after_the_stream_does_not_keep_the_run_waiting(tmp_path
     assert p.received == 14000
 
 
-#: the short flight with one IMU at 100 Hz, so that the whole stream of its 3.2 s fits any socket buffer
-#: (~330 datagrams; Linux's default maximum holds ~330 of ~1.3 kB each)
+#: the short flight with one IMU at 100 Hz, so that the whole stream of its 2.6 s fits any socket buffer
+#: (~260 datagrams; the default Linux maximum (rmem_max 212992, doubled) holds ~330 of ~1.3 kB each)
 LOW_RATE_TOML = """\
 base = "thesis"
 
@@ -245,7 +245,7 @@ def test_run_waits_for_an_estimator_stopped_while_the_flight_streams(tmp_path):
     cfg.write_text(LOW_RATE_TOML)
     out = tmp_path / "flight"
     proc = subprocess.Popen([sys.executable, "-m", "rockethil.cli", "run", "--config", str(cfg), "--out", str(out),
-                             "--duration", "3.2", "--seed", "2", "--quiet"],
+                             "--duration", "2.6", "--seed", "2", "--quiet"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     held: dict = {}
 
