@@ -89,7 +89,7 @@ def test_udp_queue_sees_unread_datagrams(tmp_path):
 
 def test_a_silent_slow_reader_is_waited_for_until_it_has_read_everything(tmp_path):
     """The reader prints nothing while it works through 40 datagrams in ~2 s: waiting for a quiet spell
-    of 0.5 s in its output (the old rule) would stop it after a quarter of them."""
+    of 0.5 s in its output alone would stop it after a quarter of them."""
     child, port, lines = start_reader(tmp_path, 0.05)
     try:
         send(port, 40)
@@ -239,8 +239,8 @@ def _pids_of(out: Path, word: str) -> list[int]:
 
 def test_run_waits_for_an_estimator_stopped_while_the_flight_streams(tmp_path):
     """The estimator is stopped (SIGSTOP) from the emulator's start until 5 s after the emulator has
-    finished: the whole flight waits in its socket, and it prints nothing for longer than the old quiet
-    rule allowed (1.5 s + its 2 s idle timeout). `rockethil run` waits, the estimator reads every datagram."""
+    finished: the whole flight waits in its socket, and it prints nothing for longer than a stop on a quiet
+    spell in its output would wait (1.5 s + its 2 s idle timeout). `rockethil run` waits, the estimator reads every datagram."""
     cfg = tmp_path / "low.toml"
     cfg.write_text(LOW_RATE_TOML)
     out = tmp_path / "flight"
