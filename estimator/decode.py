@@ -112,7 +112,14 @@ LIMITS = Limits()
 
 @dataclass(slots=True)
 class SensorTick:
-    """One HIL_SENSOR: SI, body FRD. mag/baro None when their bits are not all set."""
+    """One HIL_SENSOR: SI, body FRD. mag/baro None when their bits are not all set.
+
+    temperature_degc: the field `temperature` of a tick with a barometer (its bits set: the barometer's
+    temperature), else None. imu_temperature_degc: the same field of a tick without one, unchecked (NaN
+    and absurd values included: `estimator.ekf.set_temperature` judges it), else None: the emulator sends
+    the IMU's temperature there when no barometer sample rides on the tick (`emulator.link.encode`), and
+    the barometer's when one does (the MAVLink field is one for both).
+    """
 
     t_us: int
     accel_mps2: tuple[float, float, float] | None
@@ -122,6 +129,7 @@ class SensorTick:
     temperature_degc: float | None
     reset: bool
     instance: int
+    imu_temperature_degc: float | None = None
 
 
 @dataclass(slots=True)
@@ -686,7 +694,7 @@ def _sensor_tick_fields(f: tuple, _A=_ACC, _G=_GYR, _M=_MAG, _P=_PMAX, _T0=_TMIN
     if f[0] > _TM:
         return "HIL_SENSOR.time_usec"
     fu = f[14]
-    acc = gyr = mag = p = t = None
+    acc = gyr = mag = p = t = ti = None
     if fu & 7 == 7:  # BITS_ACCEL
         acc = f[1:4]
         if not (-_A <= f[1] <= _A and -_A <= f[2] <= _A and -_A <= f[3] <= _A):
@@ -706,7 +714,9 @@ def _sensor_tick_fields(f: tuple, _A=_ACC, _G=_GYR, _M=_MAG, _P=_PMAX, _T0=_TMIN
             return "HIL_SENSOR.temperature"
         p = f[10] * 100.0  # HPA_TO_PA
         t = f[13]
-    return SensorTick(f[0], acc, gyr, mag, p, t, bool(fu & 0x80000000), f[15])
+    else:
+        ti = f[13]
+    return SensorTick(f[0], acc, gyr, mag, p, t, bool(fu & 0x80000000), f[15], ti)
 
 
 def sensor_tick(m) -> SensorTick | str:

@@ -25,7 +25,7 @@ from earthmodel.geodesy import quat_to_dcm9
 from estimator.earth import gravity_ecef, GM_M3PS2
 from estimator.state import (
     NE, NX, XQ, XV, XP, XBG, XBA, XMN, XMB, XBB, XGB, XMA, XMG, XKG, XSA, XSG,
-    ETH, EV, EP, EBG, EBA, EMN, EMB, EBB, EGB, EMA, EMG, EKG, ESA, ESG,
+    ETH, EV, EP, EBG, EBA, EMN, EMB, EBB, EGB, EMA, EMG, EKG, ESA, ESG, EGT, EAT, CONSIDER_START,
 )
 
 #: accel_misalign / gyro_misalign component k -> (row, column) of M_a / M_g, as numba-friendly tuples (state.MISALIGN_IJ)
@@ -55,7 +55,15 @@ ACC_HIST_I = 12  # next write index into the history ring
 ACC_HIST_N = 13  # number of valid rows in the ring
 ACC_DTH = 14  # sum of the body delta angles over the interval, rad (3)
 ACC_QV = 17  # velocity noise of specific-force steps over the interval, n0, (m/s)^2 (3 x 3, row-major)
-ACC_LEN = 26
+# the sensor temperature (`set_temperature`): the bias's temperature dependence (state.py, consider states)
+ACC_TEMP_D = 26  # T - T_ref of the latest usable reading (held while there is none), K
+ACC_TEMP_OK = 27  # 1 while the IMU reports a usable temperature
+ACC_TEMP_REF = 28  # T_ref, degC: the first usable reading (valid when ACC_TEMP_HAVE_REF is 1)
+ACC_TEMP_HAVE_REF = 29
+ACC_TEMP_LAST = 30  # the previous reading, degC (NaN: none)
+ACC_SDT = 31  # sum of (T - T_ref) dt over the interval, K s
+ACC_DT_NOTEMP = 32  # sum of dt over the interval without a usable temperature, s
+ACC_LEN = 33
 #: a change of the specific force between two IMU samples beyond this (m/s^2; 1 g in a sample, a jerk of
 #: 1e4 m/s^3 at 1 kHz) is a step (ignition, burnout, a staging or deployment shock), not a smooth signal
 STEP_MPS2 = 10.0
@@ -76,7 +84,18 @@ Q_BARO_BIAS = 6  # baro bias random walk^2, m^2/s
 Q_GPS_SIG_H = 7  # GPS Gauss-Markov sigma, horizontal, m
 Q_GPS_SIG_V = 8  # vertical
 Q_GPS_TAU = 9  # correlation time, s
-Q_LEN = 10
+#: the bias random walks' temperature part, (unit)^2/s^3 (gyro) and /s^5 (accel): added to Q_GYRO_BIAS /
+#: Q_ACCEL_BIAS only while the IMU reports no usable temperature (with one, the consider states carry it)
+Q_GYRO_BIAS_T = 10
+Q_ACCEL_BIAS_T = 11
+Q_LEN = 12
+#: a temperature reading is usable when finite, within these limits (degC: `decode.LIMITS`) and within
+#: TEMP_JUMP_K of the previous reading (a single corrupted value is not taken, nor the one after it; a
+#: real step is taken from its second sample on). Exactly 0.0 is what a sender without a temperature
+#: sensor puts in the field: no reading (the state is held), not a usable one
+TEMP_MIN_DEGC = -100.0
+TEMP_MAX_DEGC = 200.0
+TEMP_JUMP_K = 2.0
 
 
 @njit(cache=True, inline="always")
@@ -181,6 +200,36 @@ def gravity_n0(p: np.ndarray, consts: np.ndarray) -> np.ndarray:
 
 
 @njit(cache=True)
+def set_temperature(acc: np.ndarray, temp_degc: float) -> None:
+    """The IMU's temperature reading (degC) of the sample about to be integrated (`imu_step`), into the
+    accumulator's temperature slots. Call it only for samples that carry the IMU's temperature (not for
+    HIL_SENSOR ticks whose temperature field is the barometer's, `decode.SensorTick.imu_temperature_degc`).
+
+    A usable reading (finite, within TEMP_MIN_DEGC .. TEMP_MAX_DEGC, within TEMP_JUMP_K of the previous
+    reading) sets ACC_TEMP_D = T - T_ref (T_ref: the first usable reading of the filter) and ACC_TEMP_OK; an
+    unusable one clears ACC_TEMP_OK (the bias's temperature part then goes back to its random walk,
+    `process_noise`) and holds ACC_TEMP_D; exactly 0.0 (no temperature sensor) changes nothing.
+    A quantized reading (BMI088: 0.125 K, ICM-42688: 1/132.48 K) is used as it is: its error, at most half
+    a step, is a bias error of k_T times that (BMI088 gyro: 1.6e-5 rad/s at most, 9.5e-6 rad/s rms), about
+    the bias random walk's floor over a flight (`spec.GYRO_BIAS_RW_FLOOR`: 1e-5 rad/s in 100 s).
+    """
+    t = temp_degc
+    if t == 0.0:
+        return
+    last = acc[ACC_TEMP_LAST]
+    acc[ACC_TEMP_LAST] = t
+    ok = TEMP_MIN_DEGC <= t <= TEMP_MAX_DEGC and last != 0.0 and abs(t - last) <= TEMP_JUMP_K
+    if not ok:
+        acc[ACC_TEMP_OK] = 0.0
+        return
+    if acc[ACC_TEMP_HAVE_REF] < 0.5:
+        acc[ACC_TEMP_REF] = t
+        acc[ACC_TEMP_HAVE_REF] = 1.0
+    acc[ACC_TEMP_D] = t - acc[ACC_TEMP_REF]
+    acc[ACC_TEMP_OK] = 1.0
+
+
+@njit(cache=True)
 def imu_step(x: np.ndarray, acc: np.ndarray, hist: np.ndarray, t_us: float, gyro: np.ndarray,
              accel: np.ndarray, dt: float, consts: np.ndarray) -> None:
     """Propagate the nominal state over one IMU interval (in place) and accumulate for the covariance.
@@ -281,6 +330,9 @@ def imu_step(x: np.ndarray, acc: np.ndarray, hist: np.ndarray, t_us: float, gyro
         acc[ACC_DTH + 2] += d2
         acc[ACC_DT] += dt
         acc[ACC_N] += 1.0
+        acc[ACC_SDT] += acc[ACC_TEMP_D] * dt
+        if acc[ACC_TEMP_OK] < 0.5:
+            acc[ACC_DT_NOTEMP] += dt
     acc[ACC_WPREV] = w0
     acc[ACC_WPREV + 1] = w1
     acc[ACC_WPREV + 2] = w2
@@ -304,13 +356,13 @@ def imu_step(x: np.ndarray, acc: np.ndarray, hist: np.ndarray, t_us: float, gyro
 
 @njit(cache=True)
 def transition(x: np.ndarray, dv_n0: np.ndarray, dt: float, consts: np.ndarray, tau_gps: float,
-               dth_b: np.ndarray) -> np.ndarray:
+               dth_b: np.ndarray, dtemp_k: float = 0.0) -> np.ndarray:
     """Error-state transition matrix Phi (NE, NE) over an interval dt with accumulated dv_n0 (3,) m/s
-    and body delta angle dth_b (3,) rad.
+    and body delta angle dth_b (3,) rad; dtemp_k: the sensor's mean T - T_ref over the interval, K.
 
     Continuous error dynamics (Sola sec. 7.2, global error; Groves eq. 14.63 for the Earth terms):
-      dtheta' = -[w_ie]x dtheta - C db_g - C dM_g w - C (dk_g * f)
-      dv'     = -[C f]x dtheta - C db_a - C dM_a f - 2 [w_ie]x dv + G dp,   G = GM/r^3 (3 u u^T - I)
+      dtheta' = -[w_ie]x dtheta - C db_g - C dM_g w - C (dk_g * f) - C dk_Tg dT
+      dv'     = -[C f]x dtheta - C db_a - C dM_a f - C dk_Ta dT - 2 [w_ie]x dv + G dp,   G = GM/r^3 (3 u u^T - I)
       dp'     = dv,   db_gps' = -db_gps / tau;  other states random walks.
     Phi = I + F dt (+ the dt^2 terms of the position row), with [C f]x dt replaced by [dv_n0]x
     (the accumulated increment); the misalignment column uses the body increment C^T dv_n0 (the
@@ -367,6 +419,12 @@ def transition(x: np.ndarray, dv_n0: np.ndarray, dt: float, consts: np.ndarray, 
             phi[EV + r_, ESA + i] = -c[r_, i] * dvb[i]
             phi[EP + r_, ESA + i] = -0.5 * c[r_, i] * dvb[i] * dt
         _gyro_error_column(phi, ESG + i, -c[:, i] * dth_b[i], sdv)
+    # bias temperature coefficients (consider states): the bias columns times dT (b = b_state + k_T dT)
+    for i in range(3):
+        _gyro_error_column(phi, EGT + i, -c[:, i] * (dtemp_k * dt), sdv)
+        for r_ in range(3):
+            phi[EV + r_, EAT + i] = -c[r_, i] * dtemp_k * dt
+            phi[EP + r_, EAT + i] = -0.5 * c[r_, i] * dtemp_k * dt * dt
     return phi
 
 
@@ -379,17 +437,20 @@ def _gyro_error_column(phi: np.ndarray, j: int, att: np.ndarray, sdv: np.ndarray
 
 
 @njit(cache=True)
-def process_noise(dt: float, qp: np.ndarray) -> np.ndarray:
-    """Discrete process noise Q (NE, NE) for an interval dt; white-noise spectral densities in qp."""
+def process_noise(dt: float, qp: np.ndarray, dt_notemp: float = -1.0) -> np.ndarray:
+    """Discrete process noise Q (NE, NE) for an interval dt; white-noise spectral densities in qp. The
+    biases' temperature random walks (Q_GYRO_BIAS_T, Q_ACCEL_BIAS_T) count over dt_notemp s of the interval,
+    the time without a usable temperature (negative: all of it)."""
     qd = np.zeros((NE, NE))
+    dtn = dt if dt_notemp < 0.0 else dt_notemp
     for i in range(3):
         qd[ETH + i, ETH + i] = qp[Q_GYRO] * dt
         qd[EV + i, EV + i] = qp[Q_ACCEL] * dt
         qd[EP + i, EP + i] = qp[Q_ACCEL] * dt * dt * dt / 3.0
         qd[EV + i, EP + i] = qp[Q_ACCEL] * dt * dt / 2.0
         qd[EP + i, EV + i] = qp[Q_ACCEL] * dt * dt / 2.0
-        qd[EBG + i, EBG + i] = qp[Q_GYRO_BIAS] * dt
-        qd[EBA + i, EBA + i] = qp[Q_ACCEL_BIAS] * dt
+        qd[EBG + i, EBG + i] = qp[Q_GYRO_BIAS] * dt + qp[Q_GYRO_BIAS_T] * dtn
+        qd[EBA + i, EBA + i] = qp[Q_ACCEL_BIAS] * dt + qp[Q_ACCEL_BIAS_T] * dtn
         qd[EMN + i, EMN + i] = qp[Q_MAG_EARTH] * dt
         qd[EMB + i, EMB + i] = qp[Q_MAG_BIAS] * dt
     qd[EBB, EBB] = qp[Q_BARO_BIAS] * dt
@@ -473,9 +534,10 @@ def propagate_covariance(P: np.ndarray, x: np.ndarray, acc: np.ndarray, consts: 
     dt = acc[ACC_DT]
     if dt <= 0.0:
         return
-    phi = transition(x, acc[ACC_DV:ACC_DV + 3].copy(), dt, consts, qp[Q_GPS_TAU], acc[ACC_DTH:ACC_DTH + 3].copy())
+    phi = transition(x, acc[ACC_DV:ACC_DV + 3].copy(), dt, consts, qp[Q_GPS_TAU], acc[ACC_DTH:ACC_DTH + 3].copy(),
+                     acc[ACC_SDT] / dt)
     sparse_sandwich(phi, P, PHI_ROWS)
-    P += process_noise(dt, qp)
+    P += process_noise(dt, qp, acc[ACC_DT_NOTEMP])
     for i in range(3):
         for j in range(3):
             P[EV + i, EV + j] += acc[ACC_QV + 3 * i + j]
@@ -484,6 +546,8 @@ def propagate_covariance(P: np.ndarray, x: np.ndarray, acc: np.ndarray, consts: 
     acc[ACC_DTH:ACC_DTH + 3] = 0.0
     acc[ACC_DT] = 0.0
     acc[ACC_N] = 0.0
+    acc[ACC_SDT] = 0.0
+    acc[ACC_DT_NOTEMP] = 0.0
 
 
 @njit(cache=True)
@@ -561,7 +625,9 @@ def update(x: np.ndarray, P: np.ndarray, H: np.ndarray, r: np.ndarray, R: np.nda
            hist: np.ndarray) -> None:
     """Kalman update with the Joseph form, then error injection (in place).
 
-    K = P H^T S^-1; dx = K r; P <- (I - K H) P (I - K H)^T + K R K^T (symmetrised). The Joseph form is
+    K = P H^T S^-1 with the rows of the consider states (state.CONSIDER_START on) zero (Schmidt-Kalman:
+    they are not updated, their covariance and cross-covariances follow from the Joseph form, which holds
+    for any gain); dx = K r; P <- (I - K H) P (I - K H)^T + K R K^T (symmetrised). The Joseph form is
     multiplied out in the order that needs no (n, n) x (n, n) product: A = (I - K H) P = P - K (H P),
     then A (I - K H)^T = A - (A H^T) K^T, all over the non-zeros of H (O(n^2 m)).
     The position/velocity correction is also applied to the history ring, so that a later delayed
@@ -571,6 +637,9 @@ def update(x: np.ndarray, P: np.ndarray, H: np.ndarray, r: np.ndarray, R: np.nda
     cols, cnt = _nonzero_cols(H)
     hp, S = _hp_s(P, H, R, cols, cnt)
     kt = np.linalg.solve(S, hp)  # K^T (m, n): S symmetric, so (S^-1 H P)^T = P H^T S^-1
+    for i in range(m):
+        for a in range(CONSIDER_START, n):
+            kt[i, a] = 0.0
     dx = np.zeros(n)
     for i in range(m):
         for a in range(n):
@@ -663,6 +732,10 @@ class Ekf:
         """One IMU sample (body rates rad/s, specific force m/s^2) ending an interval of dt s."""
         imu_step(self.x, self.acc, self.hist, float(t_us), gyro, accel, dt, self.consts)
 
+    def temperature(self, temp_degc: float) -> None:
+        """The IMU's temperature reading (degC) for the next sample (`set_temperature`)."""
+        set_temperature(self.acc, temp_degc)
+
     def propagate_covariance(self) -> None:
         """Bring P up to the current nominal time (call before any fusion or NEES evaluation)."""
         if self.acc[ACC_DT] > 0.0:
@@ -697,6 +770,7 @@ class Ekf:
         """Compile (or load from cache) every kernel once, on throw-away arrays."""
         e = Ekf(self.consts, self.qparams, self.x, self.P)
         z3 = np.zeros(3)
+        e.temperature(20.0)
         e.imu(0, z3, np.array([0.0, 0.0, -9.8]), 0.0)
         e.imu(1000, z3, np.array([0.0, 0.0, -9.8]), 1e-3)
         e.propagate_covariance()

@@ -199,7 +199,8 @@ B_TLON = 23  # longitude, rad
 B_TALT = 24  # height, m
 B_TV = 25  # (3) velocity NED, m/s
 B_TQ = 28  # (4) attitude body to NED [w, x, y, z]
-B_LEN = 32
+B_TEMP = 32  # the primary frame's temperature field, degC (the IMU's when B_HAS_BARO is 0: `SensorTick`)
+B_LEN = 33
 
 
 class Batch:
@@ -285,6 +286,7 @@ def _unpack(f: np.ndarray, fu: np.ndarray, ids: np.ndarray, t_ok: np.ndarray, t_
         row[B_HAS_MAG] = 1.0 if (u & BITS_MAG) == BITS_MAG else 0.0
         row[B_P] = v[9] * 100.0  # HPA_TO_PA
         row[B_HAS_BARO] = 1.0 if (u & BITS_BARO) == BITS_BARO else 0.0
+        row[B_TEMP] = v[12]
         row[B_SEC_ANY] = 1.0 if sec_any else 0.0
         row[B_SEC_MAG] = 1.0 if sec_mag else 0.0
         row[B_SEC_BARO] = 1.0 if sec_baro else 0.0
@@ -593,6 +595,8 @@ def advance(j0: int, B: np.ndarray, ip: np.ndarray, fp: np.ndarray, x: np.ndarra
         for i in range(3):
             gwork[i] = b[B_GYRO + i]
             awork[i] = b[B_ACCEL + i]
+        if not has_baro:  # the IMU's temperature (`Estimator._sensor`)
+            E.set_temperature(acc, b[B_TEMP])
         E.imu_step(x, acc, hist, float(t), gwork, awork, dt, consts)
         if acc[E.ACC_DT] >= fp[F_COV_PERIOD] - 1e-7 and acc[E.ACC_DT] > 0.0:
             E.propagate_covariance(P, x, acc, consts, qp)

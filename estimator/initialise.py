@@ -16,6 +16,7 @@ from estimator.fusion.baro import BaroFusion, pressure_altitude_m
 from estimator.fusion.gps import GpsFusion
 from estimator.fusion.mag import MagFusion
 from estimator.fusion.rail import RailFusion
+from estimator.spec import ACCEL_BIAS_RW_FLOOR, GYRO_BIAS_RW_FLOOR
 
 
 def wmm_field(lat_deg: float, lon_deg: float, alt_m: float, utc_unix_us: int | None
@@ -224,6 +225,10 @@ class Initialisation:
         sa, sg = self._scale_sigmas()
         d[S.ESA:S.ESA + 3] = sa**2
         d[S.ESG:S.ESG + 3] = sg**2
+        # the biases' temperature coefficients: consider states, prior the datasheet's TCO (`estimator.spec`)
+        m = self.model
+        d[S.EGT:S.EGT + 3] = m.gyro_temp_bias_radps_per_k**2
+        d[S.EAT:S.EAT + 3] = m.accel_temp_bias_mps2_per_k**2
         P[np.diag_indices(S.NE)] = d
         P[S.ETH:S.ETH + 3, S.ETH:S.ETH + 3] = p_theta
         if moving is None and o.pad is not None:
@@ -248,8 +253,13 @@ class Initialisation:
         qp = np.zeros(E.Q_LEN)
         qp[E.Q_GYRO] = n.gyro_nd_radps_rthz**2
         qp[E.Q_ACCEL] = n.accel_nd_mps2_rthz**2
-        qp[E.Q_GYRO_BIAS] = n.gyro_bias_rw**2
-        qp[E.Q_ACCEL_BIAS] = n.accel_bias_rw**2
+        # the bias walks: their temperature part apart, counted only while there is no usable temperature
+        # (`ekf.process_noise`); the rest at least the model floor
+        rw_tg, rw_ta = m.thermal_rw()
+        qp[E.Q_GYRO_BIAS] = max(n.gyro_bias_rw**2 - rw_tg**2, GYRO_BIAS_RW_FLOOR**2)
+        qp[E.Q_ACCEL_BIAS] = max(n.accel_bias_rw**2 - rw_ta**2, ACCEL_BIAS_RW_FLOOR**2)
+        qp[E.Q_GYRO_BIAS_T] = rw_tg**2
+        qp[E.Q_ACCEL_BIAS_T] = rw_ta**2
         qp[E.Q_MAG_EARTH] = n.mag_earth_rw_uT**2
         qp[E.Q_MAG_BIAS] = n.mag_bias_rw_uT**2
         qp[E.Q_BARO_BIAS] = n.baro_bias_rw_m**2

@@ -336,6 +336,8 @@ class Estimator(Batching, Initialisation):
                     self.static.add_mag(np.array(tk.mag_uT))
                 self._try_init(t)
             return
+        if tk.imu_temperature_degc is not None:  # the bias's temperature dependence (`ekf.set_temperature`)
+            f.temperature(tk.imu_temperature_degc)
         f.imu(t, gyro, accel, dt)
         if f.acc[E.ACC_DT] >= self.cov_period_s - 1e-7:
             f.propagate_covariance()

@@ -21,6 +21,11 @@ quadrature; the model-error terms are the same for every part, so a better part 
   gives the same variance growth over its correlation time; sigma_gm = 0.664 B / 0.6183, as the emulator's
   model, `emulator.sensors.imu`) + (temperature coefficient x `THERMAL_RATE_K_RTS`)^2 (the sensor's
   temperature wandering in flight) + a model floor;
+* bias temperature coefficient (the datasheet's offset TCO, per axis, the largest axis's): the 1 sigma of
+  the filter's consider states k_T (`estimator.state`: b(T) = b + k_T (T - T_ref), T the sensor's reported
+  temperature). The datasheet figure is a typical magnitude of either sign, so it is the prior's sigma about
+  zero, never an estimate. While the IMU reports a usable temperature the bias random walk loses its
+  temperature part (`thermal_rw`: the consider states carry it); without one it keeps it;
 * accelerometer saturation: 0.995 of the range of the primary IMU's accelerometer;
 * initial bias 1-sigma: the datasheet's turn-on (zero-g / zero-rate) offset; cross-axis sensitivity and
   g-sensitivity priors from the datasheet's figures;
@@ -81,6 +86,9 @@ class FilterModel:
     gyro_scale_sigma: float = 0.001
     accel_scale_tc_per_k: float = 0.002e-2
     gyro_scale_tc_per_k: float = 0.03e-2
+    #: bias temperature coefficients, 1 sigma (the datasheet's offset TCO; BMI088: 0.015 deg/s/K, 0.2 mg/K)
+    gyro_temp_bias_radps_per_k: float = math.radians(0.015)
+    accel_temp_bias_mps2_per_k: float = 0.2e-3 * G0
     accel_range_mps2: float = 0.995 * 24 * G0
     gyro_range_radps: float = math.radians(2000.0)
     imu_rate_hz: float = 1000.0
@@ -110,6 +118,12 @@ class FilterModel:
     @classmethod
     def builtin(cls) -> "FilterModel":
         return cls(source="built-in defaults")
+
+    def thermal_rw(self) -> tuple[float, float]:
+        """The temperature parts of the gyro and accelerometer bias random walks, (rad/s)/sqrt(s) and
+        (m/s^2)/sqrt(s): the temperature coefficient times `THERMAL_RATE_K_RTS`."""
+        return (self.gyro_temp_bias_radps_per_k * THERMAL_RATE_K_RTS,
+                self.accel_temp_bias_mps2_per_k * THERMAL_RATE_K_RTS)
 
     def lever_gps_m(self) -> tuple[float, float, float]:
         """GPS antenna relative to the IMU in body axes (x forward, y right, z down), m."""
@@ -187,6 +201,8 @@ def filter_model(spec, imu_instance: int = 0, source: str = "specification") -> 
     m.gyro_scale_sigma = max(_vmax(g.scale_factor_pct) / 100.0, 0.001)
     m.accel_scale_tc_per_k = _vmax(a.temperature_scale_factor_pct) / 100.0
     m.gyro_scale_tc_per_k = _vmax(g.temperature_scale_factor_pct) / 100.0
+    m.accel_temp_bias_mps2_per_k = _vmax(a.temperature_bias)
+    m.gyro_temp_bias_radps_per_k = _vmax(g.temperature_bias)
     m.accel_range_mps2 = 0.995 * a.measurement_range
     m.gyro_range_radps = 0.995 * g.measurement_range
     m.imu_rate_hz = imu.rate_hz

@@ -13,7 +13,7 @@ Frames and units
 * Attitude error is the *global* small angle (Sola, "Quaternion kinematics for the error-state Kalman
   filter", 2017, sec. 7.2 "global angular error"): q_true = Exp(dtheta) (x) q_nominal, dtheta in n0.
 
-Nominal state (NX = 47, error state NE = 46)
+Nominal state (NX = 47, error state NE = 52)
 ---------------------------------------------
 q(4) [-], v_n0_mps(3), p_n0_m(3), gyro bias b_g (3) rad/s, accel bias b_a (3) m/s^2,
 Earth field m_n0_uT (3) microtesla, magnetometer bias b_m (3) microtesla (body), baro bias b_baro (1) m,
@@ -51,6 +51,21 @@ w = (I + diag(s_g) + M_g) w + ...): a MEMS part's sensitivity moves with tempera
 scale into 0.18 m/s^2 along the thrust. Their prior is the datasheet's scale tolerance and temperature
 coefficient times the sensor's distance from 25 degC at alignment (`estimator.spec`); the spin (gyro x),
 the turn over at apogee (y, z) and the burn against GPS (accelerometer x) observe them.
+
+Why the temperature coefficients (consider states k_Tg, k_Ta, in the error state only: 3 + 3, per axis,
+gyro (rad/s)/K and accelerometer (m/s^2)/K): a MEMS bias moves with the sensor's temperature (BMI088 gyro
+0.015 deg/s/K), b(T) = b + k_T (T - T_ref), and the bay cools by 0.6-2.4 K over the profile flights (the
+sensor's first-order lag towards the falling static temperature): a ramp of the bias that a random walk
+models badly (its variance grows linearly from the start; a ramp's error grows with (T - T_ref)^2 and is
+the same error at every instant, not independent steps). The filter reads the sensor's temperature
+(HIL_SENSOR, `estimator.decode.SensorTick.imu_temperature_degc`), takes T_ref at the filter's start (the
+rest data measure b there) and carries k_T as Schmidt "consider" parameters (Schmidt 1966; Simon, Optimal
+State Estimation, 2006, sec. 7.5; Brink, "Partial-update Schmidt-Kalman filter", JGCD 40(9), 2017): in the
+covariance, with the datasheet's temperature coefficient as prior 1 sigma, entering the transition as
+dtheta' = -C dk_Tg dT, dv' = -C dk_Ta dT (dT = T - T_ref), never updated (their Kalman gain rows are zero,
+`estimator.ekf.update`) and never estimated (no nominal state: a flight's few kelvin of temperature change
+do not observe them, and an estimate that the data cannot correct is not kept). Without a temperature the
+filter keeps the random walk of `estimator.spec` instead.
 
 The first 22 states are the thesis's insfilterMARG set (with a baro bias instead of nothing); the three
 Gauss-Markov GPS-error states model the correlated GPS error so the filter stays consistent
@@ -107,7 +122,8 @@ NOMINAL = _layout(
         ("gyro_scale", 3),  # gyroscope scale-factor error per axis, dimensionless
     ]
 )
-#: error-state blocks: the quaternion becomes a 3-vector small angle, everything else is additive
+#: error-state blocks: the quaternion becomes a 3-vector small angle, everything else is additive; the
+#: consider parameters at the end have no nominal counterpart
 ERROR = _layout(
     [
         ("theta", 3),  # rad, global (n0) small angle
@@ -124,6 +140,9 @@ ERROR = _layout(
         ("gyro_gsens", 3),
         ("accel_scale", 3),
         ("gyro_scale", 3),
+        # consider parameters (last, contiguous from `CONSIDER_START`: covariance only, never updated)
+        ("gyro_temp", 3),  # gyroscope bias temperature coefficient per axis, (rad/s)/K
+        ("accel_temp", 3),  # accelerometer bias temperature coefficient per axis, (m/s^2)/K
     ]
 )
 NX = max(b.stop for b in NOMINAL.values())
@@ -159,6 +178,11 @@ EMG = ERROR["gyro_misalign"].start
 EKG = ERROR["gyro_gsens"].start
 ESA = ERROR["accel_scale"].start
 ESG = ERROR["gyro_scale"].start
+EGT = ERROR["gyro_temp"].start
+EAT = ERROR["accel_temp"].start
+#: the first consider parameter of the error state: blocks from here on have no nominal state and a zero gain
+CONSIDER_START = EGT
+CONSIDER_BLOCKS = ("gyro_temp", "accel_temp")
 #: (row i, column j) of the misalignment matrix M (accelerometer M_a, gyroscope M_g) for component k
 MISALIGN_IJ = ((0, 1), (0, 2), (1, 0), (1, 2), (2, 0), (2, 1))
 

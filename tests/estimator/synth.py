@@ -8,7 +8,11 @@ Flight: `rail_s` at rest on a rail (pitch `rail_pitch_deg`, heading `azimuth_deg
 constant thrust acceleration along body x, then a drag-free coast, with a constant roll rate and a slow
 pitch-over. Sensors: IMU (white noise + constant biases), mag (constant NED field + bias + noise),
 baro (US 1976 pressure of the height, + offset + noise), GPS with latency and a Gauss-Markov position
-error, truth as SIM_STATE at `truth_hz`.
+error, truth as SIM_STATE at `truth_hz`. Temperature: the IMU's sensor temperature T = `imu_temp_degc` +
+`imu_temp_rate_k_per_s` t (quantized to `imu_temp_res_degc`), which moves the gyro bias by
+`gyro_temp_coeff` (T - 25 degC), sent in HIL_SENSOR.temperature on ticks without a barometer sample (as the
+emulator's encoder does; 0.0 there when `imu_temp_reported` is False); the barometer's `baro_temp_degc` on
+ticks with one.
 """
 
 from __future__ import annotations
@@ -114,6 +118,12 @@ class SynthConfig:
     gyro_sigma_radps: float = 2e-3  # per sample
     accel_sigma_mps2: float = 2e-2
     gyro_bias_radps: tuple = (2e-3, -1e-3, 1.5e-3)
+    gyro_temp_coeff: tuple = (0.0, 0.0, 0.0)  # (rad/s)/K, per axis
+    imu_temp_degc: float = 15.0
+    imu_temp_rate_k_per_s: float = 0.0
+    imu_temp_res_degc: float = 0.0
+    imu_temp_reported: bool = True
+    baro_temp_degc: float = 15.0
     accel_bias_mps2: tuple = (0.05, -0.04, 0.03)
     accel_misalign: tuple = (0.0,) * 6  # cross-axis terms [xy, xz, yx, yz, zx, zy] of a = (I + M) f + b
     mag_ned_uT: tuple = (20.0, 3.0, 45.0)
@@ -199,7 +209,10 @@ def generate(cfg: SynthConfig) -> Synth:
         if t < cfg.rail_s:
             v = np.zeros(3)
         gyro_true = w_eb(t) + c.T @ OMV
-        gyro = gyro_true + bg + rng.normal(0, cfg.gyro_sigma_radps, 3)
+        temp = cfg.imu_temp_degc + cfg.imu_temp_rate_k_per_s * t
+        if cfg.imu_temp_res_degc > 0:
+            temp = math.floor(temp / cfg.imu_temp_res_degc + 0.5) * cfg.imu_temp_res_degc
+        gyro = gyro_true + bg + np.array(cfg.gyro_temp_coeff) * (temp - 25.0) + rng.normal(0, cfg.gyro_sigma_radps, 3)
         accel = ma @ fb + ba + rng.normal(0, cfg.accel_sigma_mps2, 3)
         fu = 0x3F
         mag = np.zeros(3)
@@ -224,8 +237,9 @@ def generate(cfg: SynthConfig) -> Synth:
             fu |= 0x1A00
         if k == 0:
             fu |= 1 << 31
+        temp_field = cfg.baro_temp_degc if is_baro else (temp if cfg.imu_temp_reported else 0.0)
         msgs = [mavlink.MAVLink_hil_sensor_message(
-            t_us, *accel, *gyro, *(mag * 0.01), pres * 0.01, 0.0, 0.0, 15.0, fu, 0)]
+            t_us, *accel, *gyro, *(mag * 0.01), pres * 0.01, 0.0, 0.0, temp_field, fu, 0)]
         if is_truth:
             q_nb_true = dcm_quat(cne @ c)
             vn = cne @ v
