@@ -513,6 +513,11 @@ def _print_summary(s: dict) -> None:
     if sm:
         print(f"  sensor model: {sm.get('source')} (imu {sm.get('imu_preset')}, mag {sm.get('mag_preset')}, "
               f"baro {sm.get('baro_preset')}, gps {sm.get('gps_preset')})")
+    it = s.get("imu_temperature")
+    if it is not None:
+        print(f"  imu temperature: reference {it['reference_degc']:.2f} degC, change {it['change_k']:+.2f} K "
+              "(bias temperature coefficients as consider states)" if it["used"] else
+              "  imu temperature: none usable (bias random walk with its temperature part)")
     for name, c in (s.get("sensors") or {}).items():
         print(f"  {name}: fused {c['fused']} rejected {c['rejected']} skipped {c['skipped']}")
     link = s.get("link", {})

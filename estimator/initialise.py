@@ -289,10 +289,12 @@ class Initialisation:
     def _scale_sigmas(self) -> tuple[float, float]:
         """1 sigma of the accelerometer and gyroscope scale-factor errors at the start: the datasheet's
         tolerance and its temperature coefficient times the sensor's distance from 25 degC (the temperature
-        reported with the sample that starts the filter; 30 K when it has none), `estimator.spec`."""
+        reported with the sample that starts the filter: the IMU's, or on a tick with a barometer sample the
+        barometer's, the same air at rest; 30 K when it has none or an implausible one), `estimator.spec`."""
         m = self.model
         t = self.last_temp_degc
-        dt_k = 30.0 if t is None else abs(t - 25.0)
+        usable = t is not None and t != 0.0 and E.TEMP_MIN_DEGC <= t <= E.TEMP_MAX_DEGC
+        dt_k = abs(t - 25.0) if usable else 30.0
         return (math.hypot(m.accel_scale_sigma, m.accel_scale_tc_per_k * dt_k),
                 math.hypot(m.gyro_scale_sigma, m.gyro_scale_tc_per_k * dt_k))
 

@@ -274,6 +274,7 @@ class Estimator(Batching, Initialisation):
         res["alignment"] = self.alignment
         res.update(self.told())
         res["launcher_check"] = self.launcher_check
+        res["imu_temperature"] = self._temperature_summary()
         res["gps_integrity"] = None if self.gps_f is None else self.gps_f.integrity.as_dict()
         res["gaps"] = {"count": len(self.gaps), "max_s": max((g["duration_s"] for g in self.gaps), default=0.0),
                        "list": self.gaps[:100]}
@@ -293,7 +294,7 @@ class Estimator(Batching, Initialisation):
         if tk.pressure_pa is not None:
             self.last_baro = (t, tk.pressure_pa)
         # the temperature of this sample (the one that starts the filter: always this path, not the batch's)
-        self.last_temp_degc = tk.temperature_degc
+        self.last_temp_degc = tk.temperature_degc if tk.temperature_degc is not None else tk.imu_temperature_degc
         if tk.mag_uT is not None:
             self.last_mag = (t, np.array(tk.mag_uT))
         if tk.gyro_radps is None or tk.accel_mps2 is None:
@@ -395,6 +396,18 @@ class Estimator(Batching, Initialisation):
         finally:
             f.qparams[:] = q_nominal
         return t_last
+
+    def _temperature_summary(self) -> dict | None:
+        """The IMU temperature the bias model ran on (`ekf.set_temperature`): the reference (degC, the first
+        usable reading), the latest change from it (K), whether the latest reading was usable; None without
+        a filter. Without any usable reading the bias walks kept their temperature part (`estimator.spec`)."""
+        f = self.filt
+        if f is None:
+            return None
+        a = f.acc
+        have = bool(a[E.ACC_TEMP_HAVE_REF] > 0.5)
+        return {"used": have, "reference_degc": float(a[E.ACC_TEMP_REF]) if have else None,
+                "change_k": float(a[E.ACC_TEMP_D]) if have else None, "usable": bool(a[E.ACC_TEMP_OK] > 0.5)}
 
     def told(self) -> dict:
         """What the estimator was told: the survey (values, sigmas and whether they were given or the

@@ -85,6 +85,9 @@ def test_the_filter_starts_with_the_consider_priors_and_splits_the_bias_walk(tmp
     assert f.qparams[E.Q_GYRO_BIAS] == pytest.approx(max(m.gyro_bias_rw**2 - rw_g**2, GYRO_BIAS_RW_FLOOR**2))
     assert f.qparams[E.Q_ACCEL_BIAS] == pytest.approx(max(m.accel_bias_rw**2 - rw_a**2, ACCEL_BIAS_RW_FLOOR**2))
     assert f.qparams[E.Q_GYRO_BIAS] + f.qparams[E.Q_GYRO_BIAS_T] >= m.gyro_bias_rw**2 * (1 - 1e-12)
+    # the scale-factor priors take the reported temperature (15 degC: 10 K from the coefficients' 25 degC)
+    np.testing.assert_allclose(d[S.ESG:S.ESG + 3], math.hypot(m.gyro_scale_sigma, m.gyro_scale_tc_per_k * 10.0) ** 2, rtol=1e-3)
+    np.testing.assert_allclose(d[S.ESA:S.ESA + 3], math.hypot(m.accel_scale_sigma, m.accel_scale_tc_per_k * 10.0) ** 2, rtol=1e-2)
 
 
 # ------------------------------------------------------------------ the reading
@@ -182,13 +185,17 @@ def test_a_temperature_ramp_keeps_the_heading_inside_its_sigma_with_the_reading(
     assert f.acc[E.ACC_TEMP_HAVE_REF] == 1.0 and f.acc[E.ACC_TEMP_D] == pytest.approx(-8.0, abs=0.2)
     c = S.CONSIDER_START
     np.testing.assert_array_equal(np.diag(f.P)[c:c + 3], np.full(3, K_BMI088**2))
+    it = res["imu_temperature"]  # the summary says what the bias model ran on
+    assert it["used"] and it["usable"] and it["change_k"] == pytest.approx(-8.0, abs=0.2)
+    assert it["reference_degc"] == pytest.approx(15.0 - 0.08 * 2.0, abs=0.2)  # the filter starts after 2 s of rest
 
 
 def test_without_the_reading_the_same_ramp_is_outside_three_sigma(ramp):
     """GIVEN the same stream with the temperature field 0 (no sensor) WHEN filtered THEN the filter falls back
     to the random walk, whose variance grows linearly instead of with dT^2: the heading ends outside 3 sigma
     (the case the consider states fix)."""
-    _est, tab, _res = ramp[False]
+    _est, tab, res = ramp[False]
+    assert res["imu_temperature"] == {"used": False, "reference_degc": None, "change_k": None, "usable": False}
     head, sig = np.degrees(tab[:, 10]), np.degrees(tab[:, 20])
     assert abs(head[-1]) > 3.0 * sig[-1]
     assert np.mean(np.abs(head) > 3 * sig) > 0.2
