@@ -16,6 +16,7 @@ from estimator.fusion.baro import BaroFusion, pressure_altitude_m
 from estimator.fusion.gps import GpsFusion
 from estimator.fusion.mag import MagFusion
 from estimator.fusion.rail import RailFusion
+from estimator.spec import ACCEL_BIAS_RW_FLOOR, GYRO_BIAS_RW_FLOOR
 
 
 def wmm_field(lat_deg: float, lon_deg: float, alt_m: float, utc_unix_us: int | None
@@ -233,6 +234,10 @@ class Initialisation:
         sa, sg = self._scale_sigmas()
         d[S.ESA:S.ESA + 3] = sa**2
         d[S.ESG:S.ESG + 3] = sg**2
+        # the biases' temperature coefficients: consider states, prior the datasheet's TCO (`estimator.spec`)
+        m = self.model
+        d[S.EGT:S.EGT + 3] = m.gyro_temp_bias_radps_per_k**2
+        d[S.EAT:S.EAT + 3] = m.accel_temp_bias_mps2_per_k**2
         P[np.diag_indices(S.NE)] = d
         P[S.ETH:S.ETH + 3, S.ETH:S.ETH + 3] = p_theta
         if moving is None and o.pad is not None:
@@ -257,8 +262,13 @@ class Initialisation:
         qp = np.zeros(E.Q_LEN)
         qp[E.Q_GYRO] = n.gyro_nd_radps_rthz**2
         qp[E.Q_ACCEL] = n.accel_nd_mps2_rthz**2
-        qp[E.Q_GYRO_BIAS] = n.gyro_bias_rw**2
-        qp[E.Q_ACCEL_BIAS] = n.accel_bias_rw**2
+        # the bias walks: their temperature part apart, counted only while there is no usable temperature
+        # (`ekf.process_noise`); the rest at least the model floor
+        rw_tg, rw_ta = m.thermal_rw()
+        qp[E.Q_GYRO_BIAS] = max(n.gyro_bias_rw**2 - rw_tg**2, GYRO_BIAS_RW_FLOOR**2)
+        qp[E.Q_ACCEL_BIAS] = max(n.accel_bias_rw**2 - rw_ta**2, ACCEL_BIAS_RW_FLOOR**2)
+        qp[E.Q_GYRO_BIAS_T] = rw_tg**2
+        qp[E.Q_ACCEL_BIAS_T] = rw_ta**2
         qp[E.Q_MAG_EARTH] = n.mag_earth_rw_uT**2
         qp[E.Q_MAG_BIAS] = n.mag_bias_rw_uT**2
         qp[E.Q_BARO_BIAS] = n.baro_bias_rw_m**2
@@ -288,10 +298,12 @@ class Initialisation:
     def _scale_sigmas(self) -> tuple[float, float]:
         """1 sigma of the accelerometer and gyroscope scale-factor errors at the start: the datasheet's
         tolerance and its temperature coefficient times the sensor's distance from 25 degC (the temperature
-        reported with the sample that starts the filter; 30 K when it has none), `estimator.spec`."""
+        reported with the sample that starts the filter: the IMU's, or on a tick with a barometer sample the
+        barometer's, the same air at rest; 30 K when it has none or an implausible one), `estimator.spec`."""
         m = self.model
         t = self.last_temp_degc
-        dt_k = 30.0 if t is None else abs(t - 25.0)
+        usable = t is not None and t != 0.0 and E.TEMP_MIN_DEGC <= t <= E.TEMP_MAX_DEGC
+        dt_k = abs(t - 25.0) if usable else 30.0
         return (math.hypot(m.accel_scale_sigma, m.accel_scale_tc_per_k * dt_k),
                 math.hypot(m.gyro_scale_sigma, m.gyro_scale_tc_per_k * dt_k))
 
