@@ -302,11 +302,20 @@ def imu_step(x: np.ndarray, acc: np.ndarray, hist: np.ndarray, t_us: float, gyro
     acc[ACC_HIST_N] = min(acc[ACC_HIST_N] + 1.0, hist.shape[0])
 
 
+#: where each block's rows sit among PHI_ROWS (the rows `transition_rows` writes)
+_RT = int(np.searchsorted(PHI_ROWS, ETH))
+_RV = int(np.searchsorted(PHI_ROWS, EV))
+_RP = int(np.searchsorted(PHI_ROWS, EP))
+_RG = int(np.searchsorted(PHI_ROWS, EGB))
+assert all(PHI_ROWS[r + k] == e + k for r, e in ((_RT, ETH), (_RV, EV), (_RP, EP), (_RG, EGB)) for k in range(3))
+
+
 @njit(cache=True)
-def transition(x: np.ndarray, dv_n0: np.ndarray, dt: float, consts: np.ndarray, tau_gps: float,
-               dth_b: np.ndarray) -> np.ndarray:
-    """Error-state transition matrix Phi (NE, NE) over an interval dt with accumulated dv_n0 (3,) m/s
-    and body delta angle dth_b (3,) rad.
+def transition_rows(x: np.ndarray, dv_n0: np.ndarray, dt: float, consts: np.ndarray, tau_gps: float,
+                    dth_b: np.ndarray, phi: np.ndarray) -> None:
+    """The rows PHI_ROWS of the error-state transition matrix Phi (the others are the identity's) into
+    phi (len(PHI_ROWS), NE), over an interval dt with accumulated dv_n0 (3,) m/s and body delta angle
+    dth_b (3,) rad. Row r of phi is row PHI_ROWS[r] of Phi (`transition` gives the whole matrix).
 
     Continuous error dynamics (Sola sec. 7.2, global error; Groves eq. 14.63 for the Earth terms):
       dtheta' = -[w_ie]x dtheta - C db_g - C dM_g w - C (dk_g * f)
@@ -315,18 +324,23 @@ def transition(x: np.ndarray, dv_n0: np.ndarray, dt: float, consts: np.ndarray, 
     Phi = I + F dt (+ the dt^2 terms of the position row), with [C f]x dt replaced by [dv_n0]x
     (the accumulated increment); the misalignment column uses the body increment C^T dv_n0 (the
     attitude changes by well under a degree over one covariance interval).
-    Only the rows PHI_ROWS differ from the identity (`sparse_sandwich` scans those).
+    Written element by element into the rows (no (NE, NE) matrix, no temporaries per block): this runs at
+    the covariance rate.
     """
-    phi = np.eye(NE)
-    q = x[XQ:XQ + 4]
-    c = qdcm(q)
+    phi[:, :] = 0.0
+    for r in range(PHI_ROWS.shape[0]):
+        phi[r, PHI_ROWS[r]] = 1.0
+    c = qdcm(x[XQ:XQ + 4])
     wie = consts[C_WIE:C_WIE + 3]
     sw = skew(wie)
-    phi[ETH:ETH + 3, ETH:ETH + 3] -= sw * dt
-    phi[ETH:ETH + 3, EBG:EBG + 3] = -c * dt
-    phi[EV:EV + 3, ETH:ETH + 3] = -skew(dv_n0)
-    phi[EV:EV + 3, EV:EV + 3] -= 2.0 * sw * dt
-    phi[EV:EV + 3, EBA:EBA + 3] = -c * dt
+    sdv = skew(dv_n0)
+    for i in range(3):
+        for j in range(3):
+            phi[_RT + i, ETH + j] -= sw[i, j] * dt
+            phi[_RT + i, EBG + j] = -c[i, j] * dt
+            phi[_RV + i, ETH + j] = -sdv[i, j]
+            phi[_RV + i, EV + j] -= 2.0 * sw[i, j] * dt
+            phi[_RV + i, EBA + j] = -c[i, j] * dt
     cne = consts[C_CNE:C_CNE + 9].reshape((3, 3))
     r = mv3(cne, consts[C_R0:C_R0 + 3]) + x[XP:XP + 3]
     rn = math.sqrt(r[0] ** 2 + r[1] ** 2 + r[2] ** 2)
@@ -335,68 +349,97 @@ def transition(x: np.ndarray, dv_n0: np.ndarray, dt: float, consts: np.ndarray, 
     for i in range(3):
         for j in range(3):
             gij = k * (3.0 * u[i] * u[j] - (1.0 if i == j else 0.0))
-            phi[EV + i, EP + j] = gij * dt
-    phi[EP:EP + 3, EV:EV + 3] = np.eye(3) * dt
-    # second-order terms of the position row (Phi = I + F dt + F^2 dt^2 / 2)
-    phi[EP:EP + 3, ETH:ETH + 3] = -0.5 * skew(dv_n0) * dt
-    phi[EP:EP + 3, EBA:EBA + 3] = -0.5 * c * dt * dt
-    # gyro bias -> attitude -> velocity: [dv_n0]x C dt / 2, column by column (see `mv3`)
-    sdv = skew(dv_n0)
+            phi[_RV + i, EP + j] = gij * dt
+    for i in range(3):
+        for j in range(3):
+            phi[_RP + i, EV + j] = (1.0 if i == j else 0.0) * dt
+            # second-order terms of the position row (Phi = I + F dt + F^2 dt^2 / 2)
+            phi[_RP + i, ETH + j] = -0.5 * sdv[i, j] * dt
+            phi[_RP + i, EBA + j] = -0.5 * c[i, j] * dt * dt
+    # gyro bias -> attitude -> velocity: [dv_n0]x C dt / 2, column by column (as `mv3`)
     for j in range(3):
-        phi[EV:EV + 3, EBG + j] = 0.5 * dt * mv3(sdv, c[:, j].copy())
+        for i in range(3):
+            phi[_RV + i, EBG + j] = 0.5 * dt * (sdv[i, 0] * c[0, j] + sdv[i, 1] * c[1, j] + sdv[i, 2] * c[2, j])
     e = math.exp(-dt / tau_gps)
     for i in range(3):
-        phi[EGB + i, EGB + i] = e
+        phi[_RG + i, EGB + i] = e
     # accelerometer misalignment: d(dv)/dm_ij = -C[:, i] f_j dt, f_j dt ~ (C^T dv_n0)_j
     dvb = mtv3(c, dv_n0)
     for k in range(6):
         ci = _MI[k]
         fj = dvb[_MJ[k]]
         for r_ in range(3):
-            phi[EV + r_, EMA + k] = -c[r_, ci] * fj
-            phi[EP + r_, EMA + k] = -0.5 * c[r_, ci] * fj * dt
+            phi[_RV + r_, EMA + k] = -c[r_, ci] * fj
+            phi[_RP + r_, EMA + k] = -0.5 * c[r_, ci] * fj * dt
     # gyroscope misalignment: d(dtheta)/dm_ij = -C[:, i] w_j dt = -C[:, i] dth_b_j
     for k in range(6):
-        _gyro_error_column(phi, EMG + k, -c[:, _MI[k]] * dth_b[_MJ[k]], sdv)
+        _gyro_error_column(phi, EMG + k, c, _MI[k], dth_b[_MJ[k]], sdv)
     # gyroscope g-sensitivity: d(dtheta)/dk_i = -C[:, i] f_i dt ~ -C[:, i] (C^T dv_n0)_i
     for i in range(3):
-        _gyro_error_column(phi, EKG + i, -c[:, i] * dvb[i], sdv)
+        _gyro_error_column(phi, EKG + i, c, i, dvb[i], sdv)
     # scale factors (the diagonal terms of M): accelerometer -C[:, i] f_i dt, gyroscope -C[:, i] dth_b_i
     for i in range(3):
         for r_ in range(3):
-            phi[EV + r_, ESA + i] = -c[r_, i] * dvb[i]
-            phi[EP + r_, ESA + i] = -0.5 * c[r_, i] * dvb[i] * dt
-        _gyro_error_column(phi, ESG + i, -c[:, i] * dth_b[i], sdv)
+            phi[_RV + r_, ESA + i] = -c[r_, i] * dvb[i]
+            phi[_RP + r_, ESA + i] = -0.5 * c[r_, i] * dvb[i] * dt
+        _gyro_error_column(phi, ESG + i, c, i, dth_b[i], sdv)
+
+
+@njit(cache=True, inline="always")
+def _gyro_error_column(phi: np.ndarray, j: int, c: np.ndarray, ci: int, s: float, sdv: np.ndarray) -> None:
+    """Column j of Phi's rows (`transition_rows`) for a gyro error state whose attitude effect over the
+    interval is att = -C[:, ci] s rad per unit: the attitude rows, and its share of the velocity error,
+    -[dv_n0]x att / 2 (as for the bias)."""
+    a0 = -c[0, ci] * s
+    a1 = -c[1, ci] * s
+    a2 = -c[2, ci] * s
+    phi[_RT, j] = a0
+    phi[_RT + 1, j] = a1
+    phi[_RT + 2, j] = a2
+    for i in range(3):
+        phi[_RV + i, j] = -0.5 * (sdv[i, 0] * a0 + sdv[i, 1] * a1 + sdv[i, 2] * a2)
+
+
+@njit(cache=True)
+def transition(x: np.ndarray, dv_n0: np.ndarray, dt: float, consts: np.ndarray, tau_gps: float,
+               dth_b: np.ndarray) -> np.ndarray:
+    """Error-state transition matrix Phi (NE, NE) (`transition_rows`: the rows that differ from the
+    identity's, PHI_ROWS, where `sparse_sandwich` reads them)."""
+    rows = np.empty((PHI_ROWS.shape[0], NE))
+    transition_rows(x, dv_n0, dt, consts, tau_gps, dth_b, rows)
+    phi = np.eye(NE)
+    for r in range(PHI_ROWS.shape[0]):
+        phi[PHI_ROWS[r], :] = rows[r]
     return phi
 
 
 @njit(cache=True)
-def _gyro_error_column(phi: np.ndarray, j: int, att: np.ndarray, sdv: np.ndarray) -> None:
-    """Column j of Phi for a gyro error state whose attitude effect over the interval is att (3,) rad per
-    unit: the attitude rows, and its share of the velocity error, -[dv_n0]x att / 2 (as for the bias)."""
-    phi[ETH:ETH + 3, j] = att
-    phi[EV:EV + 3, j] = -0.5 * mv3(sdv, att)
+def add_process_noise(P: np.ndarray, dt: float, qp: np.ndarray) -> None:
+    """P += Q, the discrete process noise (NE, NE) for an interval dt (white-noise spectral densities in
+    qp), added entry by entry where Q is not zero (`process_noise` gives Q itself)."""
+    for i in range(3):
+        P[ETH + i, ETH + i] += qp[Q_GYRO] * dt
+        P[EV + i, EV + i] += qp[Q_ACCEL] * dt
+        P[EP + i, EP + i] += qp[Q_ACCEL] * dt * dt * dt / 3.0
+        P[EV + i, EP + i] += qp[Q_ACCEL] * dt * dt / 2.0
+        P[EP + i, EV + i] += qp[Q_ACCEL] * dt * dt / 2.0
+        P[EBG + i, EBG + i] += qp[Q_GYRO_BIAS] * dt
+        P[EBA + i, EBA + i] += qp[Q_ACCEL_BIAS] * dt
+        P[EMN + i, EMN + i] += qp[Q_MAG_EARTH] * dt
+        P[EMB + i, EMB + i] += qp[Q_MAG_BIAS] * dt
+    P[EBB, EBB] += qp[Q_BARO_BIAS] * dt
+    e2 = 1.0 - math.exp(-2.0 * dt / qp[Q_GPS_TAU])
+    P[EGB, EGB] += qp[Q_GPS_SIG_H] ** 2 * e2
+    P[EGB + 1, EGB + 1] += qp[Q_GPS_SIG_H] ** 2 * e2
+    P[EGB + 2, EGB + 2] += qp[Q_GPS_SIG_V] ** 2 * e2
 
 
 @njit(cache=True)
 def process_noise(dt: float, qp: np.ndarray) -> np.ndarray:
-    """Discrete process noise Q (NE, NE) for an interval dt; white-noise spectral densities in qp."""
+    """Discrete process noise Q (NE, NE) for an interval dt; white-noise spectral densities in qp
+    (`add_process_noise`)."""
     qd = np.zeros((NE, NE))
-    for i in range(3):
-        qd[ETH + i, ETH + i] = qp[Q_GYRO] * dt
-        qd[EV + i, EV + i] = qp[Q_ACCEL] * dt
-        qd[EP + i, EP + i] = qp[Q_ACCEL] * dt * dt * dt / 3.0
-        qd[EV + i, EP + i] = qp[Q_ACCEL] * dt * dt / 2.0
-        qd[EP + i, EV + i] = qp[Q_ACCEL] * dt * dt / 2.0
-        qd[EBG + i, EBG + i] = qp[Q_GYRO_BIAS] * dt
-        qd[EBA + i, EBA + i] = qp[Q_ACCEL_BIAS] * dt
-        qd[EMN + i, EMN + i] = qp[Q_MAG_EARTH] * dt
-        qd[EMB + i, EMB + i] = qp[Q_MAG_BIAS] * dt
-    qd[EBB, EBB] = qp[Q_BARO_BIAS] * dt
-    e2 = 1.0 - math.exp(-2.0 * dt / qp[Q_GPS_TAU])
-    qd[EGB, EGB] = qp[Q_GPS_SIG_H] ** 2 * e2
-    qd[EGB + 1, EGB + 1] = qp[Q_GPS_SIG_H] ** 2 * e2
-    qd[EGB + 2, EGB + 2] = qp[Q_GPS_SIG_V] ** 2 * e2
+    add_process_noise(qd, dt, qp)
     return qd
 
 
@@ -410,17 +453,28 @@ def sparse_sandwich(phi: np.ndarray, P: np.ndarray, scan_rows: np.ndarray) -> No
     columns: G has about 12 rows, built from about 90 non-zeros, instead of two dense 40 x 40 products.
     The moved rows and columns are symmetrised.
     """
-    n = phi.shape[0]
+    rows = np.empty((scan_rows.shape[0], phi.shape[1]))
+    for r in range(scan_rows.shape[0]):
+        rows[r] = phi[scan_rows[r]]
+    sandwich_rows(rows, scan_rows, P)
+
+
+@njit(cache=True)
+def sandwich_rows(phi_rows: np.ndarray, scan_rows: np.ndarray, P: np.ndarray) -> None:
+    """`sparse_sandwich` with the rows of phi that differ from the identity's given as phi_rows
+    (len(scan_rows), n): row r is phi's row scan_rows[r] (`transition_rows`)."""
+    n = phi_rows.shape[1]
     m = scan_rows.shape[0]
     rows = np.empty(m, np.int64)  # rows of F that are not zero
     cols = np.empty((m, n), np.int64)  # their non-zero columns
     vals = np.empty((m, n))  # and values
     cnt = np.zeros(m, np.int64)
     nr = 0
-    for i in scan_rows:
+    for ri in range(m):
+        i = scan_rows[ri]
         c = 0
         for k in range(n):
-            v = phi[i, k] - (1.0 if k == i else 0.0)
+            v = phi_rows[ri, k] - (1.0 if k == i else 0.0)
             if v != 0.0:
                 cols[nr, c] = k
                 vals[nr, c] = v
@@ -473,9 +527,10 @@ def propagate_covariance(P: np.ndarray, x: np.ndarray, acc: np.ndarray, consts: 
     dt = acc[ACC_DT]
     if dt <= 0.0:
         return
-    phi = transition(x, acc[ACC_DV:ACC_DV + 3].copy(), dt, consts, qp[Q_GPS_TAU], acc[ACC_DTH:ACC_DTH + 3].copy())
-    sparse_sandwich(phi, P, PHI_ROWS)
-    P += process_noise(dt, qp)
+    rows = np.empty((PHI_ROWS.shape[0], NE))
+    transition_rows(x, acc[ACC_DV:ACC_DV + 3], dt, consts, qp[Q_GPS_TAU], acc[ACC_DTH:ACC_DTH + 3], rows)
+    sandwich_rows(rows, PHI_ROWS, P)
+    add_process_noise(P, dt, qp)
     for i in range(3):
         for j in range(3):
             P[EV + i, EV + j] += acc[ACC_QV + 3 * i + j]

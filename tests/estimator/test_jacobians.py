@@ -129,3 +129,31 @@ def test_transition_moves_only_the_rows_the_sandwich_scans_and_the_sandwich_is_t
         Ps = P.copy()
         E.sparse_sandwich(phi, Ps, E.PHI_ROWS)
         np.testing.assert_allclose(Ps, phi @ P @ phi.T, rtol=1e-12, atol=1e-12 * np.abs(P).max())
+
+
+def test_covariance_propagation_is_the_reference_product_to_the_last_bit():
+    """GIVEN random states, increments and covariances WHEN `propagate_covariance` runs (Phi's rows written
+    in place, the process noise added where it is not zero) THEN P is, bit for bit, the sandwich of the
+    whole `transition` matrix plus the dense `process_noise` matrix plus the step noise of the interval."""
+    fr = LocalFrame(39.0, -104.0, 1500.0)
+    consts = fr.consts()
+    rng = np.random.default_rng(23)
+    qp = np.abs(rng.normal(size=E.Q_LEN)) * 1e-3 + 1e-6
+    for _ in range(20):
+        x = _state(rng)
+        a = rng.normal(size=(S.NE, S.NE))
+        P = a @ a.T
+        acc = np.zeros(E.ACC_LEN)
+        acc[E.ACC_DV:E.ACC_DV + 3] = rng.normal(size=3)
+        acc[E.ACC_DTH:E.ACC_DTH + 3] = rng.normal(size=3) * 1e-3
+        acc[E.ACC_QV:E.ACC_QV + 9] = np.abs(rng.normal(size=9)) * 1e-6
+        acc[E.ACC_DT] = dt = 0.005
+        ref = P.copy()
+        phi = E.transition(x, acc[E.ACC_DV:E.ACC_DV + 3].copy(), dt, consts, qp[E.Q_GPS_TAU],
+                           acc[E.ACC_DTH:E.ACC_DTH + 3].copy())
+        E.sparse_sandwich(phi, ref, E.PHI_ROWS)
+        ref += E.process_noise(dt, qp)
+        ref[S.EV:S.EV + 3, S.EV:S.EV + 3] += acc[E.ACC_QV:E.ACC_QV + 9].reshape(3, 3)
+        E.propagate_covariance(P, x, acc, consts, qp)
+        assert np.array_equal(P, ref)
+        assert acc[E.ACC_DT] == 0.0 and not acc[E.ACC_DV:E.ACC_DV + 3].any()
