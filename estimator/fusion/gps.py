@@ -36,13 +36,17 @@ from __future__ import annotations
 from collections import deque
 from dataclasses import dataclass
 
-import numpy as np
+import math
 
+import numpy as np
+from numba import njit
+
+from estimator import ekf as E
 from estimator import state as S
 from estimator.decode import GpsFix
 from estimator.earth import LocalFrame
 from estimator.ekf import Q_GPS_SIG_H, Q_GPS_SIG_V, Ekf, qdcm, skew
-from estimator.fusion import Counter, Innovation, chi2_gate, fuse
+from estimator.fusion import Counter, Innovation, chi2_gate, gate_update
 
 
 @dataclass
@@ -114,6 +118,7 @@ class GpsFusion:
         self.last_fused_t_us: int | None = None
         self.last_usable_t_us: int | None = None  # time of validity of the last fix offered to the gate
         self.integrity = IntegrityMonitor(self.p.integrity_window, self.p.integrity_alarm_prob, self.p.gate_prob)
+        self._rec = np.zeros((2, F_LEN))  # the records of `fuse_fix`
 
     def fuse(self, filt: Ekf, fix: GpsFix, t_now_us: int, lever_b_m: np.ndarray | None = None,
              omega_b_radps: np.ndarray | None = None) -> list[Innovation]:
@@ -126,61 +131,146 @@ class GpsFusion:
         from the history ring (`Ekf.attitude_at`): a rocket spinning at 6 rad/s turns 0.6 rad over a
         0.1 s latency, and the current attitude would put the antenna's 0.45 m/s about the axis 0.26 m/s
         off. Jacobians on the global attitude error (C_true = (I + [dtheta]x) C): d(C u) = -[C u]x dtheta;
-        on the gyro bias (omega = w_meas - b_g): d(C (omega x r)) = C [r]x db_g."""
+        on the gyro bias (omega = w_meas - b_g): d(C (omega x r)) = C [r]x db_g.
+        The prediction, the Jacobians and both updates are one compiled call (`fuse_fix`); the control
+        (usability, outage, counters, integrity monitor) stays here."""
         out: list[Innovation] = []
         if fix.fix_type < 3:
             self.pos.skipped += 1
             self.vel.skipped += 1
             return out
         delay_s = (t_now_us - fix.t_us) * 1e-6
-        hist = filt.history(fix.t_us) if 0.0 <= delay_s <= self.p.max_delay_s else None
-        if hist is None:
+        if not 0.0 <= delay_s <= self.p.max_delay_s:
             self.pos.skipped += 1
             self.vel.skipped += 1
             return out
-        filt.propagate_covariance()
         outage = (self.last_fused_t_us is None or self.last_usable_t_us is None
                   or (fix.t_us - self.last_usable_t_us) * 1e-6 > self.p.reset_after_s)
-        self.last_usable_t_us = fix.t_us
-        # position
         z = self.frame.geodetic_to_n0(fix.lat_deg, fix.lon_deg, fix.alt_m)
-        hz = hist[0:3] + filt.x[S.NOMINAL["gps_bias"].idx]
-        H = np.zeros((3, S.NE))
-        H[:, S.ERROR["pos"].idx] = np.eye(3)
-        H[:, S.ERROR["vel"].idx] = -delay_s * np.eye(3)
-        H[:, S.ERROR["gps_bias"].idx] = np.eye(3)
+        has_vel = fix.v_ned_mps is not None
+        if has_vel:
+            zv = self.frame.c_ned_n0(fix.lat_deg, fix.lon_deg).T @ np.asarray(fix.v_ned_mps)
+            sv = max(fix.sacc_mps if fix.sacc_mps else self.p.vel_noise_mps, self.p.vel_noise_floor_mps)
+        else:
+            zv, sv = _ZERO3, 0.0
         lever = lever_b_m is not None and bool(np.any(lever_b_m))
-        if lever:
-            c_b = qdcm(filt.attitude_at(hist[6:10]))  # at the time of validity
-            omega_tv = hist[10:13]
-            cr = c_b @ lever_b_m
-            hz = hz + cr
-            H[:, S.ERROR["theta"].idx] = -skew(cr)
-        R = np.eye(3) * self.p.pos_white_m**2
-        inn = fuse(filt, "gps_pos", fix.t_us, z, hz, H, R, self.p.gate_prob, self.pos, force=outage)
+        rec = self._rec
+        n = fuse_fix(filt.x, filt.P, filt.acc, filt.hist, filt.consts, filt.qparams, float(fix.t_us), delay_s, z,
+                     has_vel, zv, np.ascontiguousarray(lever_b_m, dtype=np.float64) if lever else _ZERO3, lever,
+                     self.p.pos_white_m**2, sv**2, chi2_gate(3, self.p.gate_prob), outage, rec)
+        if n == 0:  # the time of validity is not in the history ring
+            self.pos.skipped += 1
+            self.vel.skipped += 1
+            return out
+        self.last_usable_t_us = fix.t_us
+        inn = _innovation("gps_pos", fix.t_us, z, rec[0], self.pos)
         out.append(inn)
         if inn.fused:
             self.last_fused_t_us = fix.t_us
         if not outage:
-            self.integrity.add(fix.t_us, inn.nis, filt.x[S.NOMINAL["gps_bias"].idx],
+            self.integrity.add(fix.t_us, inn.nis, rec[0, F_BGPS:F_BGPS + 3].copy(),
                                (filt.qparams[Q_GPS_SIG_H], filt.qparams[Q_GPS_SIG_V]))
-        # velocity
-        if fix.v_ned_mps is None:
+        if not has_vel:
             self.vel.skipped += 1
             return out
-        c = self.frame.c_ned_n0(fix.lat_deg, fix.lon_deg)
-        zv = c.T @ np.asarray(fix.v_ned_mps)
-        hist = filt.history(fix.t_us)  # the history ring carries the position update's correction
-        hzv = hist[3:6]
-        Hv = np.zeros((3, S.NE))
-        Hv[:, S.ERROR["vel"].idx] = np.eye(3)
-        if lever:
-            c_b = qdcm(filt.attitude_at(hist[6:10]))
-            cwr = c_b @ np.cross(omega_tv, lever_b_m)
-            hzv = hzv + cwr
-            Hv[:, S.ERROR["theta"].idx] = -skew(cwr)
-            Hv[:, S.ERROR["gyro_bias"].idx] = c_b @ skew(lever_b_m)
-        sv = max(fix.sacc_mps if fix.sacc_mps else self.p.vel_noise_mps, self.p.vel_noise_floor_mps)
-        out.append(fuse(filt, "gps_vel", fix.t_us, zv, hzv, Hv, np.eye(3) * sv**2, self.p.gate_prob, self.vel,
-                        force=outage))
+        out.append(_innovation("gps_vel", fix.t_us, zv, rec[1], self.vel))
         return out
+
+
+_ZERO3 = np.zeros(3)
+# columns of a record of `fuse_fix` (one per update: position, velocity)
+F_R = 0  # (3) innovation z - h(x)
+F_VAR = 3  # (3) innovation variance diag(S)
+F_NIS = 6
+F_TR = 7  # test ratio NIS / gate
+F_OK = 8  # 1.0 when fused
+F_BGPS = 9  # (3) the GPS error state after the update
+F_LEN = 12
+
+
+def _innovation(sensor: str, t_us: int, z: np.ndarray, row: np.ndarray, counter: Counter) -> Innovation:
+    """The `Innovation` of a record of `fuse_fix`, counted (as `estimator.fusion.fuse` counts it)."""
+    ok = bool(row[F_OK])
+    nis = float(row[F_NIS])
+    counter.count(ok, nis, 3)
+    return Innovation(sensor, t_us, np.asarray(z, dtype=np.float64), row[F_R:F_R + 3].copy(),
+                      row[F_VAR:F_VAR + 3].copy(), nis, float(row[F_TR]), ok)
+
+
+@njit(cache=True)
+def _attitude_at(x: np.ndarray, acc: np.ndarray, hist: np.ndarray, q_hist: np.ndarray) -> np.ndarray:
+    """`Ekf.attitude_at` on the filter's arrays."""
+    i_last = (int(acc[E.ACC_HIST_I]) - 1) % hist.shape[0]
+    q_last = hist[i_last, E.HIST_Q:E.HIST_Q + 4]
+    q = E.qmul(E.qmul(x[S.XQ:S.XQ + 4].copy(), q_last * np.array([1.0, -1.0, -1.0, -1.0])), q_hist.copy())
+    return q / math.sqrt(float(np.dot(q, q)))
+
+
+@njit(cache=True)
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a x b (3,), as numpy.cross forms it."""
+    out = np.empty(3)
+    out[0] = a[1] * b[2] - a[2] * b[1]
+    out[1] = a[2] * b[0] - a[0] * b[2]
+    out[2] = a[0] * b[1] - a[1] * b[0]
+    return out
+
+
+@njit(cache=True)
+def fuse_fix(x: np.ndarray, P: np.ndarray, acc: np.ndarray, hist: np.ndarray, consts: np.ndarray, qp: np.ndarray,
+             t_fix_us: float, delay_s: float, z: np.ndarray, has_vel: bool, zv: np.ndarray, lever: np.ndarray,
+             has_lever: bool, r_pos: float, r_vel: float, gate: float, force: bool, rec: np.ndarray) -> int:
+    """The numerical part of `GpsFusion.fuse`: the nominal state at the fix's time of validity from the
+    history ring, the covariance brought up to date, the position fix z (3,) n0 m fused (noise r_pos m^2 per
+    axis; gate: the 3-dof chi-square gate; force: no gate, after an outage), then, if has_vel, the velocity
+    zv (3,) n0 m/s (noise r_vel) predicted from the history the position update corrected; with the
+    antenna at lever (3,) body m when has_lever. One record per update in rec (2, F_LEN).
+    Returns 0 when the time of validity is not in the history ring (nothing done), else the records written."""
+    h = E.history_at(hist, acc, t_fix_us)
+    if h[0] <= 0.5:
+        return 0
+    hist_p = h[1:4]
+    hist_q = h[7:11]
+    omega_tv = h[11:14]
+    if acc[E.ACC_DT] > 0.0:
+        E.propagate_covariance(P, x, acc, consts, qp)
+    # position: z = p(t_v) + C r + b_gps, H on the current error (dp(t_v) ~ dp - dv (t - t_v))
+    hz = hist_p + x[S.XGB:S.XGB + 3]
+    H = np.zeros((3, S.NE))
+    H[:, S.EP:S.EP + 3] = np.eye(3)
+    H[:, S.EV:S.EV + 3] = -delay_s * np.eye(3)
+    H[:, S.EGB:S.EGB + 3] = np.eye(3)
+    if has_lever:
+        c_b = E.qdcm(_attitude_at(x, acc, hist, hist_q))  # at the time of validity
+        cr = c_b @ lever
+        hz = hz + cr
+        H[:, S.ETH:S.ETH + 3] = -E.skew(cr)
+    r = z - hz
+    nis, tr, ok, var = gate_update(x, P, hist, H, r, np.eye(3) * r_pos, gate, force)
+    _row(rec[0], r, var, nis, tr, ok, x)
+    if not has_vel:
+        return 1
+    h = E.history_at(hist, acc, t_fix_us)  # the history ring carries the position update's correction
+    hzv = h[4:7]
+    Hv = np.zeros((3, S.NE))
+    Hv[:, S.EV:S.EV + 3] = np.eye(3)
+    if has_lever:
+        c_b = E.qdcm(_attitude_at(x, acc, hist, h[7:11]))
+        cwr = c_b @ _cross(omega_tv, lever)
+        hzv = hzv + cwr
+        Hv[:, S.ETH:S.ETH + 3] = -E.skew(cwr)
+        Hv[:, S.EBG:S.EBG + 3] = c_b @ E.skew(lever)
+    rv = zv - hzv
+    nis, tr, ok, var = gate_update(x, P, hist, Hv, rv, np.eye(3) * r_vel, gate, force)
+    _row(rec[1], rv, var, nis, tr, ok, x)
+    return 2
+
+
+@njit(cache=True)
+def _row(row: np.ndarray, r: np.ndarray, var: np.ndarray, nis: float, tr: float, ok: bool, x: np.ndarray) -> None:
+    row[F_R:F_R + 3] = r
+    row[F_VAR:F_VAR + 3] = var
+    row[F_NIS] = nis
+    row[F_TR] = tr
+    row[F_OK] = 1.0 if ok else 0.0
+    row[F_BGPS:F_BGPS + 3] = x[S.XGB:S.XGB + 3]

@@ -82,3 +82,75 @@ def test_attitude_at_carries_a_correction_made_after_the_row():
     q = f.attitude_at(h[6:10])
     expect = E.qmul(E.qexp(dth), q_v)
     np.testing.assert_allclose(abs(float(q @ expect)), 1.0, atol=1e-12)
+
+
+def _reference_fuse(frame, filt, fix, t_now_us, lever, p=None):
+    """The GNSS update written in plain numpy with the filter's Python entry points (`Ekf.history`,
+    `Ekf.attitude_at`, `estimator.fusion.fuse`): what the compiled `fusion.gps.fuse_fix` must equal."""
+    from estimator.fusion import Counter, chi2_gate, fuse
+    from estimator.fusion.gps import GpsParams
+
+    p = p or GpsParams()
+    hist = filt.history(fix.t_us)
+    delay_s = (t_now_us - fix.t_us) * 1e-6
+    filt.propagate_covariance()
+    z = frame.geodetic_to_n0(fix.lat_deg, fix.lon_deg, fix.alt_m)
+    hz = hist[0:3] + filt.x[S.NOMINAL["gps_bias"].idx]
+    H = np.zeros((3, S.NE))
+    H[:, S.ERROR["pos"].idx] = np.eye(3)
+    H[:, S.ERROR["vel"].idx] = -delay_s * np.eye(3)
+    H[:, S.ERROR["gps_bias"].idx] = np.eye(3)
+    c_b = E.qdcm(filt.attitude_at(hist[6:10]))
+    omega_tv = hist[10:13]
+    cr = c_b @ lever
+    hz = hz + cr
+    H[:, S.ERROR["theta"].idx] = -E.skew(cr)
+    out = [fuse(filt, "gps_pos", fix.t_us, z, hz, H, np.eye(3) * p.pos_white_m**2, p.gate_prob, Counter())]
+    b_gps = filt.x[S.NOMINAL["gps_bias"].idx].copy()
+    zv = frame.c_ned_n0(fix.lat_deg, fix.lon_deg).T @ np.asarray(fix.v_ned_mps)
+    hist = filt.history(fix.t_us)
+    c_b = E.qdcm(filt.attitude_at(hist[6:10]))
+    cwr = c_b @ np.cross(omega_tv, lever)
+    Hv = np.zeros((3, S.NE))
+    Hv[:, S.ERROR["vel"].idx] = np.eye(3)
+    Hv[:, S.ERROR["theta"].idx] = -E.skew(cwr)
+    Hv[:, S.ERROR["gyro_bias"].idx] = c_b @ E.skew(lever)
+    sv = max(fix.sacc_mps or p.vel_noise_mps, p.vel_noise_floor_mps)
+    out.append(fuse(filt, "gps_vel", fix.t_us, zv, hist[3:6] + cwr, Hv, np.eye(3) * sv**2, p.gate_prob, Counter()))
+    return out, b_gps
+
+
+def test_compiled_gnss_update_is_the_numpy_formulation_to_the_last_bit():
+    """GIVEN a spinning filter with a covariance, fixes at random latencies, antenna positions and offsets
+    WHEN `GpsFusion.fuse` (one compiled call) and the same update in plain numpy (`_reference_fuse`) run on
+    copies of the filter THEN the state, covariance, history ring and innovation records are the same to
+    the last bit (the batched and the per-datagram paths both fuse GNSS through it)."""
+    import copy
+
+    frame, f0, _gyro, _ = _spinning_filter(6.0, 400_000, 0)
+    rng = np.random.default_rng(3)
+    a = rng.normal(size=(S.NE, S.NE)) * 1e-2
+    f0.P = a @ a.T + np.eye(S.NE) * 1e-4
+    fused = 0
+    for _ in range(12):
+        lever = rng.normal(size=3) * 0.3
+        t_v = 400_000 - int(rng.integers(0, 250)) * 1000
+        row = (int(f0.acc[E.ACC_HIST_I]) - 1 - (400_000 - t_v) // 1000) % E.HIST_LEN
+        lat, lon, alt = frame.n0_to_geodetic(f0.hist[row, E.HIST_P:E.HIST_P + 3] + rng.normal(size=3) * 0.05)
+        v = tuple(f0.hist[row, E.HIST_V:E.HIST_V + 3] + rng.normal(size=3) * 0.05)
+        fix = GpsFix(t_us=t_v, fix_type=3, lat_deg=lat, lon_deg=lon, alt_m=alt, v_ned_mps=v, eph_m=1.0, epv_m=1.0,
+                     sacc_mps=float(rng.uniform(0.0, 0.3)), source="GPS_INPUT")
+        f1, f2 = copy.deepcopy(f0), copy.deepcopy(f0)
+        g = GpsFusion(frame)
+        g.last_fused_t_us = g.last_usable_t_us = t_v - 100_000  # no outage: gated
+        got = g.fuse(f1, fix, 400_000, lever)
+        want, b_gps = _reference_fuse(frame, f2, fix, 400_000, lever)
+        assert [i.sensor for i in got] == ["gps_pos", "gps_vel"]
+        for gi, wi in zip(got, want):
+            assert (gi.fused, gi.nis, gi.test_ratio) == (wi.fused, wi.nis, wi.test_ratio)
+            assert gi.innovation.tobytes() == wi.innovation.tobytes() and gi.variance.tobytes() == wi.variance.tobytes()
+            fused += gi.fused
+        assert f1.x.tobytes() == f2.x.tobytes() and f1.P.tobytes() == f2.P.tobytes()
+        assert f1.hist.tobytes() == f2.hist.tobytes()
+        assert g.integrity.recent[-1] == min(got[0].nis, g.integrity.clip)
+    assert fused >= 6  # updates pass the gate (the test covers the update, not only the gate)
