@@ -22,15 +22,26 @@ class Batching:
     """The compiled path of `estimator.pipeline.Estimator.feed_many` (its run state and the work arrays
     of `_new_run`)."""
 
+    def _sink_split(self) -> tuple[list, list, bool]:
+        """(`_free`, `_ordered`, whether a sink reads the logged covariances), worked out once per list of
+        sinks (this runs for every compiled run)."""
+        key = tuple(map(id, self.sinks))
+        split = getattr(self, "_split", None)
+        if split is None or split[0] != key:
+            free = [s for s in self.sinks if getattr(s, "order_free", False) and hasattr(s, "add_blocks")]
+            ordered = [s for s in self.sinks if not (getattr(s, "order_free", False) and hasattr(s, "add_blocks"))]
+            split = self._split = (key, free, ordered, any(getattr(s, "uses_covariance", True) for s in self.sinks))
+        return split[1], split[2], split[3]
+
     @property
     def _free(self) -> list:
         """The sinks that take the compiled runs' rows in hand-overs (`_hand_over`, `RerunSink.add_blocks`)."""
-        return [s for s in self.sinks if getattr(s, "order_free", False) and hasattr(s, "add_blocks")]
+        return self._sink_split()[0]
 
     @property
     def _ordered(self) -> list:
         """The other sinks: run by run, in the order of the per-datagram hooks."""
-        return [s for s in self.sinks if not (getattr(s, "order_free", False) and hasattr(s, "add_blocks"))]
+        return self._sink_split()[1]
 
     def _batch_ready(self) -> bool:
         """Whether the compiled loops may take samples now: an unsigned stream from a known sender, a
@@ -86,7 +97,8 @@ class Batching:
         log_t, log_x, log_p = self._fp_log
         recs = self._fp_rec
         # the logged covariances are copied only for a sink that reads them (`Sink.estimate_block`)
-        ip[FP.I_LOG_P] = any(getattr(s, "uses_covariance", True) for s in self.sinks)
+        free, ordered, reads_cov = self._sink_split()
+        ip[FP.I_LOG_P] = reads_cov
         k = FP.advance(j0, b.rows, ip, fp, f.x, f.P, f.acc, f.hist, f.consts, f.qparams, log_t, log_x, log_p,
                        recs, self._fp_truth)
         if k == j0:
@@ -102,11 +114,11 @@ class Batching:
         n_rec = int(ip[FP.I_N_REC])
         recs = self._innovation_records(n_rec) if n_rec else None
         if n_log:
-            for s in self._ordered:
+            for s in ordered:
                 s.estimate_block(log_t[:n_log], log_x[:n_log], log_p[:n_log] if ip[FP.I_LOG_P] else None)
         n_truth = int(ip[FP.I_N_TRUTH])
         truth = self._truth_rows(n_truth) if n_truth else None
-        if self._free:
+        if free:
             self._pending.append((b.rows[j0:k], log_t[:n_log].copy(), log_x[:n_log].copy(), recs, truth))
         return k
 
@@ -239,8 +251,13 @@ class Batching:
         sensors = {FP.SENSOR_MAG: ("mag", 3, self.mag_f.count), FP.SENSOR_BARO: ("baro", 1, self.baro_f.count),
                    FP.SENSOR_RAIL_VEL: ("rail_vel", 3, self.rail_f.vel), FP.SENSOR_PAD_POS: ("pad_pos", 3, self.rail_f.pos)}
         present = []
-        for code, (_name, m, counter) in sensors.items():  # `Counter.count` of each record, in order
-            fused, rejected, counter.nis_sum = FP.count_records(recs, code, counter.nis_sum)
+        counts = self._fp_counts
+        for k, (_name, _m, counter) in enumerate(sensors.values()):
+            counts[k, 2] = counter.nis_sum
+        FP.count_all_records(recs, counts)
+        for k, (code, (_name, m, counter)) in enumerate(sensors.items()):  # `Counter.count` of each record, in order
+            fused, rejected = int(counts[k, 0]), int(counts[k, 1])
+            counter.nis_sum = float(counts[k, 2])
             if fused or rejected:
                 present.append(code)
                 counter.fused += fused
@@ -248,7 +265,8 @@ class Batching:
                 if fused:
                     counter.dof = m
         groups: list[list[Innovation]] | None = None
-        for s in self._ordered:
+        free, ordered, _log_p = self._sink_split()
+        for s in ordered:
             block = getattr(s, "innovation_block", None)
             if block is not None:
                 for code in present:
@@ -273,4 +291,4 @@ class Batching:
                         t_prev = t
             for g in groups:
                 s.innovations(g)
-        return recs.copy() if self._free else recs
+        return recs.copy() if free else recs

@@ -693,6 +693,22 @@ def count_records(rec: np.ndarray, sensor: float, nis_sum: float) -> tuple[int, 
 
 
 @njit(cache=True)
+def count_all_records(rec: np.ndarray, counts: np.ndarray) -> None:
+    """`count_records` for the four sensors of the records at once (SENSOR_MAG, SENSOR_BARO, SENSOR_RAIL_VEL,
+    SENSOR_PAD_POS: rows 0..3 of counts (4, 3): fused, rejected, and the NIS sum, continued from its value)."""
+    for k in range(4):
+        counts[k, 0] = 0.0
+        counts[k, 1] = 0.0
+    for i in range(rec.shape[0]):
+        k = int(rec[i, R_SENSOR])
+        if rec[i, R_OK] != 0.0:
+            counts[k, 0] += 1.0
+            counts[k, 2] += rec[i, R_NIS]
+        else:
+            counts[k, 1] += 1.0
+
+
+@njit(cache=True)
 def taken_counts(r: np.ndarray, left: int) -> tuple[int, int, int, int, int]:
     """The counts `Estimator._taken` keeps for the batch rows r that a compiled loop took (the tail of the
     last one left to the caller when left = 1): HIL_SENSOR frames, foreign frames and SIM_STATEs of the
