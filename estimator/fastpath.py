@@ -76,8 +76,9 @@ for _id, _cls in mavlink.mavlink_map.items():
 
 
 @njit(cache=True)
-def _crc_x25(buf: np.ndarray, start: int, stop: int, extra: int) -> int:
-    """CRC-16/MCRF4XX (MAVLink's X.25) of buf[start:stop] followed by the CRC_EXTRA byte."""
+def _crc_x25_bitwise(buf: np.ndarray, start: int, stop: int, extra: int) -> int:
+    """CRC-16/MCRF4XX (MAVLink's X.25) of buf[start:stop] followed by the CRC_EXTRA byte, byte by byte as
+    MAVLink's `crc_accumulate` writes it (the reference of `_crc_x25`)."""
     crc = 0xFFFF
     for i in range(start, stop + 1):
         b = buf[i] if i < stop else extra
@@ -85,6 +86,36 @@ def _crc_x25(buf: np.ndarray, start: int, stop: int, extra: int) -> int:
         tmp = (tmp ^ (tmp << 4)) & 0xFF
         crc = ((crc >> 8) ^ (tmp << 8) ^ (tmp << 3) ^ (tmp >> 4)) & 0xFFFF
     return crc
+
+
+def _crc_tables() -> tuple[np.ndarray, np.ndarray]:
+    """The byte table of the X.25 CRC (`crc_accumulate` of one byte t on a zero CRC) and the table that
+    advances it by two bytes at once (slicing by two: the CRC is 16 bits, so after two bytes nothing of the
+    old CRC is left but what the two table lookups carry)."""
+    t1 = np.zeros(256, dtype=np.int64)
+    for t in range(256):
+        tmp = (t ^ (t << 4)) & 0xFF
+        t1[t] = ((tmp << 8) ^ (tmp << 3) ^ (tmp >> 4)) & 0xFFFF
+    t2 = (t1 >> 8) ^ t1[t1 & 0xFF]
+    return t1, t2
+
+
+_CRC_T1, _CRC_T2 = _crc_tables()
+
+
+@njit(cache=True)
+def _crc_x25(buf: np.ndarray, start: int, stop: int, extra: int) -> int:
+    """CRC-16/MCRF4XX (MAVLink's X.25) of buf[start:stop] followed by the CRC_EXTRA byte: two bytes per step
+    (`_crc_tables`; the same CRC as `_crc_x25_bitwise`, in about half the time: the scan's cost is the CRC)."""
+    crc = 0xFFFF
+    i = start
+    while i + 1 < stop:
+        x = crc ^ (buf[i] | (buf[i + 1] << 8))
+        crc = _CRC_T2[x & 0xFF] ^ _CRC_T1[x >> 8]
+        i += 2
+    if i < stop:
+        crc = (crc >> 8) ^ _CRC_T1[(crc ^ buf[i]) & 0xFF]
+    return (crc >> 8) ^ _CRC_T1[(crc ^ extra) & 0xFF]
 
 
 @njit(cache=True)

@@ -268,3 +268,22 @@ def test_before_alignment_the_rest_accumulator_and_its_stops_are_the_same(datagr
         assert (a1.n_imu, a1.n_mag, a1.t0_us) == (a2.n_imu, a2.n_mag, a2.t0_us)
         assert np.array_equal(np.r_[a1.f_sum, a1.w_sum, a1.m_sum], np.r_[a2.f_sum, a2.w_sum, a2.m_sum])
     assert s2["alignment"] == "in_flight"
+
+
+def test_scan_crc_is_mavlinks_x25_on_any_length():
+    """GIVEN random bytes WHEN the scan's two-bytes-a-step CRC (`fastpath._crc_x25`) checks spans of every
+    length parity with a CRC_EXTRA byte THEN it equals MAVLink's byte-by-byte X.25 (`crc_accumulate`) and
+    the decoder's (fastcrc's CRC-16/MCRF4XX)."""
+    import numpy as np
+    from fastcrc import crc16
+
+    from estimator import fastpath as FP
+
+    rng = np.random.default_rng(7)
+    buf = rng.integers(0, 256, 4000).astype(np.uint8)
+    for _ in range(2000):
+        a = int(rng.integers(0, 3500))
+        b = a + int(rng.integers(0, 300))
+        extra = int(rng.integers(0, 256))
+        crc = FP._crc_x25(buf, a, b, extra)
+        assert crc == FP._crc_x25_bitwise(buf, a, b, extra) == crc16.mcrf4xx(bytes(buf[a:b]) + bytes([extra]))
