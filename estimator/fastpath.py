@@ -708,25 +708,10 @@ def advance(j0: int, B: np.ndarray, ip: np.ndarray, fp: np.ndarray, x: np.ndarra
 
 
 @njit(cache=True)
-def count_records(rec: np.ndarray, sensor: float, nis_sum: float) -> tuple[int, int, float]:
-    """`estimator.fusion.Counter.count` over the records rec of one sensor, in order: (fused, rejected, the
-    NIS sum continued from nis_sum)."""
-    fused = rejected = 0
-    for i in range(rec.shape[0]):
-        if rec[i, R_SENSOR] != sensor:
-            continue
-        if rec[i, R_OK] != 0.0:
-            fused += 1
-            nis_sum += rec[i, R_NIS]
-        else:
-            rejected += 1
-    return fused, rejected, nis_sum
-
-
-@njit(cache=True)
 def count_all_records(rec: np.ndarray, counts: np.ndarray) -> None:
-    """`count_records` for the four sensors of the records at once (SENSOR_MAG, SENSOR_BARO, SENSOR_RAIL_VEL,
-    SENSOR_PAD_POS: rows 0..3 of counts (4, 3): fused, rejected, and the NIS sum, continued from its value)."""
+    """`estimator.fusion.Counter.count` over the records rec, in order, for the four sensors at once: row k of
+    counts (4, 3) for the sensor code k (SENSOR_MAG, SENSOR_BARO, SENSOR_RAIL_VEL, SENSOR_PAD_POS) gets the
+    fused and rejected counts and the NIS sum of the fused ones, continued from the value in counts[k, 2]."""
     for k in range(4):
         counts[k, 0] = 0.0
         counts[k, 1] = 0.0
