@@ -76,8 +76,9 @@ for _id, _cls in mavlink.mavlink_map.items():
 
 
 @njit(cache=True)
-def _crc_x25(buf: np.ndarray, start: int, stop: int, extra: int) -> int:
-    """CRC-16/MCRF4XX (MAVLink's X.25) of buf[start:stop] followed by the CRC_EXTRA byte."""
+def _crc_x25_bitwise(buf: np.ndarray, start: int, stop: int, extra: int) -> int:
+    """CRC-16/MCRF4XX (MAVLink's X.25) of buf[start:stop] followed by the CRC_EXTRA byte, byte by byte as
+    MAVLink's `crc_accumulate` writes it (the reference of `_crc_x25`)."""
     crc = 0xFFFF
     for i in range(start, stop + 1):
         b = buf[i] if i < stop else extra
@@ -85,6 +86,36 @@ def _crc_x25(buf: np.ndarray, start: int, stop: int, extra: int) -> int:
         tmp = (tmp ^ (tmp << 4)) & 0xFF
         crc = ((crc >> 8) ^ (tmp << 8) ^ (tmp << 3) ^ (tmp >> 4)) & 0xFFFF
     return crc
+
+
+def _crc_tables() -> tuple[np.ndarray, np.ndarray]:
+    """The byte table of the X.25 CRC (`crc_accumulate` of one byte t on a zero CRC) and the table that
+    advances it by two bytes at once (slicing by two: the CRC is 16 bits, so after two bytes nothing of the
+    old CRC is left but what the two table lookups carry)."""
+    t1 = np.zeros(256, dtype=np.int64)
+    for t in range(256):
+        tmp = (t ^ (t << 4)) & 0xFF
+        t1[t] = ((tmp << 8) ^ (tmp << 3) ^ (tmp >> 4)) & 0xFFFF
+    t2 = (t1 >> 8) ^ t1[t1 & 0xFF]
+    return t1, t2
+
+
+_CRC_T1, _CRC_T2 = _crc_tables()
+
+
+@njit(cache=True)
+def _crc_x25(buf: np.ndarray, start: int, stop: int, extra: int) -> int:
+    """CRC-16/MCRF4XX (MAVLink's X.25) of buf[start:stop] followed by the CRC_EXTRA byte: two bytes per step
+    (`_crc_tables`; the same CRC as `_crc_x25_bitwise`, in about half the time: the scan's cost is the CRC)."""
+    crc = 0xFFFF
+    i = start
+    while i + 1 < stop:
+        x = crc ^ (buf[i] | (buf[i + 1] << 8))
+        crc = _CRC_T2[x & 0xFF] ^ _CRC_T1[x >> 8]
+        i += 2
+    if i < stop:
+        crc = (crc >> 8) ^ _CRC_T1[(crc ^ buf[i]) & 0xFF]
+    return (crc >> 8) ^ _CRC_T1[(crc ^ extra) & 0xFF]
 
 
 @njit(cache=True)
@@ -681,19 +712,20 @@ def advance(j0: int, B: np.ndarray, ip: np.ndarray, fp: np.ndarray, x: np.ndarra
 
 
 @njit(cache=True)
-def count_records(rec: np.ndarray, sensor: float, nis_sum: float) -> tuple[int, int, float]:
-    """`estimator.fusion.Counter.count` over the records rec of one sensor, in order: (fused, rejected, the
-    NIS sum continued from nis_sum)."""
-    fused = rejected = 0
+def count_all_records(rec: np.ndarray, counts: np.ndarray) -> None:
+    """`estimator.fusion.Counter.count` over the records rec, in order, for the four sensors at once: row k of
+    counts (4, 3) for the sensor code k (SENSOR_MAG, SENSOR_BARO, SENSOR_RAIL_VEL, SENSOR_PAD_POS) gets the
+    fused and rejected counts and the NIS sum of the fused ones, continued from the value in counts[k, 2]."""
+    for k in range(4):
+        counts[k, 0] = 0.0
+        counts[k, 1] = 0.0
     for i in range(rec.shape[0]):
-        if rec[i, R_SENSOR] != sensor:
-            continue
+        k = int(rec[i, R_SENSOR])
         if rec[i, R_OK] != 0.0:
-            fused += 1
-            nis_sum += rec[i, R_NIS]
+            counts[k, 0] += 1.0
+            counts[k, 2] += rec[i, R_NIS]
         else:
-            rejected += 1
-    return fused, rejected, nis_sum
+            counts[k, 1] += 1.0
 
 
 @njit(cache=True)
