@@ -84,11 +84,13 @@ def _parse_link(out: str, _) -> list[Figure]:
             Figure("lockstep against the test autopilot, PX4 profile (250 Hz, TCP)", f"{ls:.1f}x real time", ">= 20x", ls >= 20)]
 
 
-def _parse_ekf_replay(out: str, _) -> list[Figure]:
-    r = json.loads(out[out.index("{"):])
-    x = r["speed_x_cpu"]
-    return [Figure("estimator replay, 1 kHz IMU, Rerun on (CPU)", f"{x:.1f}x real time ({r['us_per_imu_cpu']:.1f} us per IMU sample)",
-                   ">= 200x", x >= 200)]
+def _ekf_replay(what: str):
+    def parse(out: str, _) -> list[Figure]:
+        r = json.loads(out[out.index("{"):])
+        x = r["speed_x_cpu"]
+        return [Figure(f"estimator replay, {what}, 1 kHz IMU, Rerun on (CPU)",
+                       f"{x:.1f}x real time ({r['us_per_imu_cpu']:.1f} us per IMU sample)", ">= 200x", x >= 200)]
+    return parse
 
 
 def _parse_ekf_nees(out: str, _) -> list[Figure]:
@@ -161,7 +163,8 @@ BENCHES = [
     Bench("sim", ["tools/bench.py", "sim"], _parse_sim),
     Bench("sensors", ["tools/bench.py", "sensors"], _parse_sensors),
     Bench("link", ["tools/bench.py", "link", "--duration", "60"], _parse_link),
-    Bench("ekf", ["tools/bench.py", "ekf", "--json"], _parse_ekf_replay),
+    Bench("ekf", ["tools/bench.py", "ekf", "--json"], _ekf_replay("the committed 25 s recording")),
+    Bench("ekf-flight", ["tools/bench.py", "ekf", "--flight", "--json"], _ekf_replay("the whole thesis flight")),
     Bench("ekf-nees", ["tools/bench.py", "ekf", "--nees-runs", "30", "--jobs", "2", "--json"], _parse_ekf_nees),
     Bench("profiles", ["tools/bench.py", "ekf", "--profiles", "--seeds", "30", "--jobs", "2"], _parse_profiles,
           json_file=True, timeout_s=5400.0),
