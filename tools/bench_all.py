@@ -233,7 +233,10 @@ def render(results: list[tuple[Bench, list[Figure], float, str | None]], meta: d
         f"- commit: `{meta['commit']}`",
         f"- machine: {meta['cores']} cores, Python {meta['python']}; calibration: a plain Python loop ran at "
         f"{meta['cal_before']:.0f} ns/iteration before the benchmarks and {meta['cal_after']:.0f} after "
-        f"(about 30-50 on an idle modern core); load average {meta['load_before']:.2f} before, {meta['load_after']:.2f} after",
+        f"(about 30-50 on an idle modern core); load average {meta['load_before']:.2f} before, {meta['load_after']:.2f} after"
+        + (f"; hypervisor steal {100 * meta['steal']:.1f} % of the machine's CPU time over the benchmarks (a virtual "
+           "machine's CPU taken by its host: every speed figure is lower by about that share or more)"
+           if meta.get("steal") is not None else ""),
         "",
         "Speed figures depend on the machine and on what else it runs; accuracy figures do not.",
         "",
@@ -282,6 +285,9 @@ def main(argv: list[str]) -> int:
     meta = {"date": datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M"), "commit": commit(),
             "cores": os.cpu_count(), "python": sys.version.split()[0],
             "cal_before": calibration_ns(), "load_before": os.getloadavg()[0]}
+    from bench_link import cpu_times, steal_share
+
+    cpu0 = cpu_times()
     results = []
     for b in chosen:
         print(f"bench all: {b.name}: python {' '.join(b.argv)} ...", flush=True)
@@ -292,6 +298,7 @@ def main(argv: list[str]) -> int:
         if err:
             print(f"  not measured: {err}", flush=True)
     meta["cal_after"], meta["load_after"] = calibration_ns(), os.getloadavg()[0]
+    meta["steal"] = steal_share(cpu0, cpu_times())
     out.write_text(render(results, meta))
     print(f"bench all: wrote {out}")
     return 1 if any(err for *_, err in results) else 0
