@@ -207,16 +207,6 @@ def _attitude_at(x: np.ndarray, acc: np.ndarray, hist: np.ndarray, q_hist: np.nd
 
 
 @njit(cache=True)
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """a x b (3,), as numpy.cross forms it."""
-    out = np.empty(3)
-    out[0] = a[1] * b[2] - a[2] * b[1]
-    out[1] = a[2] * b[0] - a[0] * b[2]
-    out[2] = a[0] * b[1] - a[1] * b[0]
-    return out
-
-
-@njit(cache=True)
 def fuse_fix(x: np.ndarray, P: np.ndarray, acc: np.ndarray, hist: np.ndarray, consts: np.ndarray, qp: np.ndarray,
              t_fix_us: float, delay_s: float, z: np.ndarray, has_vel: bool, zv: np.ndarray, lever: np.ndarray,
              has_lever: bool, r_pos: float, r_vel: float, gate: float, force: bool, rec: np.ndarray) -> int:
@@ -256,7 +246,7 @@ def fuse_fix(x: np.ndarray, P: np.ndarray, acc: np.ndarray, hist: np.ndarray, co
     Hv[:, S.EV:S.EV + 3] = np.eye(3)
     if has_lever:
         c_b = E.qdcm(_attitude_at(x, acc, hist, h[7:11]))
-        cwr = c_b @ _cross(omega_tv, lever)
+        cwr = c_b @ E._cross(omega_tv, lever)  # a x b as numpy.cross forms it
         hzv = hzv + cwr
         Hv[:, S.ETH:S.ETH + 3] = -E.skew(cwr)
         Hv[:, S.EBG:S.EBG + 3] = c_b @ E.skew(lever)
