@@ -8,6 +8,7 @@ import math
 
 import numpy as np
 
+from earthmodel.atmosphere import G0_MPS2
 from estimator import ekf as E
 from estimator import state as S
 from estimator.align import coarse_alignment, euler_to_quat, flight_alignment
@@ -48,7 +49,6 @@ def wmm_declination_deg(lat_deg: float, lon_deg: float, alt_m: float, utc_unix_u
 
 #: the launcher check's gate in sigmas of the tilt difference: exp(-k^2 / 2) = 1e-6 (`_try_init`)
 LAUNCHER_GATE_SIGMA = math.sqrt(2.0 * math.log(1e6))
-G0_MPS2 = 9.80665
 #: before initialisation: this many IMU samples in a row that do not look static (50 ms at 1 kHz), or this
 #: many GPS fixes in a row faster than 2 m/s, mean the vehicle moves (no static alignment; align in flight)
 MOVING_IMU_SAMPLES = 50
