@@ -25,17 +25,22 @@ from rockethil import run
 
 pytestmark = pytest.mark.skipif(not Path("/proc/net/udp").exists(), reason="reads /proc (Linux)")
 
-#: a UDP reader that says it listens, then reads one datagram every DELAY s without a word, and on SIGINT
-#: prints how many it read
-READER = r"""
+#: what both readers start with: SIGINT ends the loop; a UDP socket on 127.0.0.1 (with the receive-buffer
+#: line `rcvbuf`, or the system's default) whose port is printed, polled every 50 ms
+_LISTEN = r"""
 import signal, socket, sys, time
 stop = []
 signal.signal(signal.SIGINT, lambda *a: stop.append(1))
 s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+{rcvbuf}
 s.bind(("127.0.0.1", 0))
 print("listening", s.getsockname()[1], flush=True)
 s.settimeout(0.05)
+"""
+
+#: a UDP reader that says it listens, then reads one datagram every DELAY s without a word, and on SIGINT
+#: prints how many it read
+READER = _LISTEN.format(rcvbuf="s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)") + r"""
 n = 0
 while not stop:
     try:
@@ -140,14 +145,7 @@ def test_a_reader_that_never_catches_up_is_stopped_at_the_overall_limit(tmp_path
 
 #: a reader that reads everything at once and prints the estimator's status line every 0.2 s with a count
 #: that no longer moves (the emulator's stream is over; another sender's datagrams keep arriving)
-STATUS_READER = r"""
-import signal, socket, time
-stop = []
-signal.signal(signal.SIGINT, lambda *a: stop.append(1))
-s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-s.bind(("127.0.0.1", 0))
-print("listening", s.getsockname()[1], flush=True)
-s.settimeout(0.05)
+STATUS_READER = _LISTEN.format(rcvbuf="") + r"""
 t_line = 0.0
 while not stop:
     try:
