@@ -85,6 +85,7 @@ class Batching:
             fp[FP.F_RAIL_DUE] = 1.0 / self.rail_f.p.rate_hz - 1e-9
             fp[FP.F_MAG_VAR] = self.mag_f.p.noise_uT**2
             fp[FP.F_MAG_GATE] = chi2_gate(3, self.mag_f.p.gate_prob)
+            fp[FP.F_MAG_GRAD:FP.F_MAG_GRAD + 9] = self.mag_f.grad_n0
             fp[FP.F_BARO_VAR] = self.baro_f.p.noise_m**2
             fp[FP.F_BARO_GATE] = chi2_gate(1, self.baro_f.p.gate_prob)
             rp = self.rail_f.p

@@ -430,7 +430,8 @@ F_RAIL_VEL_VAR = 11  # rail updates (`RailFusion.fuse`): zero-velocity variance,
 F_RAIL_POS_VAR = 12  # pad-position variance, m^2
 F_RAIL_GATE = 13  # their chi-square gate (3 dof)
 F_PAD = 14  # (3) the pad position, n0, m
-F_LEN = 17
+F_MAG_GRAD = 17  # (9) the field model's gradient, row-major, uT/m (`MagFusion.grad_n0`)
+F_LEN = 26
 #: `align.is_static_sample`'s thresholds, as `Estimator._sensor` calls it (with its defaults)
 STATIC_G_REF, STATIC_F_TOL, STATIC_W_MAX = is_static_sample.__defaults__
 
@@ -635,7 +636,7 @@ def advance(j0: int, B: np.ndarray, ip: np.ndarray, fp: np.ndarray, x: np.ndarra
             ip[I_LAST_MAG] = t
             if acc[E.ACC_DT] > 0.0:
                 E.propagate_covariance(P, x, acc, consts, qp)
-            hz, H = mag_f.predict(x)
+            hz, H = mag_f.predict(x, fp[F_MAG_GRAD:F_MAG_GRAD + 9])
             rr = b[B_MAG:B_MAG + 3] - hz
             nis, tr, ok, var = gate_update(x, P, hist, H, rr, np.eye(3) * fp[F_MAG_VAR], fp[F_MAG_GATE], False)
             _record(rec, n_rec, t, SENSOR_MAG, b[B_MAG:B_MAG + 3], rr, var, nis, tr, ok)

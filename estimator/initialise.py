@@ -42,9 +42,57 @@ def wmm_field(lat_deg: float, lon_deg: float, alt_m: float, utc_unix_us: int | N
         return 0.0, None
 
 
+def wmm_error_sigma_uT(lat_deg: float, lon_deg: float, alt_m: float, utc_unix_us: int | None) -> np.ndarray | None:
+    """The World Magnetic Model's published 1-sigma error (north, east, down, uT) at the given place and
+    date (pygeomag `calculate_uncertainty`: the crustal field and the model's own error); None if the model
+    cannot answer."""
+    try:
+        import datetime as _dt
+
+        from pygeomag import GeoMag
+    except ImportError:
+        return None
+    when = (_dt.datetime.fromtimestamp(utc_unix_us * 1e-6, _dt.timezone.utc) if utc_unix_us
+            else _dt.datetime.now(_dt.timezone.utc))
+    start = _dt.datetime(when.year, 1, 1, tzinfo=_dt.timezone.utc)
+    days = (_dt.datetime(when.year + 1, 1, 1, tzinfo=_dt.timezone.utc) - start).days
+    year = when.year + (when - start).days / days
+    try:
+        u = GeoMag().calculate(lat_deg, lon_deg, alt_m / 1000.0, year, allow_date_outside_lifespan=True).calculate_uncertainty()
+        return np.array([u.x, u.y, u.z]) * 1e-3  # nT -> uT
+    except Exception:
+        return None
+
+
 def wmm_declination_deg(lat_deg: float, lon_deg: float, alt_m: float, utc_unix_us: int | None) -> float:
     """Magnetic declination (deg, east positive) from the World Magnetic Model (see `wmm_field`)."""
     return wmm_field(lat_deg, lon_deg, alt_m, utc_unix_us)[0]
+
+
+#: step of the central differences of the World Magnetic Model that give the field gradient (`field_gradient_n0`)
+FIELD_GRADIENT_STEP_M = 1000.0
+
+
+def field_gradient_n0(frame: LocalFrame, utc_unix_us: int | None) -> np.ndarray:
+    """G = dm/dp (3, 3), uT/m: the gradient of the World Magnetic Model field expressed in n0 axes,
+    m(p) = C_n0_ned(p) B_ned(p), with respect to the n0 position at the origin, by central differences
+    over FIELD_GRADIENT_STEP_M along each n0 axis (`estimator.fusion.mag`). The turn of the local NED axes
+    with the position is in it (the larger part horizontally: 1.6e-4 rad/km of the field's 48 uT). The
+    model's second derivative (about 0.015 nT/km^2) leaves under 2 nT at 10 km. Zero when the model cannot
+    answer (no pygeomag)."""
+    G = np.zeros((3, 3))
+    for k in range(3):
+        col = []
+        for sgn in (1.0, -1.0):
+            p = np.zeros(3)
+            p[k] = sgn * FIELD_GRADIENT_STEP_M
+            lat, lon, h = frame.n0_to_geodetic(p)
+            _d, b_ned = wmm_field(lat, lon, h, utc_unix_us)
+            if b_ned is None:
+                return np.zeros((3, 3))
+            col.append(frame.c_ned_n0(lat, lon).T @ b_ned)
+        G[:, k] = (col[0] - col[1]) / (2.0 * FIELD_GRADIENT_STEP_M)
+    return G
 
 
 #: the launcher check's gate in sigmas of the tilt difference: exp(-k^2 / 2) = 1e-6 (`_try_init`)
@@ -116,7 +164,7 @@ class Initialisation:
             # with it, the magnetometer bias is told apart from the field and the heading
             _decl, m_wmm = self._wmm(*frame.n0_to_geodetic(np.zeros(3)))
             if m_wmm is not None:
-                m_n, sig_mn = m_wmm, i.mag_earth_wmm_uT
+                m_n, sig_mn = m_wmm, self._field_sigma_uT(frame)
         bg = self.static.w_mean - E.qdcm(q).T @ frame.omega_ie_n0
         self._start_filter(t, frame, q, m_n, bg, p_theta, None, how, sig_mn)
 
@@ -128,6 +176,19 @@ class Initialisation:
             self._wmm_last = (key, wmm_field(lat_deg, lon_deg, alt_m, self.utc_unix_us))
         decl, field_ned = self._wmm_last[1]
         return decl, None if field_ned is None else field_ned.copy()
+
+    def _field_sigma_uT(self, frame: LocalFrame) -> np.ndarray:
+        """1 sigma (n0 axes = NED at the origin, uT) of the local field about the World Magnetic Model's:
+        `InitSigma.mag_earth_wmm_uT` when set, else the sensor specification's `field_anomaly_sigma_ned_uT`,
+        else the model's own published error model at the origin, else 0.5 uT."""
+        v = self.opt.init.mag_earth_wmm_uT
+        if v is None:
+            v = getattr(self.model, "mag_field_sigma_ned_uT", None)
+        if v is None:
+            v = wmm_error_sigma_uT(*frame.n0_to_geodetic(np.zeros(3)), self.utc_unix_us)
+        if v is None:
+            v = 0.5
+        return np.broadcast_to(np.asarray(v, dtype=np.float64), (3,)).copy()
 
     def _launcher_cov(self, q_launcher: np.ndarray) -> np.ndarray:
         """Covariance (3, 3) of the attitude error (global small angle, n0) of the surveyed launcher.
@@ -191,7 +252,7 @@ class Initialisation:
         if self.liftoff.t_liftoff_us is None:
             self.liftoff.t_liftoff_us = t  # flying (the lift-off itself was not seen)
         self._start_filter(t, frame, q, c_ned_n0.T @ m_ned if o.use_mag else None, np.zeros(3),
-                           np.eye(3) * sig**2, vel, "in_flight", o.init.mag_earth_wmm_uT)
+                           np.eye(3) * sig**2, vel, "in_flight", self._field_sigma_uT(frame))
 
     def _frame(self) -> LocalFrame:
         o = self.opt
@@ -201,9 +262,10 @@ class Initialisation:
         return LocalFrame(g.lat_deg, g.lon_deg, g.alt_m)
 
     def _start_filter(self, t: int, frame: LocalFrame, q: np.ndarray, m_n: np.ndarray | None, bg: np.ndarray,
-                      p_theta: np.ndarray, moving: tuple | None, how: str, sig_mag_earth_uT: float) -> None:
+                      p_theta: np.ndarray, moving: tuple | None, how: str, sig_mag_earth_uT) -> None:
         """Build the filter at time t: attitude q (body to n0) with its error covariance p_theta (3, 3)
-        (global small angle, n0), Earth field m_n (uT, n0) with 1 sigma sig_mag_earth_uT, gyro bias bg;
+        (global small angle, n0), Earth field m_n (uT, n0) with 1 sigma sig_mag_earth_uT (a number or per n0
+        axis), gyro bias bg;
         moving = None on the pad (velocity 0; position the pad, or the last GPS fix), else
         (v_n0 (3,), velocity sigma, p_n0 (3,)) with the position tied to the GPS error as for a fix."""
         o = self.opt
@@ -275,6 +337,11 @@ class Initialisation:
         qp[E.Q_GPS_SIG_H] = sh
         qp[E.Q_GPS_SIG_V] = sv
         qp[E.Q_GPS_TAU] = n.gps_gm_tau_s
+        # the field along the trajectory: the model's gradient about the n0 origin (`estimator.fusion.mag`),
+        # with the field state the field at the origin (an in-flight start has it where it starts)
+        grad = field_gradient_n0(frame, self.utc_unix_us) if m_n is not None else np.zeros((3, 3))
+        if moving is not None and m_n is not None:
+            x[S.NOMINAL["mag_earth"].idx] = m_n - grad @ moving[2]
         self.filt = E.Ekf(frame.consts(), qp, x, P)
         if not self._warm:
             self.filt.warmup()
@@ -286,7 +353,8 @@ class Initialisation:
         pad_n0 = None
         self.gps_f = GpsFusion(frame, o.gps)
         self.baro_f = BaroFusion(frame, o.baro)
-        self.mag_f = MagFusion(o.mag)
+        self.mag_f = MagFusion(o.mag, grad)
+        self._fp_fusion = False  # the batched path copies this filter's fusion constants again
         self.rail_f = RailFusion(pad_n0, o.rail)
         if moving is not None:  # aligned in flight: off the rail
             self.rail_f.stop_guiding()

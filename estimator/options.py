@@ -19,19 +19,16 @@ from estimator.spec import FilterModel, filter_model
 class NoiseParams:
     """Process noise (continuous white-noise densities and random walks), SI; mag in uT."""
 
-    # Tuned on the default thesis flight (BMI088 + RM3100 + MS5611 + u-blox M9 presets) for consistency
-    # (mean NEES at its expectation over seeded flights: `python tools/bench.py ekf --nees-runs 30`). The
-    # white noises are 2.5-3 times the datasheet's (gyro 2.4e-4 rad/s/sqrt(Hz), accelerometer 1.7e-3
-    # m/s^2/sqrt(Hz)) to cover what the state does not carry: the IMU's lever arm to the centre of mass
-    # (the truth point) under the fin manoeuvre, the gyro's temperature-dependent scale factor, vibration.
-    # The misalignment and g-sensitivity states carry what these noises would otherwise have to cover,
-    # which keeps them within a few times the datasheet's.
-    gyro_nd_radps_rthz: float = 2.87e-4
-    accel_nd_mps2_rthz: float = 2.64e-3
+    # The default suite's (BMI088 + RM3100 + MS5611 + u-blox M9 presets) through `estimator.spec.filter_model`:
+    # the datasheet's noise densities with the quantization as white noise; a sensor specification replaces
+    # them with its own parts' figures.
+    gyro_nd_radps_rthz: float = 2.445e-4
+    accel_nd_mps2_rthz: float = 1.717e-3
     gyro_bias_rw: float = 2.0e-5  # rad/s/sqrt(s): the temperature drift of the bias (BMI088: 0.015 deg/s/K)
     accel_bias_rw: float = 1.85e-4  # m/s^2/sqrt(s)
-    mag_earth_rw_uT: float = 0.01  # uT/sqrt(s)
-    mag_bias_rw_uT: float = 0.01
+    #: the local field about the model's (its anomaly) changes along the path: 10 nT over 100 s
+    mag_earth_rw_uT: float = 0.001  # uT/sqrt(s)
+    mag_bias_rw_uT: float = 0.001  # the magnetometer offset's drift (10 nT over 100 s)
     baro_bias_rw_m: float = 0.3  # m/sqrt(s)
     gps_gm_sigma_h_m: float | None = None  # None: from the first fix's eph (else 1.6)
     gps_gm_sigma_v_m: float | None = None  # None: from epv (else 3.0)
@@ -63,9 +60,11 @@ class InitSigma:
     #: body x, set by the rail buttons)
     launcher_pointing_rad: float = math.radians(0.1)
     launcher_roll_rad: float = math.radians(0.5)
-    #: the Earth field from the World Magnetic Model at alignment: 1 sigma per axis (the model's own error
-    #: is about 0.15 uT; local crustal anomalies are of the same order or larger)
-    mag_earth_wmm_uT: float = 0.5
+    #: the Earth field from the World Magnetic Model at alignment: 1 sigma per axis of the local field about
+    #: it, uT (a number or [north, east, down]); None: the sensor specification's
+    #: `field_anomaly_sigma_ned_uT`, else the model's published error model at the site (WMM2025: 0.137,
+    #: 0.089, 0.141 uT)
+    mag_earth_wmm_uT: float | tuple[float, float, float] | None = None
     #: gyro bias when aligning in flight (no rail data to measure it): the datasheet's zero-rate offset
     #: (BMI088: +-1 deg/s; the rail alignment measures the bias and starts from gyro_bias_radps instead)
     gyro_bias_flight_radps: float = 0.02
@@ -146,7 +145,7 @@ def apply_sensor_model(opt: EstimatorOptions) -> tuple[EstimatorOptions, FilterM
                     gps_gm_sigma_h_m=m.gps_sigma_h_m, gps_gm_sigma_v_m=m.gps_sigma_v_m, gps_gm_tau_s=m.gps_tau_s)
     init = replace(opt.init, gyro_bias_radps=m.gyro_turn_on_radps, gyro_bias_flight_radps=m.gyro_turn_on_flight_radps,
                    accel_bias_mps2=m.accel_turn_on_mps2, accel_misalign=m.accel_misalign,
-                   gyro_misalign=m.gyro_misalign, gyro_gsens=m.gyro_gsens)
+                   gyro_misalign=m.gyro_misalign, gyro_gsens=m.gyro_gsens, mag_bias_uT=m.mag_bias_uT)
     out = replace(opt, noise=noise, init=init, accel_range_mps2=m.accel_range_mps2,
                   mag=replace(opt.mag, noise_uT=m.mag_noise_uT), baro=replace(opt.baro, noise_m=m.baro_noise_m),
                   gps=replace(opt.gps, vel_noise_mps=m.gps_vel_sigma_mps, pos_white_m=m.gps_pos_white_m),

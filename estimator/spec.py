@@ -15,8 +15,10 @@ quadrature; the model-error terms are the same for every part, so a better part 
 
 * white noise of the strapdown prediction, per axis: q = N^2 + res^2 / (12 rate) + N_model^2, N the
   one-sided noise density (IEEE Std 952 angle/velocity random walk), the quantization step as white noise,
-  N_model `GYRO_MODEL_ND` / `ACCEL_MODEL_ND` (what the error states leave: the scale factor's temperature
-  drift, the trapezoid's error at high rates; set with the profile suite's mean NEES over 30 seeds);
+  N_model `GYRO_MODEL_ND` / `ACCEL_MODEL_ND` a model-error term for what the error states leave (none: the
+  error states carry every error term of the emulated parts, and the profile suite's mean NEES over 30
+  seeds is lowest, i.e. the filter most cautious, with any such term; a real installation's vibration
+  would be one, configured as the part's `noise_density`);
 * bias random walk: K^2 + 2 sigma_gm^2 / tau (the Gauss-Markov bias instability as the random walk that
   gives the same variance growth over its correlation time; sigma_gm = 0.664 B / 0.6183, as the emulator's
   model, `emulator.sensors.imu`) + (temperature coefficient x `THERMAL_RATE_K_RTS`)^2 (the sensor's
@@ -29,8 +31,11 @@ quadrature; the model-error terms are the same for every part, so a better part 
 * accelerometer saturation: 0.995 of the range of the primary IMU's accelerometer;
 * initial bias 1-sigma: the datasheet's turn-on (zero-g / zero-rate) offset; cross-axis sensitivity and
   g-sensitivity priors from the datasheet's figures;
-* magnetometer: white noise sqrt(noise_rms^2 + resolution^2 / 12 + `MAG_MODEL_UT`^2) (the model term: the
-  field model, soft iron);
+* magnetometer: white noise sqrt(noise_rms^2 + resolution^2 / 12 + `MAG_MODEL_UT`^2 + (s B)^2), the model
+  term what the field state and its gradient leave (`estimator.fusion.mag`), s the largest element of the
+  configured soft-iron matrix minus the identity (an error the filter does not estimate) and B
+  `MAG_FIELD_NOMINAL_UT`; bias prior: the turn-on offset and the configured hard iron in quadrature (at least
+  `MAG_BIAS_FLOOR_UT`);
 * barometer: noise_rms and resolution converted to metres at the pad (dp/dh = rho g), plus `BARO_MODEL_M`
   (the US 1976 model against the day's atmosphere); bias random walk from the drift;
 * GNSS: the stationary 1-sigma position error (horizontal, vertical) and its correlation time (or the
@@ -46,16 +51,19 @@ from typing import Any
 
 G0 = 9.80665
 #: model-error white-noise terms added in quadrature to the datasheet densities (see the module docstring)
-GYRO_MODEL_ND = 1.5e-4  # rad/s/sqrt(Hz)
-ACCEL_MODEL_ND = 2.0e-3  # m/s^2/sqrt(Hz)
+GYRO_MODEL_ND = 0.0  # rad/s/sqrt(Hz)
+ACCEL_MODEL_ND = 0.0  # m/s^2/sqrt(Hz)
 #: the sensor temperature's wander in flight, K/sqrt(s), times the datasheet's temperature coefficient of
 #: the bias gives the bias's temperature walk
 THERMAL_RATE_K_RTS = 0.077
 GYRO_BIAS_RW_FLOOR = 1.0e-6  # rad/s/sqrt(s)
 ACCEL_BIAS_RW_FLOOR = 1.0e-4  # m/s^2/sqrt(s)
-#: what the magnetometer state does not carry: the field's change along the trajectory between the field
-#: state's random-walk steps and the soft-iron residual of a calibrated installation (0.06 % of 50 uT)
-MAG_MODEL_UT = 0.03  # uT
+#: what the field state and the model's gradient do not carry (`estimator.fusion.mag`): the linear field
+#: model's residual (under 5 nT within 20 km of the origin) and the local anomaly's change along the path
+MAG_MODEL_UT = 0.005  # uT
+#: the field magnitude a soft-iron error scales (mid-latitudes: 45-55 uT)
+MAG_FIELD_NOMINAL_UT = 50.0
+MAG_BIAS_FLOOR_UT = 0.05
 BARO_MODEL_M = 1.0  # m
 #: white part of the GNSS position error (1 sigma per axis): the fix's noise about its slowly varying error,
 #: which the Gauss-Markov state carries (carrier-smoothed code: centimetres; the report's 1e-7 deg
@@ -71,8 +79,8 @@ class FilterModel:
 
     source: str  # "configuration FILE", "specification", or "built-in defaults"
     imu_preset: str = "bmi088"
-    gyro_nd_radps_rthz: float = 2.87e-4  # the default suite's BMI088 through `filter_model`
-    accel_nd_mps2_rthz: float = 2.64e-3
+    gyro_nd_radps_rthz: float = 2.445e-4  # the default suite's BMI088 through `filter_model`
+    accel_nd_mps2_rthz: float = 1.717e-3
     gyro_bias_rw: float = 2.0e-5
     accel_bias_rw: float = 1.85e-4
     gyro_turn_on_radps: float = 2.0e-3  # rail start (the rest data measure the bias)
@@ -95,8 +103,12 @@ class FilterModel:
     #: IMU position [m aft of the nose tip, right, down] (None: not given: the filter's point is the IMU's)
     imu_position_m: tuple[float, float, float] | None = None
     mag_preset: str = "rm3100"
-    mag_noise_uT: float = 0.034  # the default suite's RM3100: sqrt(0.015^2 + 0.0133^2 / 12 + MAG_MODEL_UT^2)
+    mag_noise_uT: float = 0.0163  # the default suite's RM3100: sqrt(0.015^2 + 0.0133^2 / 12 + MAG_MODEL_UT^2)
     mag_rate_hz: float = 100.0
+    mag_bias_uT: float = 2.0  # prior 1 sigma of the magnetometer bias (without a specification: uncalibrated)
+    #: the local field's 1 sigma about the World Magnetic Model (north, east, down, uT); None: the model's
+    #: published error model at the site (`estimator.initialise.wmm_error_sigma_uT`)
+    mag_field_sigma_ned_uT: tuple[float, float, float] | None = None
     baro_preset: str = "ms5611"
     baro_noise_m: float = 1.0
     baro_bias_rw_m: float = 0.3
@@ -157,13 +169,17 @@ def load_sensor_spec(path: str):
     return load_sensor_config(load_config(path))
 
 
-def _vmax(v) -> float:
-    return max(abs(float(x)) for x in v)
+def _vmax(v, spread=None) -> float:
+    """The largest axis's 1 sigma of a per-axis figure: its fixed value (a unit's value the filter is not
+    told: a magnitude of either sign) and its part-to-part spread, in quadrature."""
+    s = spread if spread is not None else (0.0,) * len(v)
+    return max(math.hypot(float(x), float(y)) for x, y in zip(v, s))
 
 
-def _misalign_sigma(m) -> float:
-    """1-sigma per cross-axis term (fraction) from the datasheet's cross-axis matrix (%)."""
-    vals = [abs(float(m[i][j])) for i in range(3) for j in range(3) if i != j]
+def _misalign_sigma(m, spread=None) -> float:
+    """1-sigma per cross-axis term (fraction) from the datasheet's cross-axis matrix (%) and spread."""
+    vals = [math.hypot(float(m[i][j]), float(spread[i][j]) if spread is not None else 0.0)
+            for i in range(3) for j in range(3) if i != j]
     return max(vals) / 100.0 if vals else 0.0
 
 
@@ -171,7 +187,7 @@ def _bias_rw(p, model_floor: float) -> float:
     """Bias random walk (unit/sqrt(s)) of one triad's datasheet figures (module docstring)."""
     gm_sigma = p.bias_instability * math.sqrt(2.0 * math.log(2.0) / math.pi) / 0.6183
     q = p.random_walk**2 + 2.0 * gm_sigma**2 / max(p.bias_instability_tau_s, 1e-9)
-    q += (_vmax(p.temperature_bias) * THERMAL_RATE_K_RTS) ** 2 + model_floor**2
+    q += (_vmax(p.temperature_bias, p.temperature_bias_spread) * THERMAL_RATE_K_RTS) ** 2 + model_floor**2
     return math.sqrt(q)
 
 
@@ -193,16 +209,16 @@ def filter_model(spec, imu_instance: int = 0, source: str = "specification") -> 
     m.gyro_turn_on_flight_radps = max(_vmax(g.turn_on_bias), 1e-4)
     m.gyro_turn_on_radps = min(2.0e-3, m.gyro_turn_on_flight_radps)  # after the rail's bias measurement
     m.accel_turn_on_mps2 = max(_vmax(a.turn_on_bias), 0.01)
-    m.accel_misalign = max(_misalign_sigma(a.misalignment_pct), 0.001)
-    m.gyro_misalign = max(_misalign_sigma(g.misalignment_pct), 0.001)
-    m.gyro_gsens = max(_vmax(g.g_sensitivity), 1e-5)
+    m.accel_misalign = max(_misalign_sigma(a.misalignment_pct, a.misalignment_spread_pct), 0.001)
+    m.gyro_misalign = max(_misalign_sigma(g.misalignment_pct, g.misalignment_spread_pct), 0.001)
+    m.gyro_gsens = max(_vmax(g.g_sensitivity, g.g_sensitivity_spread), 1e-5)
     # scale: the datasheet's scale tolerance (% per axis, at least 0.1 %: the parts' calibration residual)
-    m.accel_scale_sigma = max(_vmax(a.scale_factor_pct) / 100.0, 0.001)
-    m.gyro_scale_sigma = max(_vmax(g.scale_factor_pct) / 100.0, 0.001)
-    m.accel_scale_tc_per_k = _vmax(a.temperature_scale_factor_pct) / 100.0
-    m.gyro_scale_tc_per_k = _vmax(g.temperature_scale_factor_pct) / 100.0
-    m.accel_temp_bias_mps2_per_k = _vmax(a.temperature_bias)
-    m.gyro_temp_bias_radps_per_k = _vmax(g.temperature_bias)
+    m.accel_scale_sigma = max(_vmax(a.scale_factor_pct, a.scale_factor_spread_pct) / 100.0, 0.001)
+    m.gyro_scale_sigma = max(_vmax(g.scale_factor_pct, g.scale_factor_spread_pct) / 100.0, 0.001)
+    m.accel_scale_tc_per_k = _vmax(a.temperature_scale_factor_pct, a.temperature_scale_factor_spread_pct) / 100.0
+    m.gyro_scale_tc_per_k = _vmax(g.temperature_scale_factor_pct, g.temperature_scale_factor_spread_pct) / 100.0
+    m.accel_temp_bias_mps2_per_k = _vmax(a.temperature_bias, a.temperature_bias_spread)
+    m.gyro_temp_bias_radps_per_k = _vmax(g.temperature_bias, g.temperature_bias_spread)
     m.accel_range_mps2 = 0.995 * a.measurement_range
     m.gyro_range_radps = 0.995 * g.measurement_range
     m.imu_rate_hz = imu.rate_hz
@@ -213,9 +229,13 @@ def filter_model(spec, imu_instance: int = 0, source: str = "specification") -> 
     if spec.mag:
         mg = spec.mag[0]
         m.mag_preset = mg.preset
+        soft = max(abs(float(mg.soft_iron[i][j]) - (1.0 if i == j else 0.0)) for i in range(3) for j in range(3))
         m.mag_noise_uT = math.sqrt((mg.noise_rms_T * 1e6) ** 2 + (mg.resolution_T * 1e6) ** 2 / 12.0
-                                   + MAG_MODEL_UT**2)
+                                   + MAG_MODEL_UT**2 + (soft * MAG_FIELD_NOMINAL_UT) ** 2)
+        m.mag_bias_uT = max(math.hypot(mg.turn_on_offset_T * 1e6, _vmax(mg.hard_iron_T) * 1e6), MAG_BIAS_FLOOR_UT)
         m.mag_rate_hz = mg.rate_hz
+    if getattr(spec, "field_anomaly_sigma_ned_uT", None) is not None:
+        m.mag_field_sigma_ned_uT = tuple(float(v) for v in spec.field_anomaly_sigma_ned_uT)
     if spec.baro:
         b = spec.baro[0]
         m.baro_preset = b.preset

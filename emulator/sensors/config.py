@@ -6,6 +6,8 @@ list ``imu = []`` removes them; unknown keys, unknown presets, negative noise, r
 
     [sensors]
     profile = "default"            # or "px4": IMUs at 250 Hz, instance 0 within +-16 g / +-2000 deg/s
+    field_anomaly_sigma_ned_uT = [0.137, 0.089, 0.141]  # the local field's departure from the WMM, 1 sigma,
+                                   # drawn per run; default: the WMM's own error model at the site and date
 
     [[sensors.imu]]                # one table per IMU instance (instance = order, or `instance = N`)
     preset = "bmi088"              # bmi088 | icm42688 | adxl375 | adis16470 | px4-gazebo
@@ -57,6 +59,10 @@ class SensorSuiteConfig:
     baro: tuple[BaroConfig, ...] = ()
     gps: tuple[GpsConfig, ...] = ()
     profile: str = "default"
+    #: 1 sigma (north, east, down, uT) of the local field's departure from the World Magnetic Model (the
+    #: crustal field and the model's own error), drawn once per run; None: the model's published error
+    #: model at the launch point and date (`emulator.sensors.magnetometer.WmmField.error_sigma_ned_T`)
+    field_anomaly_sigma_ned_uT: tuple[float, float, float] | None = None
 
     def all(self) -> list:
         return [*self.imu, *self.mag, *self.baro, *self.gps]
@@ -68,13 +74,17 @@ _NONNEG = {
     "resolution_T", "noise_rms_T", "turn_on_offset_T", "resolution_pa", "noise_rms_pa", "turn_on_offset_pa",
     "drift_rw_pa_per_sqrt_s", "temperature_resolution_degc", "horizontal_accuracy_m", "vertical_accuracy_m",
     "velocity_accuracy_mps", "latency_s", "reacquisition_s", "p_min_pa",
+    "scale_factor_spread_pct", "misalignment_spread_pct", "temperature_bias_spread",
+    "temperature_scale_factor_spread_pct", "g_sensitivity_spread",
 }
 _POSITIVE = {"measurement_range", "bias_instability_tau_s", "range_T", "thermal_tau_s", "correlation_time_s",
              "max_accel_mps2", "max_horizontal_speed_mps", "max_vertical_speed_mps", "max_altitude_m",
              "export_speed_mps", "p_max_pa"}
 _VEC3 = {"constant_bias", "turn_on_bias", "scale_factor_pct", "temperature_bias", "temperature_scale_factor_pct",
-         "g_sensitivity", "hard_iron_T", "position_m", "orientation_deg"}
-_MAT3 = {"misalignment_pct", "soft_iron"}
+         "g_sensitivity", "hard_iron_T", "position_m", "orientation_deg", "scale_factor_spread_pct",
+         "temperature_bias_spread", "temperature_scale_factor_spread_pct", "g_sensitivity_spread"}
+_MAT3 = {"misalignment_pct", "misalignment_spread_pct", "soft_iron"}
+_CROSS_AXIS = {"misalignment_pct", "misalignment_spread_pct"}
 _SKIP = {"preset"}
 
 
@@ -89,12 +99,14 @@ def _read_value(sec: Section, name: str, current):
         return tuple(sec.floats(name, n=3, ge=ge))
     if name in _MAT3:
         v = sec.raw(name)
-        if name == "misalignment_pct" and isinstance(v, (int, float)) and not isinstance(v, bool):
-            x = sec.float(name)
+        if name in _CROSS_AXIS and isinstance(v, (int, float)) and not isinstance(v, bool):
+            x = sec.float(name, ge=0.0 if name in _NONNEG else None)
             return ((0.0, x, x), (x, 0.0, x), (x, x, 0.0))
         m = sec.matrix(name, rows=3, cols=3)
-        if name == "misalignment_pct" and any(m[i][i] != 0.0 for i in range(3)):
+        if name in _CROSS_AXIS and any(m[i][i] != 0.0 for i in range(3)):
             raise sec.fail(name, v, "a 3x3 matrix with a zero diagonal (scale errors go in scale_factor_pct)")
+        if name in _NONNEG and any(x < 0.0 for r in m for x in r):
+            raise sec.fail(name, v, "1-sigma spreads >= 0")
         return tuple(tuple(r) for r in m)
     if isinstance(current, bool):
         return sec.bool(name)
@@ -151,7 +163,7 @@ def _read_imu(e: Section, index: int) -> ImuConfig:
     rate = e.float("rate_hz", base.rate_hz, gt=0.0)
     inst = e.int("instance", index, ge=0)
     acc_sec = e.section("accel", {})
-    accel = _apply_overrides(acc_sec, base.accel, {"g_sensitivity"})
+    accel = _apply_overrides(acc_sec, base.accel, {"g_sensitivity", "g_sensitivity_spread"})
     acc_sec.finish()
     if base.gyro is None:
         if e.has("gyro"):
@@ -218,6 +230,8 @@ def load_sensor_config(raw: RawConfig) -> SensorSuiteConfig:
         return default_suite_config()
     sec = raw.section("sensors")
     profile = sec.str("profile", "default", choices=("default", "px4"))
+    anomaly = (tuple(sec.floats("field_anomaly_sigma_ned_uT", n=3, ge=0.0))
+               if sec.has("field_anomaly_sigma_ned_uT") else None)
     out = {}
     for kind in ("imu", "mag", "baro", "gps"):
         if not sec.has(kind):
@@ -235,7 +249,8 @@ def load_sensor_config(raw: RawConfig) -> SensorSuiteConfig:
         out[kind] = sorted(items, key=lambda c: c.instance)
     sec.finish()
     cfg = _gps_at_imu(SensorSuiteConfig(imu=tuple(out["imu"]), mag=tuple(out["mag"]), baro=tuple(out["baro"]),
-                                        gps=tuple(out["gps"]), profile=profile))
+                                        gps=tuple(out["gps"]), profile=profile,
+                                        field_anomaly_sigma_ned_uT=anomaly))
     return px4_profile(cfg) if profile == "px4" else cfg
 
 

@@ -16,7 +16,11 @@ truth's cg' exactly, including across a thrust step (the Coriolis and relative-a
 point moving in a rotating frame, Titterton & Weston eq. 3.8 with the point's motion relative to the CG).
 
 Error model (MATLAB accelparams/gyroparams semantics, SI units), applied in this fixed order
-(MATLAB imuSensor / JSBSim FGSensor order, see reference/sensors.md):
+(MATLAB imuSensor / JSBSim FGSensor order, see reference/sensors.md). Scale factor, cross-axis terms,
+temperature coefficients and g-sensitivity are the unit's own values: the fixed value given plus, per
+term, the part-to-part spread (``*_spread*``, 1 sigma) times a normal drawn at each run start (a datasheet's
+typical cross-axis sensitivity, offset TCO or g-sensitivity is a magnitude of either sign that differs from
+part to part; the presets give their figures as spreads, so every seed flies another unit of the part):
 
 1. misalignment and scale:  y = (I + diag(scale_factor_pct)/100 + misalignment_pct/100) x
 2. biases:  y += constant_bias + turn_on_bias (drawn per run) + b_bi,k + b_rw,k
@@ -52,9 +56,10 @@ The bias processes (GM and RW) are stepped every `bias_update_divider` samples (
 dt = divider / rate and held in between; they vary on seconds-to-hours scales, so this changes nothing
 at Allan taus above divider / rate and saves most of the random draws (the batch speed target).
 
-Random numbers: three generators per IMU instance (turn-on draws; white noise, one row of 3 or 6
-normals per sample; bias-process knots, one row of 6 or 12 per bias update), consumed sequentially, so
-tick-by-tick and batch generation give bit-identical readings (one numba kernel serves both).
+Random numbers: four generators per IMU instance (turn-on draws; white noise, one row of 3 or 6
+normals per sample; bias-process knots, one row of 6 or 12 per bias update; the unit's calibration
+draws, `UNIT_DRAWS` normals per triad, accelerometer first, whatever the spreads), consumed sequentially,
+so tick-by-tick and batch generation give bit-identical readings (one numba kernel serves both).
 """
 
 from __future__ import annotations
@@ -95,9 +100,47 @@ class InertialParams:
     temperature_bias: tuple = (0.0, 0.0, 0.0)  # (unit)/degC
     temperature_scale_factor_pct: tuple = (0.0, 0.0, 0.0)  # %/degC
     g_sensitivity: tuple = (0.0, 0.0, 0.0)  # gyro only: (rad/s)/(m/s^2)
+    #: part-to-part spread (1 sigma per term) of the unit's own value about the fixed one above, drawn at
+    #: each run start (`unit_params`)
+    scale_factor_spread_pct: tuple = (0.0, 0.0, 0.0)
+    misalignment_spread_pct: tuple = ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+    temperature_bias_spread: tuple = (0.0, 0.0, 0.0)
+    temperature_scale_factor_spread_pct: tuple = (0.0, 0.0, 0.0)
+    g_sensitivity_spread: tuple = (0.0, 0.0, 0.0)
 
     def with_(self, **kw) -> "InertialParams":
         return replace(self, **kw)
+
+
+#: normals drawn per triad for its unit's calibration (`unit_params`): scale (3), cross-axis terms (6,
+#: row-major off-diagonal), temperature bias (3), temperature scale (3), g-sensitivity (3)
+UNIT_DRAWS = 18
+_OFF_DIAG = ((0, 1), (0, 2), (1, 0), (1, 2), (2, 0), (2, 1))
+
+
+def unit_params(p: InertialParams, rng_unit: np.random.Generator) -> InertialParams:
+    """The parameters of one unit of the part: each calibration term the fixed value plus its spread
+    times a standard normal (UNIT_DRAWS normals, always drawn, so the stream does not depend on which
+    spreads are set); the spreads are zeroed in the result."""
+    z = rng_unit.standard_normal(UNIT_DRAWS)
+
+    def vec(fixed, spread, k0):
+        return tuple(float(fixed[i]) + float(spread[i]) * float(z[k0 + i]) for i in range(3))
+
+    mis = [list(map(float, r)) for r in p.misalignment_pct]
+    for k, (i, j) in enumerate(_OFF_DIAG):
+        mis[i][j] += float(p.misalignment_spread_pct[i][j]) * float(z[3 + k])
+    zero3, zero33 = (0.0, 0.0, 0.0), ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+    return replace(
+        p,
+        scale_factor_pct=vec(p.scale_factor_pct, p.scale_factor_spread_pct, 0),
+        misalignment_pct=tuple(tuple(r) for r in mis),
+        temperature_bias=vec(p.temperature_bias, p.temperature_bias_spread, 9),
+        temperature_scale_factor_pct=vec(p.temperature_scale_factor_pct, p.temperature_scale_factor_spread_pct, 12),
+        g_sensitivity=vec(p.g_sensitivity, p.g_sensitivity_spread, 15),
+        scale_factor_spread_pct=zero3, misalignment_spread_pct=zero33, temperature_bias_spread=zero3,
+        temperature_scale_factor_spread_pct=zero3, g_sensitivity_spread=zero3,
+    )
 
 
 @dataclass(frozen=True)
@@ -138,7 +181,8 @@ class _Triad:
     b_rw: np.ndarray
 
 
-def _make_triad(p: InertialParams, dt_s: float, rng_on: np.random.Generator) -> _Triad:
+def _make_triad(p: InertialParams, dt_s: float, rng_on: np.random.Generator, rng_unit: np.random.Generator) -> _Triad:
+    p = unit_params(p, rng_unit)
     m = np.eye(3) + np.diag(np.asarray(p.scale_factor_pct, float)) / 100.0 + np.asarray(p.misalignment_pct, float) / 100.0
     # Turn-on draws, fixed order: turn-on bias (3), Gauss-Markov initial state (3).
     bias0 = np.asarray(p.constant_bias, float) + np.asarray(p.turn_on_bias, float) * rng_on.standard_normal(3)
@@ -259,11 +303,11 @@ class ImuModel:
     def __init__(self, cfg: ImuConfig, seed: int, dt_s: float):
         self.cfg = cfg
         self.dt_s = dt_s
-        rng_on, self.rng, self.rng_bias = sensor_streams(seed, "imu", cfg.instance, 3)
+        rng_on, self.rng, self.rng_bias, rng_unit = sensor_streams(seed, "imu", cfg.instance, 4)
         self.c_s_b = dcm_body_to_sensor(cfg.orientation_deg)
         self.div = int(cfg.bias_update_divider)
-        self.accel = _make_triad(cfg.accel, dt_s * self.div, rng_on)
-        self.gyro = _make_triad(cfg.gyro, dt_s * self.div, rng_on) if cfg.gyro is not None else None
+        self.accel = _make_triad(cfg.accel, dt_s * self.div, rng_on, rng_unit)
+        self.gyro = _make_triad(cfg.gyro, dt_s * self.div, rng_on, rng_unit) if cfg.gyro is not None else None
         self.accel.sigma_w = cfg.accel.noise_density * math.sqrt(1.0 / dt_s)
         if self.gyro is not None:
             self.gyro.sigma_w = cfg.gyro.noise_density * math.sqrt(1.0 / dt_s)

@@ -9,6 +9,12 @@ trilinearly. The second derivative of the main field is about 12 F / R^2 ~ 0.015
 interpolation error is below ~0.1 nT (tested), two orders below the noise of the best part (RM3100,
 15 nT rms).
 
+The local field departs from the model (the crustal field the model's degree 12 leaves out, and the
+model's own error): a constant NED offset per run, drawn by the suite with the model's published error
+model at the launch point and date as its 1 sigma (pygeomag `calculate_uncertainty`: WMM2025 137, 89,
+141 nT north, east, down) or the configured `[sensors] field_anomaly_sigma_ned_uT`, the same for every
+magnetometer of the run. B_ned below is the model's field plus that offset.
+
 Reading (sensor frame, tesla), in this order:
     B_s = soft_iron @ (C_sensor_from_body C_body_from_ned B_ned) + hard_iron + turn-on offset + noise
 then saturation at +-range_T (clipped flag) and quantization to resolution_T.
@@ -84,6 +90,14 @@ class WmmField:
             for j in range(-r, r + 2):
                 for k in range(-1, top + 1):
                     self._node((i, j, k))
+
+    def error_sigma_ned_T(self) -> np.ndarray:
+        """The model's 1-sigma error (3,) [north, east, down] in tesla at the launch point and date, from its
+        published error model (pygeomag `GeoMagResult.calculate_uncertainty`)."""
+        r = self._gm.calculate(glat=self.lat0, glon=(self.lon0 + 180.0) % 360.0 - 180.0, alt=self.alt0 / 1000.0,
+                               time=self.year, allow_date_outside_lifespan=True)
+        u = r.calculate_uncertainty()
+        return np.array([u.x, u.y, u.z]) * NT_TO_T
 
     def exact_ned_T(self, lat_deg: float, lon_deg: float, alt_m: float) -> np.ndarray:
         """WMM field (3,) [north, east, down] in tesla at one geodetic point (height above the ellipsoid)."""
@@ -171,10 +185,13 @@ class MagModel:
     kind = "mag"
     columns = 3
 
-    def __init__(self, cfg: MagConfig, seed: int, dt_s: float, wmm: WmmField):
+    def __init__(self, cfg: MagConfig, seed: int, dt_s: float, wmm: WmmField, anomaly_ned_T=(0.0, 0.0, 0.0)):
         self.cfg = cfg
         rng_on, self.rng = sensor_streams(seed, "mag", cfg.instance)
         self.wmm = wmm
+        #: the local field's departure from the model, NED tesla (the suite's draw for the run)
+        self.anomaly_ned_T = np.asarray(anomaly_ned_T, dtype=np.float64).reshape(3)
+        self._anom = tuple(float(v) for v in self.anomaly_ned_T)
         self.c_s_b = dcm_body_to_sensor(cfg.orientation_deg)
         self.soft = np.asarray(cfg.soft_iron, float)
         self.offset = np.asarray(cfg.hard_iron_T, float) + cfg.turn_on_offset_T * rng_on.standard_normal(3)
@@ -190,6 +207,8 @@ class MagModel:
         cfg = self.cfg
         r2d = 180.0 / math.pi
         n_, e_, d_ = self.wmm.field_ned_T_one(float(truth.lat_rad) * r2d, float(truth.lon_rad) * r2d, float(truth.alt_m))
+        a = self._anom
+        n_, e_, d_ = n_ + a[0], e_ + a[1], d_ + a[2]
         w, x, y, z = truth.q_body_to_ned.tolist()
         # rotate_ned_to_body
         c00, c01, c02, c10, c11, c12, c20, c21, c22 = quat_to_dcm9.py_func(w, x, y, z)
@@ -230,6 +249,7 @@ class MagModel:
         cfg = self.cfg
         n = len(cols["t_us"])
         b_ned = self.wmm.field_ned_T(cols["lat_rad"] * (180.0 / math.pi), cols["lon_rad"] * (180.0 / math.pi), cols["alt_m"])
+        b_ned = b_ned + self.anomaly_ned_T
         b_s = mat3_apply(self.c_s_b, rotate_ned_to_body(cols["q_body_to_ned"], b_ned))
         noise = self.noise.take(n)
         y = mat3_apply(self.soft, b_s) + self.offset + cfg.noise_rms_T * noise

@@ -1,7 +1,9 @@
 """Sensor presets from datasheets, selectable by name (``preset = "bmi088"`` in ``[sensors]``).
 
 Conventions: SI units; noise densities one-sided (see `emulator.sensors.imu`); a datasheet "typical"
-offset is taken as the 1-sigma of the turn-on draw. Figures that a datasheet does not give (bias
+offset is taken as the 1-sigma of the turn-on draw, and its typical cross-axis sensitivity, offset and
+sensitivity temperature coefficients and g-sensitivity as the 1-sigma part-to-part spread of the unit's
+own values (`*_spread*`: each run draws another unit). Figures that a datasheet does not give (bias
 instability and random walk of most MEMS parts) are typical Allan-analysis values and marked "est.".
 Where a part has several ranges/modes the preset uses the one a rocket would: widest accelerometer range,
 +-2000 deg/s gyro, highest oversampling of barometers.
@@ -30,7 +32,7 @@ def _v(x: float) -> tuple:
 
 
 def _xaxis(pct: float) -> tuple:
-    """Symmetric cross-axis misalignment matrix (%) with `pct` on every off-diagonal term."""
+    """Cross-axis matrix (%) with `pct` on every off-diagonal term (as a spread: each term drawn on its own)."""
     return ((0.0, pct, pct), (pct, 0.0, pct), (pct, pct, 0.0))
 
 
@@ -44,17 +46,17 @@ IMU_PRESETS: dict[str, ImuConfig] = {
         preset="bmi088",
         accel=InertialParams(
             measurement_range=24 * G0_MPS2, resolution=G0_MPS2 / 1365.0, turn_on_bias=_v(20 * MG),
-            misalignment_pct=_xaxis(0.5), noise_density=175 * UG,
+            misalignment_spread_pct=_xaxis(0.5), noise_density=175 * UG,
             bias_instability=40 * UG, bias_instability_tau_s=300.0,  # est.
             random_walk=1.4e-5,  # est.: m/s^2/sqrt(s), Allan curve rising after ~1000 s
-            temperature_bias=_v(0.2 * MG), temperature_scale_factor_pct=_v(0.002),
+            temperature_bias_spread=_v(0.2 * MG), temperature_scale_factor_spread_pct=_v(0.002),
         ),
         gyro=InertialParams(
             measurement_range=2000 * DPS, resolution=DPS / 16.384, turn_on_bias=_v(1.0 * DPS),
-            misalignment_pct=_xaxis(0.5), noise_density=0.014 * DPS, bias_instability=2 * DPH,
+            misalignment_spread_pct=_xaxis(0.5), noise_density=0.014 * DPS, bias_instability=2 * DPH,
             bias_instability_tau_s=300.0, random_walk=3.5e-7,  # est.
-            temperature_bias=_v(0.015 * DPS), temperature_scale_factor_pct=_v(0.03),
-            g_sensitivity=_v(0.1 * DPS / G0_MPS2),
+            temperature_bias_spread=_v(0.015 * DPS), temperature_scale_factor_spread_pct=_v(0.03),
+            g_sensitivity_spread=_v(0.1 * DPS / G0_MPS2),
         ),
         temperature_resolution_degc=0.125,
     ),
@@ -65,16 +67,16 @@ IMU_PRESETS: dict[str, ImuConfig] = {
         preset="icm42688",
         accel=InertialParams(
             measurement_range=16 * G0_MPS2, resolution=G0_MPS2 / 2048.0, turn_on_bias=_v(20 * MG),
-            misalignment_pct=_xaxis(1.0), noise_density=70 * UG, bias_instability=30 * UG,  # est.
+            misalignment_spread_pct=_xaxis(1.0), noise_density=70 * UG, bias_instability=30 * UG,  # est.
             bias_instability_tau_s=300.0, random_walk=1.0e-5,  # est.
-            temperature_bias=_v(0.15 * MG), temperature_scale_factor_pct=_v(0.005),
+            temperature_bias_spread=_v(0.15 * MG), temperature_scale_factor_spread_pct=_v(0.005),
         ),
         gyro=InertialParams(
             measurement_range=2000 * DPS, resolution=DPS / 16.4, turn_on_bias=_v(0.5 * DPS),
-            misalignment_pct=_xaxis(1.0), noise_density=0.0028 * DPS, bias_instability=3 * DPH,  # est.
+            misalignment_spread_pct=_xaxis(1.0), noise_density=0.0028 * DPS, bias_instability=3 * DPH,  # est.
             bias_instability_tau_s=300.0, random_walk=4e-7,  # est.
-            temperature_bias=_v(0.005 * DPS), temperature_scale_factor_pct=_v(0.005),
-            g_sensitivity=_v(0.05 * DPS / G0_MPS2),  # est.
+            temperature_bias_spread=_v(0.005 * DPS), temperature_scale_factor_spread_pct=_v(0.005),
+            g_sensitivity_spread=_v(0.05 * DPS / G0_MPS2),  # est.
         ),
         temperature_resolution_degc=1.0 / 132.48,
     ),
@@ -84,7 +86,7 @@ IMU_PRESETS: dict[str, ImuConfig] = {
         preset="adxl375",
         accel=InertialParams(
             measurement_range=200 * G0_MPS2, resolution=49 * MG, turn_on_bias=_v(400 * MG),
-            misalignment_pct=_xaxis(2.0), noise_density=5 * MG, temperature_bias=_v(10 * MG),
+            misalignment_spread_pct=_xaxis(2.0), noise_density=5 * MG, temperature_bias_spread=_v(10 * MG),
         ),
         gyro=None,
         temperature_resolution_degc=0.0,  # no temperature sensor: the model's value is reported unrounded
@@ -96,14 +98,14 @@ IMU_PRESETS: dict[str, ImuConfig] = {
         preset="adis16470",
         accel=InertialParams(
             measurement_range=40 * G0_MPS2, resolution=1.25 * MG / 65536.0, turn_on_bias=_v(2 * MG),  # est.
-            misalignment_pct=_xaxis(0.09), noise_density=0.037 / 60.0, bias_instability=13 * UG,
+            misalignment_spread_pct=_xaxis(0.09), noise_density=0.037 / 60.0, bias_instability=13 * UG,
             bias_instability_tau_s=100.0, random_walk=2e-6,  # est.
         ),
         gyro=InertialParams(
             measurement_range=2000 * DPS, resolution=0.1 * DPS / 65536.0, turn_on_bias=_v(0.2 * DPS),  # est.
-            misalignment_pct=_xaxis(0.09), noise_density=0.34 / 60.0 * DPS, bias_instability=8 * DPH,
+            misalignment_spread_pct=_xaxis(0.09), noise_density=0.34 / 60.0 * DPS, bias_instability=8 * DPH,
             bias_instability_tau_s=100.0, random_walk=1e-6,  # est.
-            g_sensitivity=_v(0.009 * DPS / G0_MPS2),
+            g_sensitivity_spread=_v(0.009 * DPS / G0_MPS2),
         ),
         temperature_resolution_degc=0.1,
     ),

@@ -36,6 +36,9 @@ NEEDS = {
             "cg_from_nose_m", "cg_rate_mps", "omega_body_radps"),
 }
 
+#: the stream of the run's field-anomaly draw, ``SeedSequence([seed, FIELD_STREAM])`` (sensor streams use
+#: 100..499, the launch survey 9000)
+FIELD_STREAM = 9001
 BATCH_CHUNK_ROWS = 1 << 18  # truth rows per batch chunk (bounds memory for hours-long static records)
 
 
@@ -61,9 +64,15 @@ class SensorSuite:
         if self.dt_us <= 0:
             raise UserError(f"dt_us = {self.dt_us}: expected a positive tick in microseconds")
         self.wmm: WmmField | None = None
+        #: the local field's departure from the World Magnetic Model for this run, NED tesla
+        self.field_anomaly_ned_T = np.zeros(3)
         if cfg.mag:
             self.wmm = WmmField(_meta(meta, "date"), _meta(meta, "launch_lat_deg"), _meta(meta, "launch_lon_deg"),
                                 _meta(meta, "launch_alt_m"))
+            sigma = (np.asarray(cfg.field_anomaly_sigma_ned_uT, dtype=np.float64) * 1e-6
+                     if cfg.field_anomaly_sigma_ned_uT is not None else self.wmm.error_sigma_ned_T())
+            rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence([self.seed & 0xFFFFFFFFFFFFFFFF, FIELD_STREAM])))
+            self.field_anomaly_ned_T = sigma * rng.standard_normal(3)
         #: (name, kind, model, period_us)
         self.sensors: list[tuple[str, str, object, int]] = []
         for c in cfg.imu:
@@ -71,7 +80,7 @@ class SensorSuite:
             self.sensors.append((f"imu{c.instance}", "imu", ImuModel(c, self.seed, p * 1e-6), p))
         for c in cfg.mag:
             p = sample_period_us(c.rate_hz, self.dt_us, f"sensors.mag[{c.instance}].rate_hz")
-            self.sensors.append((f"mag{c.instance}", "mag", MagModel(c, self.seed, p * 1e-6, self.wmm), p))
+            self.sensors.append((f"mag{c.instance}", "mag", MagModel(c, self.seed, p * 1e-6, self.wmm, self.field_anomaly_ned_T), p))
         for c in cfg.baro:
             p = sample_period_us(c.rate_hz, self.dt_us, f"sensors.baro[{c.instance}].rate_hz")
             self.sensors.append((f"baro{c.instance}", "baro", BaroModel(c, self.seed, p * 1e-6), p))

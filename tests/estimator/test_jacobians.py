@@ -38,15 +38,23 @@ def _perturbed(x, dx):
 def test_mag_jacobian_matches_finite_differences():
     rng = np.random.default_rng(3)
     x = _state(rng)
-    hz, H = magf.predict(x)
+    # a field gradient of the WMM's size and shape (uT/m; estimator.initialise.field_gradient_n0)
+    grad = np.array([[-1.17e-5, 2e-7, 1.15e-5], [2e-7, -9.3e-6, 2.1e-6], [1.15e-5, 2.1e-6, 2.1e-5]]).ravel()
+    hz, H = magf.predict(x, grad)
+    assert np.abs(H[:, S.EP:S.EP + 3]).max() > 1e-6  # the position column is there
     eps = 1e-6
     for j in range(S.NE):
         dx = np.zeros(S.NE)
         dx[j] = eps
-        hp, _ = magf.predict(_perturbed(x, dx))
+        hp, _ = magf.predict(_perturbed(x, dx), grad)
         dx[j] = -eps
-        hm, _ = magf.predict(_perturbed(x, dx))
+        hm, _ = magf.predict(_perturbed(x, dx), grad)
         np.testing.assert_allclose((hp - hm) / (2 * eps), H[:, j], atol=1e-5, err_msg=S.error_names()[j])
+    for j in range(S.EP, S.EP + 3):  # the field is linear in position: a 100 m step is exact, and resolves C^T G
+        dx = np.zeros(S.NE)
+        dx[j] = 100.0
+        hp, _ = magf.predict(_perturbed(x, dx), grad)
+        np.testing.assert_allclose((hp - hz) / 100.0, H[:, j], rtol=1e-9, atol=1e-14)
 
 
 def test_baro_jacobian_matches_finite_differences():

@@ -49,10 +49,15 @@ def test_the_datasheet_temperature_coefficients_are_the_consider_priors(tmp_path
     assert icm.accel_temp_bias_mps2_per_k == pytest.approx(0.15e-3 * G0, rel=1e-12)
     adis = filter_model(load_sensor_spec(_write(tmp_path, '[[sensors.imu]]\npreset = "adis16470"\n')))
     assert adis.gyro_temp_bias_radps_per_k == 0.0 and adis.thermal_rw() == (0.0, 0.0)
-    # an override of the coefficient reaches the filter (largest axis)
+    # an override of the coefficient reaches the filter (largest axis): a unit's known value without spread,
+    # and with the preset's part-to-part spread kept, the two in quadrature
     over = filter_model(load_sensor_spec(_write(tmp_path, '[[sensors.imu]]\npreset = "bmi088"\n'
-                                                          '[sensors.imu.gyro]\ntemperature_bias = [1e-5, -4e-5, 2e-5]\n')))
+                                                          '[sensors.imu.gyro]\ntemperature_bias = [1e-5, -4e-5, 2e-5]\n'
+                                                          'temperature_bias_spread = 0.0\n')))
     assert over.gyro_temp_bias_radps_per_k == pytest.approx(4e-5)
+    both = filter_model(load_sensor_spec(_write(tmp_path, '[[sensors.imu]]\npreset = "bmi088"\n'
+                                                          '[sensors.imu.gyro]\ntemperature_bias = [1e-5, -4e-5, 2e-5]\n')))
+    assert both.gyro_temp_bias_radps_per_k == pytest.approx(math.hypot(4e-5, K_BMI088))
 
 
 def _static_stream(**kw):

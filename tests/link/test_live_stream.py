@@ -131,9 +131,10 @@ def test_specific_force_at_rest_is_g_pointing_up(run):
     f_ned = R @ f_body
     up = np.array([0.0, 0.0, -1.0])
     angle = math.degrees(math.acos(np.dot(f_ned, up) / np.linalg.norm(f_ned)))
-    # the rail is tilted 5 deg; the reading still points up, within the BMI088 residual budget
-    # (temperature bias 0.2 mg/degC, bias instability 40 ug, quantisation 0.7 mg: ~0.2 deg)
-    assert angle < 0.3
+    # the rail is tilted 5 deg; the reading still points up, within the BMI088 unit's residual budget:
+    # its cross-axis terms (0.5 % part-to-part, 0.29 deg per axis), temperature bias (0.2 mg/K over the bay's
+    # 10 K from 25 degC: 0.1 deg), bias instability 40 ug, quantisation 0.7 mg (3 sigma of the first: 0.9 deg)
+    assert angle < 1.0
 
 
 def test_pressure_matches_standard_atmosphere(run):

@@ -187,3 +187,41 @@ def test_sensor_temperature_lags_ambient():
     assert temp[0] == pytest.approx(25.0)
     assert temp[-1] == pytest.approx(5.0 + 20.0 * math.exp(-1.0), abs=1e-3)
     assert np.all(np.diff(temp) <= 0)
+
+
+def test_unit_calibration_is_drawn_per_run_from_the_spreads():
+    """Scale factor, cross-axis terms, temperature coefficients and g-sensitivity of each run's unit: the
+    fixed value plus spread x N(0, 1), each term on its own (the cross-axis matrix is not symmetric), a
+    new unit per seed; the turn-on draws and the noise do not move when spreads are added."""
+    spread = dict(scale_factor_spread_pct=(0.3, 0.3, 0.3), misalignment_spread_pct=((0, 0.5, 0.5), (0.5, 0, 0.5), (0.5, 0.5, 0)),
+                  temperature_bias_spread=(2e-3, 2e-3, 2e-3), temperature_scale_factor_spread_pct=(0.01, 0.01, 0.01))
+    cfg = clean(accel=dict(turn_on_bias=(0.2, 0.2, 0.2), scale_factor_pct=(1.0, 0.0, 0.0), **spread),
+                gyro=dict(g_sensitivity=(1e-4, 0.0, 0.0), g_sensitivity_spread=(2e-4, 2e-4, 2e-4)))
+    mis, sf, gs = [], [], []
+    for seed in range(300):
+        m = ImuModel(cfg, seed, 1e-3)
+        p = m.accel.p
+        mis.append(np.array(p.misalignment_pct))
+        sf.append(p.scale_factor_pct)
+        gs.append(m.gyro.p.g_sensitivity)
+        assert p.misalignment_spread_pct == ((0.0, 0.0, 0.0),) * 3  # the unit's values, not the part's spread
+    mis, sf, gs = np.array(mis), np.array(sf), np.array(gs)
+    off = [(i, j) for i in range(3) for j in range(3) if i != j]
+    for i, j in off:
+        assert abs(mis[:, i, j].std() - 0.5) < 0.06 and abs(mis[:, i, j].mean()) < 0.1
+    assert np.all(mis[:, [0, 1, 2], [0, 1, 2]] == 0.0)
+    assert abs(np.corrcoef(mis[:, 0, 1], mis[:, 1, 0])[0, 1]) < 0.2  # terms drawn on their own
+    assert abs(sf[:, 0].mean() - 1.0) < 0.06 and abs(sf[:, 1].std() - 0.3) < 0.04
+    assert abs(gs[:, 0].mean() - 1e-4) < 4e-5 and abs(gs[:, 2].std() - 2e-4) < 3e-5
+    # the same seed without spreads: the same turn-on bias, and the same readings where no term differs
+    plain = clean(accel=dict(turn_on_bias=(0.2, 0.2, 0.2), scale_factor_pct=(1.0, 0.0, 0.0)),
+                  gyro=dict(g_sensitivity=(1e-4, 0.0, 0.0)))
+    assert np.array_equal(ImuModel(plain, 7, 1e-3).accel.bias0, ImuModel(cfg, 7, 1e-3).accel.bias0)
+
+
+def test_presets_give_their_calibration_figures_as_spreads():
+    p = IMU_PRESETS["bmi088"]
+    assert p.accel.misalignment_pct == ((0.0, 0.0, 0.0),) * 3 and p.accel.misalignment_spread_pct[0][1] == 0.5
+    assert p.gyro.g_sensitivity == (0.0, 0.0, 0.0) and p.gyro.g_sensitivity_spread[0] > 0.0
+    a, b = ImuModel(p, 1, 1e-3), ImuModel(p, 2, 1e-3)
+    assert np.array(a.gyro.p.misalignment_pct)[0, 1] != np.array(b.gyro.p.misalignment_pct)[0, 1]

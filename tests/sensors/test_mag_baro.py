@@ -123,3 +123,44 @@ def test_baro_drift_is_a_random_walk_with_configured_rate():
     r = baro(cfg, traj)
     inc = np.diff(r["pressure_pa"] - r["pressure_true_pa"])
     assert abs(inc.std() / (k * math.sqrt(dt)) - 1) < 5 / math.sqrt(2 * n)
+
+
+def test_field_anomaly_is_drawn_per_run_with_the_models_error_model():
+    """The local field departs from the WMM by a constant NED offset per run: its 1 sigma is the model's
+    published error model at the site (pygeomag), the same offset for every magnetometer of the run, a
+    new one for another seed; a configured sigma replaces it and zero turns it off."""
+    from emulator.sensors.config import SensorSuiteConfig
+    from emulator.sensors.suite import SensorSuite
+
+    mcfg = (MAG_PRESETS["rm3100"], MagConfig(**{**MAG_PRESETS["rm3100"].__dict__, "instance": 1}))
+    sigma = wmm().error_sigma_ned_T()
+    assert np.all((sigma > 50e-9) & (sigma < 300e-9))  # WMM2025: 137, 89, 141 nT
+    draws = []
+    for seed in range(400):
+        s = SensorSuite(SensorSuiteConfig(mag=mcfg), seed, META, 1000)
+        mags = [m for _n, kind, m, _p in s.sensors if kind == "mag"]
+        assert len(mags) == 2 and np.array_equal(mags[0].anomaly_ned_T, mags[1].anomaly_ned_T)
+        draws.append(s.field_anomaly_ned_T)
+    draws = np.array(draws)
+    assert len({tuple(d) for d in draws}) == len(draws)
+    np.testing.assert_allclose(draws.std(axis=0), sigma, rtol=0.12)  # 400 draws: 3.5 % sd of a sigma
+    fixed = SensorSuite(SensorSuiteConfig(mag=mcfg, field_anomaly_sigma_ned_uT=(0.5, 0.0, 0.0)), 3, META, 1000)
+    assert fixed.field_anomaly_ned_T[1] == 0.0 and fixed.field_anomaly_ned_T[2] == 0.0 and fixed.field_anomaly_ned_T[0] != 0.0
+    off = SensorSuite(SensorSuiteConfig(mag=mcfg, field_anomaly_sigma_ned_uT=(0.0, 0.0, 0.0)), 3, META, 1000)
+    assert not off.field_anomaly_ned_T.any()
+
+
+def test_field_anomaly_is_in_the_reading_tick_and_batch_alike():
+    traj = make_traj(n=50)
+    cfg = MAG_PRESETS["rm3100"]
+    a = np.array([1e-7, -2e-7, 3e-7])
+    base = MagModel(cfg, 1, 0.01, wmm()).measure({k: getattr(traj, k) for k in MAG_COLS})
+    shifted = MagModel(cfg, 1, 0.01, wmm(), a).measure({k: getattr(traj, k) for k in MAG_COLS})
+    # the offset is in NED: in the sensor frame it is the rotated offset (the RM3100 preset has no soft iron)
+    from emulator.sensors._util import rotate_ned_to_body
+    expect = rotate_ned_to_body(traj.q_body_to_ned, np.tile(a, (len(traj.t_us), 1)))
+    np.testing.assert_allclose(shifted["field_true_T"] - base["field_true_T"], expect, atol=1e-15)
+    tick = MagModel(cfg, 1, 0.01, wmm(), a)
+    for i in range(len(traj.t_us)):
+        row = type("T", (), {k: getattr(traj, k)[i] for k in MAG_COLS})()
+        assert np.array_equal(tick.tick(row, int(traj.t_us[i])).field_T, shifted["field_T"][i])

@@ -124,6 +124,10 @@ def test_overrides_and_profiles():
     assert len(cfg.imu) == 1 and cfg.imu[0].rate_hz == 500.0 and cfg.imu[0].position_m == (0.9, 0.0, 0.01)
     assert cfg.imu[0].accel.noise_density == 1e-3 and cfg.imu[0].gyro.bias_instability == 2e-5
     assert cfg.imu[0].gyro.misalignment_pct[0] == (0.0, 0.3, 0.3)
+    spread = load_sensor_config(raw({"sensors": {"field_anomaly_sigma_ned_uT": [0.1, 0.2, 0.3], "imu": [
+        {"preset": "bmi088", "gyro": {"misalignment_spread_pct": 0.2, "g_sensitivity_spread": [1e-4, 0, 0]}}]}}))
+    assert spread.imu[0].gyro.misalignment_spread_pct[2] == (0.2, 0.2, 0.0)
+    assert spread.imu[0].gyro.g_sensitivity_spread == (1e-4, 0.0, 0.0) and spread.field_anomaly_sigma_ned_uT == (0.1, 0.2, 0.3)
     assert cfg.gps[0].rate_hz == 5.0 and cfg.gps[0].decay_factor == 0.999 and cfg.baro == ()
     assert cfg.mag[0].preset == "rm3100"  # untouched kind keeps the default
     px4 = px4_profile(default_suite_config())
@@ -147,6 +151,12 @@ def test_overrides_and_profiles():
     ({"imu": [{"preset": "bmi088", "bias_update_divider": 0}]}, r"bias_update_divider = 0: expected an integer >= 1"),
     ({"baro": {"preset": "bmp388", "p_min_pa": -5}}, r"sensors\.baro\.p_min_pa = -5.0: expected a number >= 0"),
     ({"imu": [{"preset": "bmi088", "accel": {"g_sensitivity": 1.0}}]}, r"unknown key 'sensors\.imu\[0\]\.accel\.g_sensitivity'"),
+    ({"imu": [{"preset": "bmi088", "accel": {"g_sensitivity_spread": 1.0}}]},
+     r"unknown key 'sensors\.imu\[0\]\.accel\.g_sensitivity_spread'"),
+    ({"imu": [{"preset": "bmi088", "gyro": {"misalignment_spread_pct": -0.5}}]},
+     r"sensors\.imu\[0\]\.gyro\.misalignment_spread_pct = -0.5: expected a number >= 0"),
+    ({"imu": [{"preset": "bmi088", "gyro": {"scale_factor_spread_pct": [0.1, -0.1, 0.1]}}]}, r"scale_factor_spread_pct"),
+    ({"field_anomaly_sigma_ned_uT": [0.1, -0.1, 0.1]}, r"sensors\.field_anomaly_sigma_ned_uT"),
     ({"profile": "ardupilot"}, r"sensors\.profile = 'ardupilot': expected one of 'default', 'px4'"),
     ({"imu": [{"preset": "bmi088", "position_m": [1, 2]}]}, r"sensors\.imu\[0\]\.position_m = \[1, 2\]: expected a list of 3"),
 ])

@@ -35,6 +35,7 @@ def test_rest_on_rail_with_real_truth(flight):
                        temperature_resolution_degc=0.0, position_m=(float(rail.cg_from_nose_m[0]), 0.0, 0.0)),),
         mag=(MagConfig(preset="t", range_T=1.0, noise_rms_T=15e-9),),
         baro=(BaroConfig(preset="t", p_min_pa=1e3, p_max_pa=1.2e5, noise_rms_pa=1.2, position_m=(float(rail.cg_from_nose_m[0]), 0, 0)),),
+        field_anomaly_sigma_ned_uT=(0.0, 0.0, 0.0),  # the model's field exactly
     )
     r = SensorSuite(clean, 4, flight.meta, int(flight.meta["dt_us"])).batch(rail)
     acc = r["imu0"]["accel_mps2"]
