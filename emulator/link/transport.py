@@ -225,7 +225,16 @@ class TcpServerTransport(Transport):
     def send(self, data: bytes) -> None:
         if self.conn is None:
             raise LinkClosed("no autopilot connected")
-        view = memoryview(data)
+        try:
+            n = self.conn.send(data)  # the usual case: the socket takes it all at once
+        except BlockingIOError:
+            n = 0
+        except (BrokenPipeError, ConnectionResetError):
+            raise LinkClosed("autopilot closed the TCP connection") from None
+        self.bytes_sent += n
+        if n == len(data):
+            return
+        view = memoryview(data)[n:]
         t_end = None
         try:
             while view:
@@ -247,16 +256,24 @@ class TcpServerTransport(Transport):
         except (BrokenPipeError, ConnectionResetError):
             raise LinkClosed("autopilot closed the TCP connection") from None
 
+    #: bytes asked of the socket per read; a shorter read means its queue is empty
+    recv_size = 65536
+
     def recv(self, timeout: float = 0.0) -> list[bytes]:
+        """What has arrived (waiting up to `timeout` s for the first bytes): one read of the socket's queue
+        when it holds less than `recv_size` bytes, which is the usual case; a poll (timeout 0) costs one
+        system call."""
         if self.conn is None:
             return []
         out: list[bytes] = []
-        ready, _, _ = select.select([self.conn], [], [], max(timeout, 0.0))
-        if not ready:
-            return out
+        if timeout > 0:
+            ready, _, _ = select.select([self.conn], [], [], timeout)
+            if not ready:
+                return out
+        size = self.recv_size
         while True:
             try:
-                data = self.conn.recv(65536, socket.MSG_DONTWAIT)
+                data = self.conn.recv(size, socket.MSG_DONTWAIT)
             except (BlockingIOError, InterruptedError):
                 return out
             except ConnectionResetError:
@@ -266,6 +283,8 @@ class TcpServerTransport(Transport):
                     return out
                 raise LinkClosed("autopilot closed the TCP connection")
             out.append(data)
+            if len(data) < size:  # the queue is empty now (what comes later is read at the next call)
+                return out
 
     #: at close, how long to keep reading what the autopilot still sends (its replies to the steps in flight)
     close_drain_s = 0.5
