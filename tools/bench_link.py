@@ -117,17 +117,48 @@ def receiver(portfile: str, idle_s: float = 2.0) -> int:
     return 0
 
 
+class ReplyPacker:
+    """HIL_ACTUATOR_CONTROLS frames (MAVLink 2, unsigned) with fixed controls, mode and flags: byte for byte
+    what pymavlink's `MAVLink_hil_actuator_controls_message(...).pack(mav)` gives (tests/link/
+    test_lockstep_fast.py), with the payload after `time_usec` and the header layout made once and the CRC
+    from fastcrc (pymavlink's own CRC routine when it has fastcrc)."""
+
+    def __init__(self, system_id: int = 1, component_id: int = 1, controls=(0.0,) * 16, mode: int = 1, flags: int = 1):
+        import struct
+
+        mavlink = _mav()
+        from pymavlink.generator.mavcrc import x25crc
+
+        cls = mavlink.MAVLink_hil_actuator_controls_message
+        self._crc = getattr(mavlink, "mcrf4xx", None) or (lambda buf, crc: x25crc(buf).crc)
+        self._time = struct.Struct("<Q").pack
+        tail = cls.unpacker.pack(0, flags, *controls, mode)[8:]
+        self._tail, self._tail_zeros = tail.rstrip(b"\0"), len(tail) - len(tail.rstrip(b"\0"))
+        self._head = struct.Struct("<BBBBBBBHB").pack
+        self._sys, self._comp, self._id, self._extra = system_id, component_id, cls.id, bytes((cls.crc_extra,))
+        self.seq = 0
+
+    def pack(self, time_usec: int) -> bytes:
+        payload = self._time(time_usec) + self._tail
+        if self._tail_zeros:  # MAVLink 2 trailing-zero truncation (never below one byte)
+            payload = payload.rstrip(b"\0") or b"\0"
+        frame = self._head(253, len(payload), 0, 0, self.seq, self._sys, self._comp, self._id & 0xFFFF, self._id >> 16) + payload
+        self.seq = (self.seq + 1) % 256
+        crc = self._crc(frame[1:] + self._extra, 0xFFFF)
+        return frame + bytes((crc & 0xFF, crc >> 8))
+
+
 def autopilot(hostport: str) -> int:
     """Minimal lockstep autopilot over TCP: one HIL_ACTUATOR_CONTROLS per id-0 HIL_SENSOR, at once.
 
     Minimal as PX4's own lockstep loop is (compiled code, a few microseconds a step): it walks the
     MAVLink 2 frames of the stream by their length byte and reads only the HIL_SENSOR `time_usec` and
     `id` (no full pymavlink decode, which would cost ~100 us of Python per step and dominate what the
-    benchmark measures: the emulator). Its own CPU time per step is reported alongside.
+    benchmark measures: the emulator), and it packs its (fixed, disarmed) reply around the time with
+    `ReplyPacker`. Its own CPU time per step is reported alongside.
     """
     import struct
 
-    mavlink = _mav()
     host, port = hostport.rsplit(":", 1)
     sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
     t_end = time.monotonic() + 60
@@ -140,8 +171,7 @@ def autopilot(hostport: str) -> int:
                 raise
             time.sleep(0.05)
     sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-    mav = mavlink.MAVLink(None, 1, 1)
-    zeros = [0.0] * 16
+    reply = ReplyPacker().pack
     replies = 0
     buf = b""
     head = struct.Struct("<Q")
@@ -171,9 +201,8 @@ def autopilot(hostport: str) -> int:
                 sensor_id = payload[64] if plen > 64 else 0
                 if sensor_id == 0:
                     t_usec = head.unpack(payload[:8].ljust(8, b"\0"))[0]
-                    msg = mavlink.MAVLink_hil_actuator_controls_message(t_usec, zeros, 1, 1)
                     try:
-                        sock.sendall(msg.pack(mav))
+                        sock.sendall(reply(t_usec))
                     except OSError:
                         break
                     replies += 1
