@@ -38,7 +38,7 @@ from earthmodel.geodesy import WGS84_A_M, WGS84_E2, radii_of_curvature
 from emulator.link import encode as enc
 from emulator.link import signing as signing_mod
 from emulator.link.config import LinkConfig, load_link_config
-from emulator.link.lockstep import Lockstep, LockstepTimeout
+from emulator.link.lockstep import Lockstep, LockstepTimeout, ReplyFeed
 from emulator.link.mav import (
     MAV_CMD_SET_MESSAGE_INTERVAL,
     MAV_MODE_FLAG_SAFETY_ARMED,
@@ -213,6 +213,7 @@ class Emulator:
         self.tick_slice_us = cfg.tick_slice_us
         self.thread_hints = None
         self.lockstep = Lockstep(lockstep, cfg.lockstep_timeout_s)
+        self._reply_feed = ReplyFeed(self.receiver)
         self.servo = Servo(cfg.servo)
         self.tlog = TlogWriter(tlog_path) if tlog_path is not None else None
         self.sat = enc.Saturation()
@@ -331,15 +332,15 @@ class Emulator:
         ack = enc.command_ack(msg.command, result, msg.get_srcSystem(), msg.get_srcComponent())
         self._pending_out.append(ack)  # packed with the next datagram (signing timestamps stay in order)
 
-    def _wait_reply(self) -> None:
+    def _wait_reply(self, take=None) -> None:
         """Engaged lockstep: block until the autopilot's next HIL_ACTUATOR_CONTROLS (or time out)."""
         t_start = time.monotonic()
         try:
-            self._wait_reply_loop(t_start)
+            self._wait_reply_loop(t_start, take or self._take)
         finally:
             self.lockstep.wait_s += time.monotonic() - t_start
 
-    def _wait_reply_loop(self, t_start: float) -> None:
+    def _wait_reply_loop(self, t_start: float, take) -> None:
         while self.lockstep.blocked and not self.stop_requested:
             left = self.lockstep.timeout_s - (time.monotonic() - t_start)
             if left <= 0:
@@ -348,7 +349,7 @@ class Emulator:
                     f"(after {self.lockstep.replies} replies, sim t = {self.truth.t_us * 1e-6:.3f} s); "
                     f"it has stopped or crashed (PX4 would log 'poll timeout')"
                 )
-            self._take(min(left, 0.05))
+            take(min(left, 0.05))
 
     # ------------------------------------------------------------------ send side
     def _fin_command(self, dt_s: float):
@@ -463,6 +464,8 @@ class Emulator:
             if ls.blocked:
                 self._wait_reply()
                 waited = True
+                if ls.blocked:  # stopped while waiting (Ctrl-C): the step was not released, nothing goes out
+                    return None
             ls.release()
         if self.armed:
             truth = self.sim.step(self.servo.step(self.sim.dt_us * 1e-6).copy())
@@ -489,6 +492,101 @@ class Emulator:
                 self._last_progress = now
                 self.progress(self.status_line())
         return truth
+
+    #: an unpaced lockstep run goes through `_run_lockstep` (False: through `step`, tick by tick; the two put
+    #: the same bytes on the wire, tests/link/test_lockstep_fast.py)
+    fast_lockstep = True
+
+    def _take_replies(self, timeout: float = 0.0) -> int:
+        """`_take` through the reply path's decoder (`lockstep.ReplyFeed`)."""
+        feed, stream, tlog, handle = self._reply_feed, self.transport.stream, self.tlog, self._handle
+        n = 0
+        for data in self.transport.recv(timeout):
+            for msg in feed(data, stream):
+                if tlog is not None:
+                    tlog.write(msg.get_msgbuf())
+                handle(msg)
+                n += 1
+        return n
+
+    def _run_lockstep(self, gc_ctl) -> None:
+        """`step()` until done or stopped, for an unpaced lockstep run: the same ticks in the same order with
+        the same bytes on the wire, for less Python per tick (what bounds a lockstep run against a fast
+        autopilot: PX4 SITL's own step costs microseconds). The differences, none visible on the link:
+        the look-ups are made once; replies go through `lockstep.ReplyFeed`; a tick with no sample due skips
+        `_encode` when nothing else (heartbeat, HIL_STATE_QUATERNION, SYSTEM_TIME, acknowledgement) is due
+        either; while disarmed the servo's state takes the simulator's fins once, at the end (nothing reads
+        it meanwhile: arming starts the servo from the simulator's fins); the garbage collector's periodic
+        pass counts lockstep steps, not ticks."""
+        sim, sensors, servo, ls = self.sim, self.sensors, self.servo, self.lockstep
+        sim_step, sensors_step, encode, send = sim.step, sensors.step, self._encode, self._send
+        take = self._take_replies
+        dt_s = sim.dt_us * 1e-6
+        duration_us = self.duration_us
+        heartbeat, hsq, systime = self.heartbeat_every, self.hsq_every, self.systime_every
+        check_systime = not self.to_px4
+        pending_out = self._pending_out
+        sink, progress = self.truth_sink, self.progress
+        after_send = gc_ctl.after_send if gc_ctl is not None else None
+        asarray, float64, ndarray = np.asarray, np.float64, np.ndarray
+        monotonic = time.monotonic
+        fin_truth = None  # disarmed: the last truth, whose fins the servo's state takes at the end
+
+        def sync_servo():
+            fin = fin_truth.fin_rad
+            servo.state_rad = fin.copy() if type(fin) is ndarray and fin.dtype == float64 else asarray(fin, dtype=float).copy()
+
+        try:
+            while not self.stop_requested:
+                truth = self.truth
+                if self._finished or sim.done or (duration_us is not None and truth.t_us >= duration_us):
+                    return
+                if self._wall_start is None:
+                    self._wall_start = monotonic()
+                    self._cpu_start = time.process_time()
+                    self.pacer.start(truth.t_us)
+                if not ls.engaged or ls.pending:
+                    take(0.0)
+                    if ls.engaged and ls.credits <= 0 and ls.pending:
+                        self._wait_reply(take)
+                        if ls.credits <= 0:  # stopped while waiting (Ctrl-C): nothing goes out
+                            return
+                    ls.release()
+                if self.armed:
+                    truth = sim_step(servo.step(dt_s).copy())
+                    fin_truth = None
+                else:
+                    truth = sim_step(None)
+                    fin_truth = truth
+                self.truth = truth
+                samples = sensors_step(truth)
+                if samples or pending_out:
+                    packets, has_id0 = encode(truth, samples)
+                else:  # only what is due on the clock: the schedules `_encode` would ask (asked only when due)
+                    t = truth.t_us
+                    if ((heartbeat.period_us and (heartbeat.next_us is None or t >= heartbeat.next_us))
+                            or (hsq.period_us and (hsq.next_us is None or t >= hsq.next_us))
+                            or (check_systime and systime.period_us and (systime.next_us is None or t >= systime.next_us))):
+                        packets, has_id0 = encode(truth, samples)
+                    else:
+                        packets = None
+                if packets:
+                    send(packets)
+                    if has_id0:
+                        ls.on_step_sent()
+                        if after_send is not None:
+                            after_send(None)
+                self.ticks += 1
+                if sink is not None:
+                    sink(truth)
+                if progress is not None:
+                    now = monotonic()
+                    if now - self._last_progress >= self.progress_every_s:
+                        self._last_progress = now
+                        progress(self.status_line())
+        finally:
+            if fin_truth is not None:
+                sync_servo()
 
     def status_line(self) -> str:
         t = self.truth
@@ -531,6 +629,8 @@ class Emulator:
             pacer, paced, clock = self.pacer, self.speed is not None, time.perf_counter_ns
             prefetch = [f for f in (getattr(self.sim, "prefetch", None), getattr(self.sensors, "prefetch", None))
                         if f is not None] if paced else []
+            if self.fast_lockstep and self.lockstep.enabled and not paced:
+                self._run_lockstep(gc_ctl)
             while not self.stop_requested and self.step() is not None:
                 if gc_ctl is not None:  # after the send: the time left to the next tick's deadline
                     gc_ctl.after_send(pacer.deadline_ns(self.truth.t_us + self.sim.dt_us) - clock() if paced else None)
