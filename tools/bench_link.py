@@ -9,8 +9,12 @@
    its own pacing statistics (target lateness p99 <= 0.3 ms, max <= 5 ms), what its tick thread did to
    keep stalls out (garbage collector, scheduling hints), and the per-tick cost of each stage.
 2. Lockstep: the emulator as PX4's TCP server (PX4 profile, IMU 250 Hz, unpaced) against a minimal
-   autopilot process that answers every HIL_SENSOR with one HIL_ACTUATOR_CONTROLS. Printed: lockstep
-   steps per second and the multiple of real time (target >= 20x at 250 Hz).
+   autopilot process that answers every HIL_SENSOR with one HIL_ACTUATOR_CONTROLS, at once: one step in
+   flight, so each step costs the emulator's work, the autopilot's and two hand-overs between them.
+   `--lockstep-runs` runs (default 3) of `--lockstep-duration` s of flight; printed: their median
+   multiple of real time (target >= 20x at 250 Hz) and each run's, the CPU time per step of both
+   processes, the machine calibration (`bench_all.calibration_ns`) before and after and the hypervisor's
+   steal share over the runs.
 
 Internal modes (used by the benchmark itself): ``--receiver PORTFILE``, ``--autopilot HOST:PORT``.
 """
@@ -315,7 +319,8 @@ def lockstep_bench(raw, duration_s: float, rt_priority: int | None = None) -> di
 def main(argv: list[str]) -> int:
     p = argparse.ArgumentParser(prog="python tools/bench.py link", description=__doc__.splitlines()[0])
     p.add_argument("--duration", type=float, default=60.0, help="real-time stream length, s (default 60)")
-    p.add_argument("--lockstep-duration", type=float, default=20.0, help="sim seconds of the lockstep run (default 20)")
+    p.add_argument("--lockstep-duration", type=float, default=20.0, help="sim seconds of each lockstep run (default 20)")
+    p.add_argument("--lockstep-runs", type=int, default=3, help="lockstep runs; the figure is their median (default 3)")
     p.add_argument("--config", default=None)
     p.add_argument("--rt-priority", type=int, default=None,
                    help="run the emulator and the receiver under SCHED_FIFO at this priority (needs CAP_SYS_NICE)")
@@ -380,20 +385,37 @@ def main(argv: list[str]) -> int:
             print(f"    tick thread: garbage collector frozen, {g.get('collections', 0)} collections between ticks "
                   f"(max {g.get('collect_max_ms', float('nan')):.2f} ms); {sched}; timer slack {h.get('timer_slack_ns')} ns")
     if not a.skip_lockstep:
-        r = lockstep_bench(raw, a.lockstep_duration, a.rt_priority)
+        from bench_all import calibration_ns
+
+        cal_before, c0 = calibration_ns(), cpu_times()
+        runs = [lockstep_bench(raw, a.lockstep_duration, a.rt_priority) for _ in range(max(1, a.lockstep_runs))]
+        steal, cal_after = steal_share(c0, cpu_times()), calibration_ns()
+
+        def rate(r):
+            e = r["emulator"]
+            steps = e["lockstep"]["lockstep_steps"] + e["lockstep"]["free_run_steps"]
+            return steps / e["wall_time_s"] if e["wall_time_s"] > 0 else 0.0
+
+        runs.sort(key=rate)
+        r = runs[len(runs) // 2]  # the median run (the upper one of an even count)
         e = r["emulator"]
         steps = e["lockstep"]["lockstep_steps"] + e["lockstep"]["free_run_steps"]
-        sps = steps / e["wall_time_s"] if e["wall_time_s"] > 0 else 0.0
-        print(f"  lockstep over TCP (PX4 profile, 250 Hz): {steps} steps in {e['wall_time_s']:.2f} s = {sps:.0f} steps/s "
-              f"= {sps / 250:.1f}x real time (target >= 20x); autopilot replies {r['autopilot']['replies']}")
+        sps = rate(r)
+        print(f"  lockstep over TCP (PX4 profile, 250 Hz), median of {len(runs)} runs: {steps} steps in {e['wall_time_s']:.2f} s "
+              f"= {sps:.0f} steps/s = {sps / 250:.1f}x real time (target >= 20x); autopilot replies {r['autopilot']['replies']}")
+        print("    each run: " + ", ".join(f"{rate(x) / 250:.1f}x" for x in runs) +
+              f"; machine calibration {cal_before:.0f} ns/iteration before, {cal_after:.0f} after (plain Python loop; "
+              f"about 30-50 on an idle modern core)" +
+              (f"; hypervisor steal {100 * steal:.1f} % of the machine's CPU time over the runs" if steal is not None else ""))
         emu_cpu = 1e6 * e["cpu_time_s"] / steps
         ap_cpu = 1e6 * r["autopilot"].get("cpu_s", float("nan")) / max(r["autopilot"]["replies"], 1)
         print(f"    CPU per step: emulator {emu_cpu:.0f} us (4 sim ticks, sensors, encode, TCP send/receive incl. kernel), "
-              f"autopilot {ap_cpu:.0f} us; the emulator's own CPU limit 1 / {emu_cpu:.0f} us = {1e6 / emu_cpu:.0f} steps/s "
-              f"= {4e3 / emu_cpu:.1f}x real time (the steps in flight let emulator and autopilot overlap on 2 cores)")
+              f"autopilot {ap_cpu:.0f} us (its read, reply and send); one step in flight, so a step's wall time is "
+              f"at least their sum: {emu_cpu + ap_cpu:.0f} us = {1e6 / (emu_cpu + ap_cpu) / 250:.1f}x real time at most here")
         w = e["lockstep"]["wait_s"]
-        print(f"    per step: {1e6 * (e['wall_time_s'] - w) / steps:.0f} us emulator work (4 sim ticks, sensors, encode, send), "
-              f"{1e6 * w / steps:.0f} us waiting for the autopilot's reply (its decode + reply + 2 context switches)")
+        print(f"    per step: {1e6 * (e['wall_time_s'] - w) / steps:.0f} us emulator work (4 sim ticks, sensors, encode, send; "
+              f"includes the autopilot's turn when it runs on the same core during the send), {1e6 * w / steps:.0f} us "
+              f"waiting for the autopilot's reply")
     load = os.getloadavg()
     print(f"  load average at the end: {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}")
     return 0

@@ -117,6 +117,10 @@ class _Every:
         self.period_us = int(round(1e6 / rate_hz)) if rate_hz and rate_hz > 0 else 0
         self.next_us: int | None = None
 
+    def is_due(self, t_us: int) -> bool:
+        """Whether `due(t_us)` would return True (without taking the slot)."""
+        return self.period_us > 0 and (self.next_us is None or t_us >= self.next_us)
+
     def due(self, t_us: int) -> bool:
         if self.period_us <= 0:
             return False
@@ -523,7 +527,7 @@ class Emulator:
         take = self._take_replies
         dt_s = sim.dt_us * 1e-6
         duration_us = self.duration_us
-        heartbeat, hsq, systime = self.heartbeat_every, self.hsq_every, self.systime_every
+        heartbeat_due, hsq_due, systime_due = self.heartbeat_every.is_due, self.hsq_every.is_due, self.systime_every.is_due
         check_systime = not self.to_px4
         pending_out = self._pending_out
         sink, progress = self.truth_sink, self.progress
@@ -547,9 +551,9 @@ class Emulator:
                     self.pacer.start(truth.t_us)
                 if not ls.engaged or ls.pending:
                     take(0.0)
-                    if ls.engaged and ls.credits <= 0 and ls.pending:
+                    if ls.blocked:
                         self._wait_reply(take)
-                        if ls.credits <= 0:  # stopped while waiting (Ctrl-C): nothing goes out
+                        if ls.blocked:  # stopped while waiting (Ctrl-C): nothing goes out
                             return
                     ls.release()
                 if self.armed:
@@ -562,11 +566,9 @@ class Emulator:
                 samples = sensors_step(truth)
                 if samples or pending_out:
                     packets, has_id0 = encode(truth, samples)
-                else:  # only what is due on the clock: the schedules `_encode` would ask (asked only when due)
+                else:  # no sample: `_encode` would send what a schedule has due now, if any
                     t = truth.t_us
-                    if ((heartbeat.period_us and (heartbeat.next_us is None or t >= heartbeat.next_us))
-                            or (hsq.period_us and (hsq.next_us is None or t >= hsq.next_us))
-                            or (check_systime and systime.period_us and (systime.next_us is None or t >= systime.next_us))):
+                    if heartbeat_due(t) or hsq_due(t) or (check_systime and systime_due(t)):
                         packets, has_id0 = encode(truth, samples)
                     else:
                         packets = None
