@@ -9,8 +9,8 @@
    its own pacing statistics (target lateness p99 <= 0.3 ms, max <= 5 ms), what its tick thread did to
    keep stalls out (garbage collector, scheduling hints), and the per-tick cost of each stage.
 2. Lockstep: the emulator as PX4's TCP server (PX4 profile, IMU 250 Hz, unpaced) against a minimal
-   autopilot process that answers every HIL_SENSOR with one HIL_ACTUATOR_CONTROLS, at once: one step in
-   flight, so each step costs the emulator's work, the autopilot's and two hand-overs between them.
+   autopilot process that answers every HIL_SENSOR with one HIL_ACTUATOR_CONTROLS, at once: usually one step
+   in flight, so each step costs the emulator's work, the autopilot's and two hand-overs between them.
    `--lockstep-runs` runs (default 3) of `--lockstep-duration` s of flight; printed: their median
    multiple of real time (target >= 20x at 250 Hz) and each run's, the CPU time per step of both
    processes, the machine calibration (`bench_all.calibration_ns`) before and after and the hypervisor's
@@ -409,9 +409,15 @@ def main(argv: list[str]) -> int:
               (f"; hypervisor steal {100 * steal:.1f} % of the machine's CPU time over the runs" if steal is not None else ""))
         emu_cpu = 1e6 * e["cpu_time_s"] / steps
         ap_cpu = 1e6 * r["autopilot"].get("cpu_s", float("nan")) / max(r["autopilot"]["replies"], 1)
+        in_flight = max(e["lockstep"]["free_run_steps"], 1)  # the steps sent before the first reply stay in flight
+        if in_flight == 1:
+            bound = (f"one step in flight, so a step's wall time is at least their sum: {emu_cpu + ap_cpu:.0f} us "
+                     f"= {1e6 / (emu_cpu + ap_cpu) / 250:.1f}x real time at most here")
+        else:
+            bound = (f"{in_flight} steps in flight (sent before the first reply came), so the two overlap on 2 cores: "
+                     f"the larger CPU time bounds the step, {1e6 / max(emu_cpu, ap_cpu) / 250:.1f}x real time at most here")
         print(f"    CPU per step: emulator {emu_cpu:.0f} us (4 sim ticks, sensors, encode, TCP send/receive incl. kernel), "
-              f"autopilot {ap_cpu:.0f} us (its read, reply and send); one step in flight, so a step's wall time is "
-              f"at least their sum: {emu_cpu + ap_cpu:.0f} us = {1e6 / (emu_cpu + ap_cpu) / 250:.1f}x real time at most here")
+              f"autopilot {ap_cpu:.0f} us (its read, reply and send); {bound}")
         w = e["lockstep"]["wait_s"]
         print(f"    per step: {1e6 * (e['wall_time_s'] - w) / steps:.0f} us emulator work (4 sim ticks, sensors, encode, send; "
               f"includes the autopilot's turn when it runs on the same core during the send), {1e6 * w / steps:.0f} us "
