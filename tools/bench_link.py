@@ -9,8 +9,12 @@
    its own pacing statistics (target lateness p99 <= 0.3 ms, max <= 5 ms), what its tick thread did to
    keep stalls out (garbage collector, scheduling hints), and the per-tick cost of each stage.
 2. Lockstep: the emulator as PX4's TCP server (PX4 profile, IMU 250 Hz, unpaced) against a minimal
-   autopilot process that answers every HIL_SENSOR with one HIL_ACTUATOR_CONTROLS. Printed: lockstep
-   steps per second and the multiple of real time (target >= 20x at 250 Hz).
+   autopilot process that answers every HIL_SENSOR with one HIL_ACTUATOR_CONTROLS, at once: usually one step
+   in flight, so each step costs the emulator's work, the autopilot's and two hand-overs between them.
+   `--lockstep-runs` runs (default 3) of `--lockstep-duration` s of flight; printed: their median
+   multiple of real time (target >= 20x at 250 Hz) and each run's, the CPU time per step of both
+   processes, the machine calibration (`bench_all.calibration_ns`) before and after and the hypervisor's
+   steal share over the runs.
 
 Internal modes (used by the benchmark itself): ``--receiver PORTFILE``, ``--autopilot HOST:PORT``.
 """
@@ -117,17 +121,48 @@ def receiver(portfile: str, idle_s: float = 2.0) -> int:
     return 0
 
 
+class ReplyPacker:
+    """HIL_ACTUATOR_CONTROLS frames (MAVLink 2, unsigned) with fixed controls, mode and flags: byte for byte
+    what pymavlink's `MAVLink_hil_actuator_controls_message(...).pack(mav)` gives (tests/link/
+    test_lockstep_fast.py), with the payload after `time_usec` and the header layout made once and the CRC
+    from fastcrc (pymavlink's own CRC routine when it has fastcrc)."""
+
+    def __init__(self, system_id: int = 1, component_id: int = 1, controls=(0.0,) * 16, mode: int = 1, flags: int = 1):
+        import struct
+
+        mavlink = _mav()
+        from pymavlink.generator.mavcrc import x25crc
+
+        cls = mavlink.MAVLink_hil_actuator_controls_message
+        self._crc = getattr(mavlink, "mcrf4xx", None) or (lambda buf, crc: x25crc(buf).crc)
+        self._time = struct.Struct("<Q").pack
+        tail = cls.unpacker.pack(0, flags, *controls, mode)[8:]
+        self._tail, self._tail_zeros = tail.rstrip(b"\0"), len(tail) - len(tail.rstrip(b"\0"))
+        self._head = struct.Struct("<BBBBBBBHB").pack
+        self._sys, self._comp, self._id, self._extra = system_id, component_id, cls.id, bytes((cls.crc_extra,))
+        self.seq = 0
+
+    def pack(self, time_usec: int) -> bytes:
+        payload = self._time(time_usec) + self._tail
+        if self._tail_zeros:  # MAVLink 2 trailing-zero truncation (never below one byte)
+            payload = payload.rstrip(b"\0") or b"\0"
+        frame = self._head(253, len(payload), 0, 0, self.seq, self._sys, self._comp, self._id & 0xFFFF, self._id >> 16) + payload
+        self.seq = (self.seq + 1) % 256
+        crc = self._crc(frame[1:] + self._extra, 0xFFFF)
+        return frame + bytes((crc & 0xFF, crc >> 8))
+
+
 def autopilot(hostport: str) -> int:
     """Minimal lockstep autopilot over TCP: one HIL_ACTUATOR_CONTROLS per id-0 HIL_SENSOR, at once.
 
     Minimal as PX4's own lockstep loop is (compiled code, a few microseconds a step): it walks the
     MAVLink 2 frames of the stream by their length byte and reads only the HIL_SENSOR `time_usec` and
     `id` (no full pymavlink decode, which would cost ~100 us of Python per step and dominate what the
-    benchmark measures: the emulator). Its own CPU time per step is reported alongside.
+    benchmark measures: the emulator), and it packs its (fixed, disarmed) reply around the time with
+    `ReplyPacker`. Its own CPU time per step is reported alongside.
     """
     import struct
 
-    mavlink = _mav()
     host, port = hostport.rsplit(":", 1)
     sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
     t_end = time.monotonic() + 60
@@ -140,8 +175,7 @@ def autopilot(hostport: str) -> int:
                 raise
             time.sleep(0.05)
     sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-    mav = mavlink.MAVLink(None, 1, 1)
-    zeros = [0.0] * 16
+    reply = ReplyPacker().pack
     replies = 0
     buf = b""
     head = struct.Struct("<Q")
@@ -171,9 +205,8 @@ def autopilot(hostport: str) -> int:
                 sensor_id = payload[64] if plen > 64 else 0
                 if sensor_id == 0:
                     t_usec = head.unpack(payload[:8].ljust(8, b"\0"))[0]
-                    msg = mavlink.MAVLink_hil_actuator_controls_message(t_usec, zeros, 1, 1)
                     try:
-                        sock.sendall(msg.pack(mav))
+                        sock.sendall(reply(t_usec))
                     except OSError:
                         break
                     replies += 1
@@ -286,7 +319,8 @@ def lockstep_bench(raw, duration_s: float, rt_priority: int | None = None) -> di
 def main(argv: list[str]) -> int:
     p = argparse.ArgumentParser(prog="python tools/bench.py link", description=__doc__.splitlines()[0])
     p.add_argument("--duration", type=float, default=60.0, help="real-time stream length, s (default 60)")
-    p.add_argument("--lockstep-duration", type=float, default=20.0, help="sim seconds of the lockstep run (default 20)")
+    p.add_argument("--lockstep-duration", type=float, default=20.0, help="sim seconds of each lockstep run (default 20)")
+    p.add_argument("--lockstep-runs", type=int, default=3, help="lockstep runs; the figure is their median (default 3)")
     p.add_argument("--config", default=None)
     p.add_argument("--rt-priority", type=int, default=None,
                    help="run the emulator and the receiver under SCHED_FIFO at this priority (needs CAP_SYS_NICE)")
@@ -351,20 +385,43 @@ def main(argv: list[str]) -> int:
             print(f"    tick thread: garbage collector frozen, {g.get('collections', 0)} collections between ticks "
                   f"(max {g.get('collect_max_ms', float('nan')):.2f} ms); {sched}; timer slack {h.get('timer_slack_ns')} ns")
     if not a.skip_lockstep:
-        r = lockstep_bench(raw, a.lockstep_duration, a.rt_priority)
+        from bench_all import calibration_ns
+
+        cal_before, c0 = calibration_ns(), cpu_times()
+        runs = [lockstep_bench(raw, a.lockstep_duration, a.rt_priority) for _ in range(max(1, a.lockstep_runs))]
+        steal, cal_after = steal_share(c0, cpu_times()), calibration_ns()
+
+        def rate(r):
+            e = r["emulator"]
+            steps = e["lockstep"]["lockstep_steps"] + e["lockstep"]["free_run_steps"]
+            return steps / e["wall_time_s"] if e["wall_time_s"] > 0 else 0.0
+
+        runs.sort(key=rate)
+        r = runs[len(runs) // 2]  # the median run (the upper one of an even count)
         e = r["emulator"]
         steps = e["lockstep"]["lockstep_steps"] + e["lockstep"]["free_run_steps"]
-        sps = steps / e["wall_time_s"] if e["wall_time_s"] > 0 else 0.0
-        print(f"  lockstep over TCP (PX4 profile, 250 Hz): {steps} steps in {e['wall_time_s']:.2f} s = {sps:.0f} steps/s "
-              f"= {sps / 250:.1f}x real time (target >= 20x); autopilot replies {r['autopilot']['replies']}")
+        sps = rate(r)
+        print(f"  lockstep over TCP (PX4 profile, 250 Hz), median of {len(runs)} runs: {steps} steps in {e['wall_time_s']:.2f} s "
+              f"= {sps:.0f} steps/s = {sps / 250:.1f}x real time (target >= 20x); autopilot replies {r['autopilot']['replies']}")
+        print("    each run: " + ", ".join(f"{rate(x) / 250:.1f}x" for x in runs) +
+              f"; machine calibration {cal_before:.0f} ns/iteration before, {cal_after:.0f} after (plain Python loop; "
+              f"about 30-50 on an idle modern core)" +
+              (f"; hypervisor steal {100 * steal:.1f} % of the machine's CPU time over the runs" if steal is not None else ""))
         emu_cpu = 1e6 * e["cpu_time_s"] / steps
         ap_cpu = 1e6 * r["autopilot"].get("cpu_s", float("nan")) / max(r["autopilot"]["replies"], 1)
+        in_flight = max(e["lockstep"]["free_run_steps"], 1)  # the steps sent before the first reply stay in flight
+        if in_flight == 1:
+            bound = (f"one step in flight, so a step's wall time is at least their sum: {emu_cpu + ap_cpu:.0f} us "
+                     f"= {1e6 / (emu_cpu + ap_cpu) / 250:.1f}x real time at most here")
+        else:
+            bound = (f"{in_flight} steps in flight (sent before the first reply came), so the two overlap on 2 cores: "
+                     f"the larger CPU time bounds the step, {1e6 / max(emu_cpu, ap_cpu) / 250:.1f}x real time at most here")
         print(f"    CPU per step: emulator {emu_cpu:.0f} us (4 sim ticks, sensors, encode, TCP send/receive incl. kernel), "
-              f"autopilot {ap_cpu:.0f} us; the emulator's own CPU limit 1 / {emu_cpu:.0f} us = {1e6 / emu_cpu:.0f} steps/s "
-              f"= {4e3 / emu_cpu:.1f}x real time (the steps in flight let emulator and autopilot overlap on 2 cores)")
+              f"autopilot {ap_cpu:.0f} us (its read, reply and send); {bound}")
         w = e["lockstep"]["wait_s"]
-        print(f"    per step: {1e6 * (e['wall_time_s'] - w) / steps:.0f} us emulator work (4 sim ticks, sensors, encode, send), "
-              f"{1e6 * w / steps:.0f} us waiting for the autopilot's reply (its decode + reply + 2 context switches)")
+        print(f"    per step: {1e6 * (e['wall_time_s'] - w) / steps:.0f} us emulator work (4 sim ticks, sensors, encode, send; "
+              f"includes the autopilot's turn when it runs on the same core during the send), {1e6 * w / steps:.0f} us "
+              f"waiting for the autopilot's reply")
     load = os.getloadavg()
     print(f"  load average at the end: {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}")
     return 0
