@@ -88,27 +88,34 @@ def _crc_x25_bitwise(buf: np.ndarray, start: int, stop: int, extra: int) -> int:
     return crc
 
 
-def _crc_tables() -> tuple[np.ndarray, np.ndarray]:
-    """The byte table of the X.25 CRC (`crc_accumulate` of one byte t on a zero CRC) and the table that
-    advances it by two bytes at once (slicing by two: the CRC is 16 bits, so after two bytes nothing of the
-    old CRC is left but what the two table lookups carry)."""
+def _crc_tables() -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The byte table of the X.25 CRC (`crc_accumulate` of one byte t on a zero CRC) and the tables that
+    advance it by two, three and four bytes at once (slicing by four: the CRC is 16 bits, so after two bytes
+    nothing of the old CRC is left but what the table lookups carry; the bytes after those two enter through
+    the tables that advance them by the bytes still to come)."""
     t1 = np.zeros(256, dtype=np.int64)
     for t in range(256):
         tmp = (t ^ (t << 4)) & 0xFF
         t1[t] = ((tmp << 8) ^ (tmp << 3) ^ (tmp >> 4)) & 0xFFFF
     t2 = (t1 >> 8) ^ t1[t1 & 0xFF]
-    return t1, t2
+    t3 = (t2 >> 8) ^ t1[t2 & 0xFF]
+    t4 = (t3 >> 8) ^ t1[t3 & 0xFF]
+    return t1, t2, t3, t4
 
 
-_CRC_T1, _CRC_T2 = _crc_tables()
+_CRC_T1, _CRC_T2, _CRC_T3, _CRC_T4 = _crc_tables()
 
 
 @njit(cache=True)
 def _crc_x25(buf: np.ndarray, start: int, stop: int, extra: int) -> int:
-    """CRC-16/MCRF4XX (MAVLink's X.25) of buf[start:stop] followed by the CRC_EXTRA byte: two bytes per step
-    (`_crc_tables`; the same CRC as `_crc_x25_bitwise`, in about half the time: the scan's cost is the CRC)."""
+    """CRC-16/MCRF4XX (MAVLink's X.25) of buf[start:stop] followed by the CRC_EXTRA byte: four bytes per step
+    (`_crc_tables`; the same CRC as `_crc_x25_bitwise`, in a fraction of the time: the scan's cost is the CRC)."""
     crc = 0xFFFF
     i = start
+    while i + 3 < stop:
+        x = crc ^ (buf[i] | (buf[i + 1] << 8))
+        crc = _CRC_T4[x & 0xFF] ^ _CRC_T3[x >> 8] ^ _CRC_T2[buf[i + 2]] ^ _CRC_T1[buf[i + 3]]
+        i += 4
     while i + 1 < stop:
         x = crc ^ (buf[i] | (buf[i + 1] << 8))
         crc = _CRC_T2[x & 0xFF] ^ _CRC_T1[x >> 8]
@@ -255,17 +262,21 @@ def _within3(f: np.ndarray, i: int, lim: float) -> bool:
 
 
 @njit(cache=True)
-def _unpack(f: np.ndarray, fu: np.ndarray, ids: np.ndarray, t_ok: np.ndarray, t_f: np.ndarray, frames: np.ndarray,
-            tails: np.ndarray, foreign: np.ndarray, sim: np.ndarray, sf: np.ndarray, li: np.ndarray,
-            lo: np.ndarray, primary: int, lim: np.ndarray, r: np.ndarray) -> None:
-    """The rows of `scan` from the framed payloads: HIL_SENSOR floats f (n, MAX_FRAMES, 13) (float32 widened),
-    fields_updated fu and ids (n, MAX_FRAMES), t_ok (n, MAX_FRAMES) time_usec within the decoder's limit,
-    t_f (n, MAX_FRAMES) time_usec as float; `_frame`'s frames, tails, foreign and sim (n,); the SIM_STATE
-    floats sf (n, 21) and integer positions li, lo (n,). The checks of `Decoder.decode` and
-    `_sensor_tick_fields` (`LIMITS` in lim, see `_LIM`) and of `decode.sim_state`."""
-    n = f.shape[0]
+def _unpack(t_us: np.ndarray, f32: np.ndarray, fu32: np.ndarray, id8: np.ndarray, frames: np.ndarray,
+            tails: np.ndarray, foreign: np.ndarray, sim: np.ndarray, sf32: np.ndarray, si32: np.ndarray,
+            primary: int, lim: np.ndarray, time_max_us: np.uint64, r: np.ndarray) -> None:
+    """The rows of `scan` from the framed payloads, read in place (`_frame` lays each HIL_SENSOR payload out
+    in a row of PAYLOAD_STRIDE bytes, so its fields are aligned): time_usec t_us (n MAX_FRAMES, PAYLOAD_STRIDE / 8)
+    column 0, the 13 floats f32 (n MAX_FRAMES, PAYLOAD_STRIDE / 4) columns 2..14 (float32, widened here as
+    numpy's astype widens), fields_updated fu32 column 15, the id id8 (bytes) column 64; `_frame`'s frames,
+    tails, foreign and sim (n,); the SIM_STATE floats sf32 (n, 23) columns 0..20 and the integer positions
+    si32 columns 21, 22. The checks of `Decoder.decode` and `_sensor_tick_fields` (`LIMITS` in lim, see
+    `_LIM`; time_usec at most time_max_us) and of `decode.sim_state`."""
+    n = frames.shape[0]
     a_lim, g_lim, m_lim, p_max, t_min, t_max, alt_min, alt_max, v_lim = (lim[0], lim[1], lim[2], lim[3], lim[4],
                                                                           lim[5], lim[6], lim[7], lim[8])
+    fv = np.empty((MAX_FRAMES, 13))
+    s = np.empty(21)
     for d in range(n):
         row = r[d]
         nf = frames[d]
@@ -277,13 +288,16 @@ def _unpack(f: np.ndarray, fu: np.ndarray, ids: np.ndarray, t_ok: np.ndarray, t_
             present = j < nf
             if not present:
                 continue
-            v = f[d, j]
-            u = fu[d, j]
+            q = MAX_FRAMES * d + j
+            v = fv[j]
+            for i in range(13):
+                v[i] = np.float64(f32[q, 2 + i])
+            u = np.int64(fu32[q, 15])
             acc = (u & BITS_ACCEL) == BITS_ACCEL
             gyr = (u & BITS_GYRO) == BITS_GYRO
             mag = (u & BITS_MAG) == BITS_MAG
             baro = (u & BITS_BARO) == BITS_BARO
-            ok = t_ok[d, j]
+            ok = t_us[q, 0] <= time_max_us
             if acc and not _within3(v, 0, a_lim):
                 ok = False
             if gyr and not _within3(v, 3, g_lim):
@@ -294,7 +308,7 @@ def _unpack(f: np.ndarray, fu: np.ndarray, ids: np.ndarray, t_ok: np.ndarray, t_
                 ok = False
             if not ok:
                 all_ok = False
-            if ids[d, j] == primary:
+            if np.int64(id8[q, 64]) == primary:
                 n_primary += 1
                 if k < 0:
                     k = j
@@ -303,12 +317,16 @@ def _unpack(f: np.ndarray, fu: np.ndarray, ids: np.ndarray, t_ok: np.ndarray, t_
                 sec_mag = sec_mag or mag
                 sec_baro = sec_baro or baro
         kk = 0 if k < 0 else k  # the primary's frame (the first frame when there is none)
-        v = f[d, kk]
-        u = fu[d, kk]
+        q = MAX_FRAMES * d + kk
+        v = fv[kk]
+        if kk >= nf:  # no frame there: the zeros `_frame` left in its row
+            for i in range(13):
+                v[i] = np.float64(f32[q, 2 + i])
+        u = np.int64(fu32[q, 15])
         plain = (nf > 0 and all_ok and n_primary == 1 and (u & BITS_ACCEL) == BITS_ACCEL
                  and (u & BITS_GYRO) == BITS_GYRO)
         row[B_PLAIN] = 1.0 if plain else 0.0
-        row[B_T] = t_f[d, kk]
+        row[B_T] = np.float64(t_us[q, 0])
         row[B_RESET] = 1.0 if (u & BIT_RESET) != 0 else 0.0
         for i in range(3):
             row[B_GYRO + i] = v[3 + i]
@@ -326,12 +344,15 @@ def _unpack(f: np.ndarray, fu: np.ndarray, ids: np.ndarray, t_ok: np.ndarray, t_
         row[B_FOREIGN] = foreign[d]
         # the SIM_STATE as `decode.sim_state` reads it: integer 1e-7 deg positions when either is non-zero,
         # else the float ones; degrees to radians as `SummaryAccumulator.add`
-        s = sf[d]
-        ints = li[d] != 0 or lo[d] != 0
+        for i in range(21):
+            s[i] = np.float64(sf32[d, i])
+        li = np.int64(si32[d, 21])
+        lo = np.int64(si32[d, 22])
+        ints = li != 0 or lo != 0
         if ints:
-            pos_ok = -900_000_000 <= li[d] <= 900_000_000 and -1_800_000_000 <= lo[d] <= 1_800_000_000
-            row[B_TLAT] = np.radians(li[d] * 1e-7)
-            row[B_TLON] = np.radians(lo[d] * 1e-7)
+            pos_ok = -900_000_000 <= li <= 900_000_000 and -1_800_000_000 <= lo <= 1_800_000_000
+            row[B_TLAT] = np.radians(li * 1e-7)
+            row[B_TLON] = np.radians(lo * 1e-7)
         else:
             pos_ok = -90.0 <= s[13] <= 90.0 and -180.0 <= s[14] <= 180.0
             row[B_TLAT] = np.radians(s[13])
@@ -348,6 +369,10 @@ def _unpack(f: np.ndarray, fu: np.ndarray, ids: np.ndarray, t_ok: np.ndarray, t_
         row[B_SIM] = 1.0 if (sim[d] != 0 and sim_ok) else 0.0
 
 
+#: bytes per payload row of `scan` (HIL_SENSOR's 65, padded to a multiple of 8 so its fields read in place)
+PAYLOAD_STRIDE = 72
+
+
 def scan(datagrams: list[bytes], primary: int, want_sys: int, want_comp: int) -> Batch:
     """Frame, check and unpack a batch of datagrams; `Batch.plain` marks the datagrams `advance` may take.
 
@@ -356,27 +381,23 @@ def scan(datagrams: list[bytes], primary: int, want_sys: int, want_comp: int) ->
     else (other messages, signatures, implausible values, garbage) is left to the decoder itself.
     """
     n = len(datagrams)
+    b = Batch(n)
+    if not n:
+        return b
     lens = np.fromiter(map(len, datagrams), dtype=np.int64, count=n)
     ends = np.cumsum(lens)
     starts = ends - lens
     buf = np.frombuffer(b"".join(datagrams), dtype=np.uint8)
-    payload = np.zeros((MAX_FRAMES * n, HIL_SENSOR_LEN), dtype=np.uint8)
+    payload = np.zeros((MAX_FRAMES * n, PAYLOAD_STRIDE), dtype=np.uint8)
     frames = np.empty(n, dtype=np.int64)
     tails = np.empty(n, dtype=np.int64)
     foreign = np.zeros(n, dtype=np.int64)
     sim_payload = np.zeros((n, SIM_STATE_LEN), dtype=np.uint8)
     sim = np.zeros(n, dtype=np.int64)
-    b = Batch(n)
-    if not n:
-        return b
     _frame(buf, starts, ends, want_sys, want_comp, payload, frames, tails, foreign, sim_payload, sim)
-    rec = payload.reshape(-1).view(HIL_SENSOR_DTYPE).reshape(n, MAX_FRAMES)
-    t_us = rec["time_usec"]
-    srec = sim_payload.reshape(-1).view(SIM_STATE_DTYPE)
-    _unpack(rec["f"].astype(np.float64), rec["fields_updated"].astype(np.int64), rec["id"].astype(np.int64),
-            t_us <= np.uint64(LIMITS.time_max_us), t_us.astype(np.float64), frames, tails, foreign, sim,
-            srec["f"].astype(np.float64), srec["lat_int"].astype(np.int64), srec["lon_int"].astype(np.int64),
-            primary, _LIM, b.rows)
+    # little-endian views of the payload rows (the wire's byte order; the scan's machines are little-endian)
+    _unpack(payload.view("<u8"), payload.view("<f4"), payload.view("<u4"), payload, frames, tails, foreign, sim,
+            sim_payload.view("<f4"), sim_payload.view("<i4"), primary, _LIM, np.uint64(LIMITS.time_max_us), b.rows)
     b.plain = (b.rows[:, B_PLAIN] != 0.0).tolist()
     return b
 
