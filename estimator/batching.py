@@ -192,7 +192,7 @@ class Batching:
         left = int(ip[FP.I_TAIL_LEFT])  # the last datagram's tail is decoded (and counted) by the caller
         frames, foreign, n_sim, i_baro, i_mag = FP.taken_counts(r, left)
         c = self.decoder.c
-        c.datagrams += m - left
+        c.datagrams += m - (left != 0)
         self.decoder._trusted_dg = c.datagrams
         c.foreign_sender += foreign
         c.messages += frames
@@ -204,7 +204,7 @@ class Batching:
         t_last = int(t_us[-1])
         st.received += m
         st.last_t_us = t_last
-        st.remember_many(t_us[-st.recent.maxlen:].tolist())
+        st.remember_many(t_us)
         self.liftoff.count = int(ip[FP.I_LIFTOFF_COUNT])
         self.t_us = t_last
         if i_baro >= 0:

@@ -128,7 +128,7 @@ def _crc_x25(buf: np.ndarray, start: int, stop: int, extra: int) -> int:
 @njit(cache=True)
 def _frame(buf: np.ndarray, starts: np.ndarray, ends: np.ndarray, want_sys: int, want_comp: int,
            payload: np.ndarray, dg_frames: np.ndarray, dg_tail: np.ndarray, dg_foreign: np.ndarray,
-           sim_payload: np.ndarray, dg_sim: np.ndarray) -> None:
+           sim_payload: np.ndarray, dg_sim: np.ndarray, dg_rest: np.ndarray) -> None:
     """Split each datagram d (buf[starts[d]:ends[d]]) into MAVLink 2 frames and copy the payloads of its
     leading HIL_SENSOR frames (zero-padded to 65 bytes) into payload[MAX_FRAMES d + k].
 
@@ -139,7 +139,10 @@ def _frame(buf: np.ndarray, starts: np.ndarray, ends: np.ndarray, want_sys: int,
     made only of frames the decoder would count as from a foreign sender and drop (known messages, unsigned,
     good CRC: a recording's lockstep replies); dg_foreign[d]: the number of those. dg_sim[d] = 1 when the
     tail is one SIM_STATE of the expected sender (unsigned, good CRC; payload in sim_payload[d]) followed by
-    such foreign frames only: `advance` may then skip it when its truth is not due."""
+    such foreign frames only: `advance` may then skip it when its truth is not due. When other frames follow
+    such a leading SIM_STATE (a GNSS fix, a heartbeat: the datagram's *rest*), dg_sim[d] = 1 too and
+    dg_rest[d] is the offset of the rest (else -1): `advance` compares with the SIM_STATE and leaves the rest
+    to the caller's decoder."""
     for d in range(starts.shape[0]):
         i = starts[d]
         n = ends[d]
@@ -173,6 +176,7 @@ def _frame(buf: np.ndarray, starts: np.ndarray, ends: np.ndarray, want_sys: int,
         foreign = 0  # tail frames the decoder would only count as foreign (known, unsigned, good CRC)
         other = False  # a tail frame that is neither foreign nor the leading SIM_STATE
         sim = False
+        sim_end = -1  # the end of the leading SIM_STATE frame
         first = True
         while good and i < n:  # the tail: whole frames (any), none a HIL_SENSOR
             if buf[i] != 0xFD or i + 12 > n:
@@ -193,6 +197,7 @@ def _frame(buf: np.ndarray, starts: np.ndarray, ends: np.ndarray, want_sys: int,
                     foreign += 1
                 elif first and msgid == MSG_SIM_STATE and crc_ok and buf[i + 2] == 0:
                     sim = True
+                    sim_end = i + ln
                     m = min(plen, SIM_STATE_LEN)
                     for j in range(m):
                         sim_payload[d, j] = buf[i + 10 + j]
@@ -203,7 +208,8 @@ def _frame(buf: np.ndarray, starts: np.ndarray, ends: np.ndarray, want_sys: int,
             first = False
             i += ln
         dg_frames[d] = k if good else -1
-        dg_sim[d] = 1 if (good and sim and not other) else 0
+        dg_sim[d] = 1 if (good and sim) else 0
+        dg_rest[d] = sim_end - starts[d] if (good and sim and other) else -1
         if not good or other:  # the decoder takes the tail (foreign frames in it counted there)
             dg_tail[d] = tail - starts[d] if (good and tail < n) else -1
             dg_foreign[d] = 0
@@ -238,7 +244,9 @@ B_TALT = 24  # height, m
 B_TV = 25  # (3) velocity NED, m/s
 B_TQ = 28  # (4) attitude body to NED [w, x, y, z]
 B_TEMP = 32  # the primary frame's temperature field, degC (the IMU's when B_HAS_BARO is 0: `SensorTick`)
-B_LEN = 33
+#: offset of the frames after a B_SIM row's SIM_STATE that the decoder takes (a GNSS fix, ...; `_frame`), or -1
+B_REST = 33
+B_LEN = 34
 
 
 class Batch:
@@ -263,13 +271,13 @@ def _within3(f: np.ndarray, i: int, lim: float) -> bool:
 
 @njit(cache=True)
 def _unpack(t_us: np.ndarray, f32: np.ndarray, fu32: np.ndarray, id8: np.ndarray, frames: np.ndarray,
-            tails: np.ndarray, foreign: np.ndarray, sim: np.ndarray, sf32: np.ndarray, si32: np.ndarray,
+            tails: np.ndarray, foreign: np.ndarray, sim: np.ndarray, rest: np.ndarray, sf32: np.ndarray, si32: np.ndarray,
             primary: int, lim: np.ndarray, time_max_us: np.uint64, r: np.ndarray) -> None:
     """The rows of `scan` from the framed payloads, read in place (`_frame` lays each HIL_SENSOR payload out
     in a row of PAYLOAD_STRIDE bytes, so its fields are aligned): time_usec t_us (n MAX_FRAMES, PAYLOAD_STRIDE / 8)
     column 0, the 13 floats f32 (n MAX_FRAMES, PAYLOAD_STRIDE / 4) columns 2..14 (float32, widened here as
     numpy's astype widens), fields_updated fu32 column 15, the id id8 (bytes) column 64; `_frame`'s frames,
-    tails, foreign and sim (n,); the SIM_STATE floats sf32 (n, 23) columns 0..20 and the integer positions
+    tails, foreign, sim and rest (n,); the SIM_STATE floats sf32 (n, 23) columns 0..20 and the integer positions
     si32 columns 21, 22. The checks of `Decoder.decode` and `_sensor_tick_fields` (`LIMITS` in lim, see
     `_LIM`; time_usec at most time_max_us) and of `decode.sim_state`."""
     n = frames.shape[0]
@@ -342,6 +350,7 @@ def _unpack(t_us: np.ndarray, f32: np.ndarray, fu32: np.ndarray, id8: np.ndarray
         row[B_FRAMES] = nf if plain else 0
         row[B_TAIL] = tails[d]
         row[B_FOREIGN] = foreign[d]
+        row[B_REST] = rest[d]
         # the SIM_STATE as `decode.sim_state` reads it: integer 1e-7 deg positions when either is non-zero,
         # else the float ones; degrees to radians as `SummaryAccumulator.add`
         for i in range(21):
@@ -394,9 +403,10 @@ def scan(datagrams: list[bytes], primary: int, want_sys: int, want_comp: int) ->
     foreign = np.zeros(n, dtype=np.int64)
     sim_payload = np.zeros((n, SIM_STATE_LEN), dtype=np.uint8)
     sim = np.zeros(n, dtype=np.int64)
-    _frame(buf, starts, ends, want_sys, want_comp, payload, frames, tails, foreign, sim_payload, sim)
+    rest = np.empty(n, dtype=np.int64)
+    _frame(buf, starts, ends, want_sys, want_comp, payload, frames, tails, foreign, sim_payload, sim, rest)
     # little-endian views of the payload rows (the wire's byte order; the scan's machines are little-endian)
-    _unpack(payload.view("<u8"), payload.view("<f4"), payload.view("<u4"), payload, frames, tails, foreign, sim,
+    _unpack(payload.view("<u8"), payload.view("<f4"), payload.view("<u4"), payload, frames, tails, foreign, sim, rest,
             sim_payload.view("<f4"), sim_payload.view("<i4"), primary, _LIM, np.uint64(LIMITS.time_max_us), b.rows)
     b.plain = (b.rows[:, B_PLAIN] != 0.0).tolist()
     return b
@@ -425,7 +435,9 @@ I_N_LOG = 17  # rows of the log buffers filled (updated)
 I_N_REC = 18  # innovation records written (updated)
 I_LAST_TRUTH = 19  # time of the last truth comparison, us
 I_TRUTH_PERIOD = 20  # truth comparisons at most this often, us
-I_TAIL_LEFT = 21  # 1 when the last sample taken has a tail for the caller (updated)
+#: 1 when the last sample taken has a tail for the caller, 2 when its tail began with a SIM_STATE that the loop
+#: took and the rest (B_REST on) is for the caller (updated)
+I_TAIL_LEFT = 21
 I_N_TRUTH = 22  # truth comparisons written (updated)
 # before the filter starts (`advance_static`): the rest accumulator, and whether a position is known
 I_T0 = 23  # time of its first sample, us (-1: none yet; updated)
@@ -569,7 +581,7 @@ def advance_static(j0: int, B: np.ndarray, ip: np.ndarray, fp: np.ndarray, sums:
         last = t
         j += 1
         if b[B_TAIL] >= 0.0:
-            if b[B_SIM] != 0.0:
+            if b[B_SIM] != 0.0 and b[B_REST] < 0.0:
                 if t - ip[I_LAST_TRUTH] >= ip[I_TRUTH_PERIOD]:
                     ip[I_LAST_TRUTH] = t
                 continue
@@ -700,8 +712,12 @@ def advance(j0: int, B: np.ndarray, ip: np.ndarray, fp: np.ndarray, x: np.ndarra
         last = t
         j += 1
         if b[B_TAIL] >= 0.0:  # the rest of the datagram: the caller decodes it before the next sample ...
-            if b[B_SIM] != 0.0:  # ... unless it is a truth sample
+            if b[B_SIM] != 0.0:  # ... but for a leading truth sample
+                rest = b[B_REST] >= 0.0  # (and the frames after it, left to the caller: I_TAIL_LEFT 2)
                 if t - ip[I_LAST_TRUTH] < ip[I_TRUTH_PERIOD]:
+                    if rest:
+                        tail_left = 2
+                        break
                     continue  # not due: `feed` would only count it
                 if n_truth < tb.shape[0]:  # Estimator._truth
                     ip[I_LAST_TRUTH] = t
@@ -719,6 +735,9 @@ def advance(j0: int, B: np.ndarray, ip: np.ndarray, fp: np.ndarray, x: np.ndarra
                     o[T_QE:T_QE + 4] = q_est
                     o[T_X:T_X + S.NX] = x
                     n_truth += 1
+                    if rest:
+                        tail_left = 2
+                        break
                     continue
             tail_left = 1
             break
@@ -752,16 +771,20 @@ def count_all_records(rec: np.ndarray, counts: np.ndarray) -> None:
 @njit(cache=True)
 def taken_counts(r: np.ndarray, left: int) -> tuple[int, int, int, int, int]:
     """The counts `Estimator._taken` keeps for the batch rows r that a compiled loop took (the tail of the
-    last one left to the caller when left = 1): HIL_SENSOR frames, foreign frames and SIM_STATEs of the
-    datagrams but the caller's, and the indices of the last rows with a barometer and a magnetometer
-    reading (-1: none)."""
+    last one left to the caller when left = 1, the rest after its SIM_STATE when left = 2): HIL_SENSOR
+    frames, foreign frames and SIM_STATEs of the datagrams but the caller's (the SIM_STATE of the last one
+    too when left = 2), and the indices of the last rows with a barometer and a magnetometer reading (-1:
+    none)."""
     frames = foreign = n_sim = 0
     i_baro = i_mag = -1
     m = r.shape[0]
+    m_tail = m - (1 if left != 0 else 0)
+    m_sim = m - (1 if left == 1 else 0)
     for i in range(m):
         frames += int(r[i, B_FRAMES])
-        if i < m - left:
+        if i < m_tail:
             foreign += int(r[i, B_FOREIGN])
+        if i < m_sim:
             n_sim += int(r[i, B_SIM])
         if r[i, B_HAS_BARO] != 0.0:
             i_baro = i

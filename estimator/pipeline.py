@@ -215,9 +215,10 @@ class Estimator(Batching, Initialisation):
                 if b.plain[j] and self._batch_ready():
                     k = self._advance_batch(b, j)
                     if k > j:
-                        if self._fp_ip[FP.I_TAIL_LEFT]:  # the other messages after the HIL_SENSOR frames it took
+                        left = self._fp_ip[FP.I_TAIL_LEFT]
+                        if left:  # the other messages after the HIL_SENSOR frames it took (and the SIM_STATE)
                             t = int(b.rows[k - 1, FP.B_T])
-                            tail = int(b.rows[k - 1, FP.B_TAIL])
+                            tail = int(b.rows[k - 1, FP.B_TAIL if left == 1 else FP.B_REST])
                             self._process(self.decoder.decode(chunk[k - 1][tail:]), t, [t])
                         j = k
                         continue

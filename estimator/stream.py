@@ -51,6 +51,8 @@ from __future__ import annotations
 
 from collections import deque
 
+import numpy as np
+
 OK, DUPLICATE, LATE, RESTART, HELD = "ok", "duplicate", "late", "restart", "held"
 #: timelines left behind that the tracker keeps following for the loss count (see the module docstring)
 REMEMBERED = 4
@@ -115,7 +117,9 @@ class StreamTracker:
         self.grid = TimeGrid(16, grid_tol_us)
         self.gps_grid = TimeGrid(8, grid_tol_us)
         self.last_t_us: int | None = None
-        self.recent: deque[int] = deque(maxlen=recent)
+        self._recent: deque[int] = deque(maxlen=recent)
+        #: times `remember_many` was given and `recent` has not taken yet (arrays, oldest first)
+        self._recent_pending: list = []
         self._recent_set: set[int] = set()
         self._recent_stale = False  # `remember_many` extended `recent` only: the set is rebuilt when read
         self.nominal_step_us: int | None = None
@@ -141,6 +145,16 @@ class StreamTracker:
         self.gps_regrids = 0
 
     @property
+    def recent(self) -> deque[int]:
+        """The last sample times used (at most `recent` of them, oldest first)."""
+        if self._recent_pending:
+            pend = self._recent_pending
+            times = pend[0] if len(pend) == 1 else np.concatenate(pend)
+            self._recent.extend(times[-self._recent.maxlen:].tolist())
+            self._recent_pending = []
+        return self._recent
+
+    @property
     def recent_set(self) -> set[int]:
         """The remembered sample times as a set (for the duplicate check)."""
         if self._recent_stale:
@@ -155,16 +169,25 @@ class StreamTracker:
         self.recent.append(t_us)
         rs.add(t_us)
 
-    def remember_many(self, times) -> None:
-        """`_remember` each of `times` (increasing, all newer than the remembered ones) in turn. The set is
-        brought up to date only when it is read (most samples of a batched replay never need it)."""
-        self.recent.extend(times)
+    def remember_many(self, times: np.ndarray) -> None:
+        """`_remember` each of `times` (int64 array, increasing, all newer than the remembered ones) in turn.
+        The deque and the set are brought up to date only when they are read (most samples of a batched
+        replay never need them); until then the arrays are kept, the last `recent` times of them."""
+        if not len(times):
+            return
+        pend = self._recent_pending
+        pend.append(times)
+        cap = self._recent.maxlen
+        if len(pend) > 64:  # keep the pending times bounded: only the newest `cap` can matter
+            keep = np.concatenate(pend)[-cap:]
+            self._recent_pending = [keep]
         self._recent_stale = True
 
     def reset(self) -> None:
         """Forget the timeline (a restart): the sensor and GNSS grids are learned again."""
         self.last_t_us = None
-        self.recent.clear()
+        self._recent.clear()
+        self._recent_pending = []
         self._recent_set = set()
         self._recent_stale = False
         self._regrid()
