@@ -88,34 +88,36 @@ def _crc_x25_bitwise(buf: np.ndarray, start: int, stop: int, extra: int) -> int:
     return crc
 
 
-def _crc_tables() -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """The byte table of the X.25 CRC (`crc_accumulate` of one byte t on a zero CRC) and the tables that
-    advance it by two, three and four bytes at once (slicing by four: the CRC is 16 bits, so after two bytes
-    nothing of the old CRC is left but what the table lookups carry; the bytes after those two enter through
-    the tables that advance them by the bytes still to come)."""
-    t1 = np.zeros(256, dtype=np.int64)
-    for t in range(256):
-        tmp = (t ^ (t << 4)) & 0xFF
-        t1[t] = ((tmp << 8) ^ (tmp << 3) ^ (tmp >> 4)) & 0xFFFF
-    t2 = (t1 >> 8) ^ t1[t1 & 0xFF]
-    t3 = (t2 >> 8) ^ t1[t2 & 0xFF]
-    t4 = (t3 >> 8) ^ t1[t3 & 0xFF]
-    return t1, t2, t3, t4
+def _crc_tables() -> np.ndarray:
+    """Slicing tables of the X.25 CRC, (8, 256): row 0 the byte table (`crc_accumulate` of one byte t on a zero
+    CRC), row k the table that advances that by k more bytes. The CRC is 16 bits, so after two bytes nothing
+    of the old CRC is left but what the table lookups carry: eight bytes at once are the first two through
+    rows 7 and 6 (with the CRC) and each later byte through the row of the bytes still to come after it."""
+    t = np.zeros((8, 256), dtype=np.int64)
+    for b in range(256):
+        tmp = (b ^ (b << 4)) & 0xFF
+        t[0, b] = ((tmp << 8) ^ (tmp << 3) ^ (tmp >> 4)) & 0xFFFF
+    for k in range(1, 8):
+        t[k] = (t[k - 1] >> 8) ^ t[0][t[k - 1] & 0xFF]
+    return t
 
 
-_CRC_T1, _CRC_T2, _CRC_T3, _CRC_T4 = _crc_tables()
+_CRC_T = _crc_tables()
+_CRC_T1, _CRC_T2 = _CRC_T[0].copy(), _CRC_T[1].copy()
 
 
 @njit(cache=True)
 def _crc_x25(buf: np.ndarray, start: int, stop: int, extra: int) -> int:
-    """CRC-16/MCRF4XX (MAVLink's X.25) of buf[start:stop] followed by the CRC_EXTRA byte: four bytes per step
+    """CRC-16/MCRF4XX (MAVLink's X.25) of buf[start:stop] followed by the CRC_EXTRA byte: eight bytes per step
     (`_crc_tables`; the same CRC as `_crc_x25_bitwise`, in a fraction of the time: the scan's cost is the CRC)."""
+    t = _CRC_T
     crc = 0xFFFF
     i = start
-    while i + 3 < stop:
+    while i + 7 < stop:
         x = crc ^ (buf[i] | (buf[i + 1] << 8))
-        crc = _CRC_T4[x & 0xFF] ^ _CRC_T3[x >> 8] ^ _CRC_T2[buf[i + 2]] ^ _CRC_T1[buf[i + 3]]
-        i += 4
+        crc = (t[7, x & 0xFF] ^ t[6, x >> 8] ^ t[5, buf[i + 2]] ^ t[4, buf[i + 3]] ^ t[3, buf[i + 4]]
+               ^ t[2, buf[i + 5]] ^ t[1, buf[i + 6]] ^ t[0, buf[i + 7]])
+        i += 8
     while i + 1 < stop:
         x = crc ^ (buf[i] | (buf[i + 1] << 8))
         crc = _CRC_T2[x & 0xFF] ^ _CRC_T1[x >> 8]

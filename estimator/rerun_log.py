@@ -50,6 +50,7 @@ The px4 entities appear in the same views as soon as they are in the recording.
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import os
@@ -163,9 +164,15 @@ def sigma3_names(quantity: str, source: str) -> list[str]:
 
 def _shade(rgb, f: float) -> list[int]:
     """rgb blended towards white (f > 0) or black (f < 0) by |f|."""
+    return list(_shade_t(tuple(int(v) for v in rgb), float(f)))
+
+
+@functools.lru_cache(maxsize=256)
+def _shade_t(rgb: tuple, f: float) -> tuple[int, ...]:
+    """`_shade` on a tuple (its results kept: a flush asks for the same few shades of every series)."""
     c = np.asarray(rgb, dtype=float)
     c = c + f * (255.0 - c) if f >= 0 else c * (1.0 + f)
-    return [int(round(v)) for v in np.clip(c, 0, 255)]
+    return tuple(int(round(v)) for v in np.clip(c, 0, 255))
 
 
 def source_style(source: str, k: int = 3) -> tuple[list[list[int]], list[float]]:
@@ -191,7 +198,19 @@ def _style(rec: rr.RecordingStream, entity: str, names, colors=None, widths=None
         if entity in styled:
             return
         styled.add(entity)
-    rec.log(entity, rr.SeriesLines(names=list(names), colors=colors, widths=widths), static=True)
+    key = (tuple(names), None if colors is None else tuple(tuple(int(v) for v in c) for c in colors),
+           None if widths is None else tuple(float(w) for w in widths))
+    batches = _STYLES.get(key)
+    if batches is None:
+        batches = rr.SeriesLines(names=list(names), colors=colors, widths=widths).as_component_batches()
+        if len(_STYLES) < 4096:
+            _STYLES[key] = batches
+    rec.log(entity, batches, static=True)
+
+
+#: the component batches of each series style logged (`_style`): the same few dozen styles in every recording
+#: of a process, built once (the archetype's conversion costs about 0.1 ms)
+_STYLES: dict[tuple, list] = {}
 
 
 def send_scalars(rec: rr.RecordingStream, entity: str, t_ns: np.ndarray, v: np.ndarray, names, colors=None,

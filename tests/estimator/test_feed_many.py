@@ -271,7 +271,7 @@ def test_before_alignment_the_rest_accumulator_and_its_stops_are_the_same(datagr
 
 
 def test_scan_crc_is_mavlinks_x25_on_any_length():
-    """GIVEN random bytes WHEN the scan's sliced CRC (`fastpath._crc_x25`, four bytes a step) checks spans of
+    """GIVEN random bytes WHEN the scan's sliced CRC (`fastpath._crc_x25`, eight bytes a step) checks spans of
     every length with a CRC_EXTRA byte THEN it equals MAVLink's byte-by-byte X.25 (`crc_accumulate`) and
     the decoder's (fastcrc's CRC-16/MCRF4XX)."""
     import numpy as np
