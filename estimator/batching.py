@@ -248,8 +248,11 @@ class Batching:
         handed to the sinks: as columns per sensor to a sink with `innovation_block` (`RerunSink`), else
         as `estimator.fusion.Innovation`s grouped by sample (`Sink.innovations`)."""
         recs = self._fp_rec[:n]
-        sensors = {FP.SENSOR_MAG: ("mag", 3, self.mag_f.count), FP.SENSOR_BARO: ("baro", 1, self.baro_f.count),
-                   FP.SENSOR_RAIL_VEL: ("rail_vel", 3, self.rail_f.vel), FP.SENSOR_PAD_POS: ("pad_pos", 3, self.rail_f.pos)}
+        sensors = self._fp_sensors
+        if sensors is None or sensors[FP.SENSOR_MAG][2] is not self.mag_f.count:  # once per filter
+            sensors = self._fp_sensors = {
+                FP.SENSOR_MAG: ("mag", 3, self.mag_f.count), FP.SENSOR_BARO: ("baro", 1, self.baro_f.count),
+                FP.SENSOR_RAIL_VEL: ("rail_vel", 3, self.rail_f.vel), FP.SENSOR_PAD_POS: ("pad_pos", 3, self.rail_f.pos)}
         present = []
         counts = self._fp_counts
         for k, (_name, _m, counter) in enumerate(sensors.values()):

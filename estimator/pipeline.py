@@ -113,6 +113,7 @@ class Estimator(Batching, Initialisation):
         self._fp_log = (np.zeros(64, dtype=np.int64), np.zeros((64, S.NX)), np.zeros((64, S.NE, S.NE)))
         self._fp_rec = np.zeros((128, FP.R_LEN))
         self._fp_counts = np.zeros((4, 3))  # `fastpath.count_all_records`: fused, rejected, NIS sum per sensor
+        self._fp_sensors: dict | None = None  # the records' sensors and their counters (`_innovation_records`)
         self._fp_truth = np.zeros((64, FP.T_LEN))
         self.summary.new_run()
         for s in self.sinks:
