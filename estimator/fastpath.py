@@ -21,8 +21,11 @@ module does that work for whole runs of such datagrams:
    buffer; and *after* a sample with a tail, unless the tail is a SIM_STATE (the scan applies
    `decode.sim_state`'s checks to it, and an implausible one stays a tail for the decoder to reject):
    `advance` then makes the truth comparison itself when it is due (`Estimator._truth`, with the compiled
-   `summary.truth_row`) and only counts the message when not, as `feed` would. That sample, and every
-   datagram that is not plain, goes through `Estimator.feed`.
+   `summary.truth_row`) and only counts the message when not, as `feed` would. A SIM_STATE that leads a
+   longer tail (the datagrams with a GNSS fix: SIM_STATE, HIL_GPS, GPS_INPUT, ...) is taken so too, and
+   `advance` stops after it with the rest of the tail (`B_REST` on) for the caller's decoder: the fix is
+   fused after the truth comparison, as in `feed`. The sample that stops a run, and every datagram that is
+   not plain, goes through `Estimator.feed`.
 3. `advance_static` does the same before the filter starts, for a vehicle at rest on the pad: the lift-off
    count and the rest accumulator of the static alignment. It stops before a sample that does not look
    static, a lift-off, and the sample with which the alignment can start (`Estimator._try_init`).

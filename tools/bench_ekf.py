@@ -1,4 +1,5 @@
-"""`python tools/bench.py ekf [--tlog FILE | --flight] [--no-rrd] [--per-datagram] [--repeat N]`: estimator replay throughput.
+"""`python tools/bench.py ekf [--tlog FILE | --flight] [--no-rrd] [--per-datagram] [--repeat N] [--profile N]`: estimator
+replay throughput.
 
 `python tools/bench.py ekf --profiles [--seeds N] [--jobs J] [--only NAME,...] [--json FILE]`: accuracy and
 consistency on the profile suite `configs/profiles/*.toml` (and the survey cases), N seeded real flights
@@ -23,6 +24,8 @@ path), and prints the speed as a multiple of real time (target >= 200x) and the 
 The datagrams are read into memory first, so file I/O is not counted; one untimed replay of the same
 datagrams with the same sinks before the clock starts loads every numba kernel and Rerun's lazily imported
 code (what a first replay in a fresh process pays once, about a second with a warm cache).
+`--profile N` profiles one replay after the warm-up (cProfile, the N functions with the most own time) and
+splits its CPU into the main thread and Rerun's threads.
 `--fingerprint FILE` writes digests of what the replay produced (summary, per-truth-sample table, logged
 states, the recording's rows) and `--against FILE` compares with such a file: the check that a change of the
 pipeline leaves its results the same to the last bit.
@@ -71,6 +74,9 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--fingerprint", default=None, help="write the digests of the replay's results to FILE")
     ap.add_argument("--against", default=None, help="compare the digests of the replay's results with FILE")
+    ap.add_argument("--profile", type=int, default=0, metavar="N",
+                    help="after the warm-up, profile one replay (cProfile) and print its N costliest functions "
+                         "by own time, and the CPU of the main thread against the whole process")
     ap.add_argument("--nees-runs", type=int, default=0, help="consistency mode: this many seeded real flights")
     ap.add_argument("--jobs", type=int, default=1, help="worker processes for --nees-runs")
     ap.add_argument("--seed0", type=int, default=0, help="first seed for --nees-runs")
@@ -109,6 +115,8 @@ def main(argv: list[str]) -> int:
         else:
             warm.feed_many(datagrams)
         warm.finish()
+    if a.profile > 0:
+        return _profile_main(a, datagrams, EstimatorOptions(**opts), sinks_in)
     best = None
     runs = []
     for _ in range(max(1, a.repeat)):
@@ -209,6 +217,46 @@ def _state_log():
             self.rows += [int(t_us).to_bytes(8, "little") + x.tobytes(), P.tobytes()]
 
     return StateLog()
+
+
+def _profile_main(a, datagrams: list, options, sinks_in) -> int:
+    """`--profile N`: one replay under cProfile (its figures are slower than the bench's: the profiler
+    costs about a microsecond per Python call), the N functions with the most own time; then one replay
+    without the profiler, its CPU split into the main thread (Python, the compiled loops, rerun-sdk's calls)
+    and the rest of the process (rerun's encoding and writer threads), for the feeding and for `finish`."""
+    import cProfile
+    import io
+    import pstats
+
+    from estimator.pipeline import Estimator
+
+    def replay(est):
+        if a.per_datagram:
+            for d in datagrams:
+                est.feed(d)
+        else:
+            est.feed_many(datagrams)
+
+    with tempfile.TemporaryDirectory() as td:
+        est = Estimator(options, sinks_in(td))
+        prof = cProfile.Profile()
+        prof.enable()
+        replay(est)
+        est.finish()
+        prof.disable()
+    out = io.StringIO()
+    pstats.Stats(prof, stream=out).sort_stats("tottime").print_stats(a.profile)
+    print(out.getvalue().rstrip())
+    with tempfile.TemporaryDirectory() as td:
+        est = Estimator(options, sinks_in(td))
+        p0, t0 = time.process_time(), time.thread_time()
+        replay(est)
+        p1, t1 = time.process_time(), time.thread_time()
+        est.finish()
+        p2, t2 = time.process_time(), time.thread_time()
+    print(f"without the profiler: feeding {1e3 * (p1 - p0):.1f} ms CPU ({1e3 * (t1 - t0):.1f} ms main thread), "
+          f"finish {1e3 * (p2 - p1):.1f} ms ({1e3 * (t2 - t1):.1f} ms main thread)")
+    return 0
 
 
 def _fingerprint_main(a, datagrams: list, options) -> int:
