@@ -164,7 +164,7 @@ def sigma3_names(quantity: str, source: str) -> list[str]:
 
 def _shade(rgb, f: float) -> list[int]:
     """rgb blended towards white (f > 0) or black (f < 0) by |f|."""
-    return list(_shade_t(tuple(int(v) for v in rgb), float(f)))
+    return list(_shade_t(tuple(rgb), float(f)))
 
 
 @functools.lru_cache(maxsize=256)
@@ -198,8 +198,8 @@ def _style(rec: rr.RecordingStream, entity: str, names, colors=None, widths=None
         if entity in styled:
             return
         styled.add(entity)
-    key = (tuple(names), None if colors is None else tuple(tuple(int(v) for v in c) for c in colors),
-           None if widths is None else tuple(float(w) for w in widths))
+    key = (tuple(names), None if colors is None else tuple(tuple(c) for c in colors),
+           None if widths is None else tuple(widths))
     batches = _STYLES.get(key)
     if batches is None:
         batches = rr.SeriesLines(names=list(names), colors=colors, widths=widths).as_component_batches()

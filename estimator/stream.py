@@ -176,7 +176,7 @@ class StreamTracker:
         if not len(times):
             return
         pend = self._recent_pending
-        pend.append(times)
+        pend.append(np.asarray(times, dtype=np.int64))
         cap = self._recent.maxlen
         if len(pend) > 64:  # keep the pending times bounded: only the newest `cap` can matter
             keep = np.concatenate(pend)[-cap:]
