@@ -252,7 +252,8 @@ class Batching:
         if sensors is None or sensors[FP.SENSOR_MAG][2] is not self.mag_f.count:  # once per filter
             sensors = self._fp_sensors = {
                 FP.SENSOR_MAG: ("mag", 3, self.mag_f.count), FP.SENSOR_BARO: ("baro", 1, self.baro_f.count),
-                FP.SENSOR_RAIL_VEL: ("rail_vel", 3, self.rail_f.vel), FP.SENSOR_PAD_POS: ("pad_pos", 3, self.rail_f.pos)}
+                FP.SENSOR_RAIL_VEL: ("rail_vel", 3, self.rail_f.vel),
+                FP.SENSOR_PAD_POS: ("pad_pos", 3, self.rail_f.pos)}
         present = []
         counts = self._fp_counts
         for k, (_name, _m, counter) in enumerate(sensors.values()):

@@ -276,8 +276,8 @@ def _within3(f: np.ndarray, i: int, lim: float) -> bool:
 
 @njit(cache=True)
 def _unpack(t_us: np.ndarray, f32: np.ndarray, fu32: np.ndarray, id8: np.ndarray, frames: np.ndarray,
-            tails: np.ndarray, foreign: np.ndarray, sim: np.ndarray, rest: np.ndarray, sf32: np.ndarray, si32: np.ndarray,
-            primary: int, lim: np.ndarray, time_max_us: np.uint64, r: np.ndarray) -> None:
+            tails: np.ndarray, foreign: np.ndarray, sim: np.ndarray, rest: np.ndarray, sf32: np.ndarray,
+            si32: np.ndarray, primary: int, lim: np.ndarray, time_max_us: np.uint64, r: np.ndarray) -> None:
     """The rows of `scan` from the framed payloads, read in place (`_frame` lays each HIL_SENSOR payload out
     in a row of PAYLOAD_STRIDE bytes, so its fields are aligned): time_usec t_us (n MAX_FRAMES, PAYLOAD_STRIDE / 8)
     column 0, the 13 floats f32 (n MAX_FRAMES, PAYLOAD_STRIDE / 4) columns 2..14 (float32, widened here as

@@ -1,5 +1,5 @@
-"""`python tools/bench.py ekf [--tlog FILE | --flight] [--no-rrd] [--per-datagram] [--repeat N] [--profile N]`: estimator
-replay throughput.
+"""`python tools/bench.py ekf [--tlog FILE | --flight] [--no-rrd] [--per-datagram] [--repeat N] [--profile N]`:
+estimator replay throughput.
 
 `python tools/bench.py ekf --profiles [--seeds N] [--jobs J] [--only NAME,...] [--json FILE]`: accuracy and
 consistency on the profile suite `configs/profiles/*.toml` (and the survey cases), N seeded real flights
