@@ -193,7 +193,7 @@ class Batching:
         left = int(ip[FP.I_TAIL_LEFT])  # the last datagram's tail is decoded (and counted) by the caller
         frames, foreign, n_sim, i_baro, i_mag = FP.taken_counts(r, left)
         c = self.decoder.c
-        c.datagrams += m - left
+        c.datagrams += m - (left != 0)
         self.decoder._trusted_dg = c.datagrams
         c.foreign_sender += foreign
         c.messages += frames
@@ -205,7 +205,7 @@ class Batching:
         t_last = int(t_us[-1])
         st.received += m
         st.last_t_us = t_last
-        st.remember_many(t_us[-st.recent.maxlen:].tolist())
+        st.remember_many(t_us)
         self.liftoff.count = int(ip[FP.I_LIFTOFF_COUNT])
         self.t_us = t_last
         if i_baro >= 0:
@@ -249,8 +249,12 @@ class Batching:
         handed to the sinks: as columns per sensor to a sink with `innovation_block` (`RerunSink`), else
         as `estimator.fusion.Innovation`s grouped by sample (`Sink.innovations`)."""
         recs = self._fp_rec[:n]
-        sensors = {FP.SENSOR_MAG: ("mag", 3, self.mag_f.count), FP.SENSOR_BARO: ("baro", 1, self.baro_f.count),
-                   FP.SENSOR_RAIL_VEL: ("rail_vel", 3, self.rail_f.vel), FP.SENSOR_PAD_POS: ("pad_pos", 3, self.rail_f.pos)}
+        sensors = self._fp_sensors
+        if sensors is None or sensors[FP.SENSOR_MAG][2] is not self.mag_f.count:  # once per filter
+            sensors = self._fp_sensors = {
+                FP.SENSOR_MAG: ("mag", 3, self.mag_f.count), FP.SENSOR_BARO: ("baro", 1, self.baro_f.count),
+                FP.SENSOR_RAIL_VEL: ("rail_vel", 3, self.rail_f.vel),
+                FP.SENSOR_PAD_POS: ("pad_pos", 3, self.rail_f.pos)}
         present = []
         counts = self._fp_counts
         for k, (_name, _m, counter) in enumerate(sensors.values()):

@@ -21,8 +21,11 @@ module does that work for whole runs of such datagrams:
    buffer; and *after* a sample with a tail, unless the tail is a SIM_STATE (the scan applies
    `decode.sim_state`'s checks to it, and an implausible one stays a tail for the decoder to reject):
    `advance` then makes the truth comparison itself when it is due (`Estimator._truth`, with the compiled
-   `summary.truth_row`) and only counts the message when not, as `feed` would. That sample, and every
-   datagram that is not plain, goes through `Estimator.feed`.
+   `summary.truth_row`) and only counts the message when not, as `feed` would. A SIM_STATE that leads a
+   longer tail (the datagrams with a GNSS fix: SIM_STATE, HIL_GPS, GPS_INPUT, ...) is taken so too, and
+   `advance` stops after it with the rest of the tail (`B_REST` on) for the caller's decoder: the fix is
+   fused after the truth comparison, as in `feed`. The sample that stops a run, and every datagram that is
+   not plain, goes through `Estimator.feed`.
 3. `advance_static` does the same before the filter starts, for a vehicle at rest on the pad: the lift-off
    count and the rest accumulator of the static alignment. It stops before a sample that does not look
    static, a lift-off, and the sample with which the alignment can start (`Estimator._try_init`).
@@ -88,27 +91,36 @@ def _crc_x25_bitwise(buf: np.ndarray, start: int, stop: int, extra: int) -> int:
     return crc
 
 
-def _crc_tables() -> tuple[np.ndarray, np.ndarray]:
-    """The byte table of the X.25 CRC (`crc_accumulate` of one byte t on a zero CRC) and the table that
-    advances it by two bytes at once (slicing by two: the CRC is 16 bits, so after two bytes nothing of the
-    old CRC is left but what the two table lookups carry)."""
-    t1 = np.zeros(256, dtype=np.int64)
-    for t in range(256):
-        tmp = (t ^ (t << 4)) & 0xFF
-        t1[t] = ((tmp << 8) ^ (tmp << 3) ^ (tmp >> 4)) & 0xFFFF
-    t2 = (t1 >> 8) ^ t1[t1 & 0xFF]
-    return t1, t2
+def _crc_tables() -> np.ndarray:
+    """Slicing tables of the X.25 CRC, (8, 256): row 0 the byte table (`crc_accumulate` of one byte t on a zero
+    CRC), row k the table that advances that by k more bytes. The CRC is 16 bits, so after two bytes nothing
+    of the old CRC is left but what the table lookups carry: eight bytes at once are the first two through
+    rows 7 and 6 (with the CRC) and each later byte through the row of the bytes still to come after it."""
+    t = np.zeros((8, 256), dtype=np.int64)
+    for b in range(256):
+        tmp = (b ^ (b << 4)) & 0xFF
+        t[0, b] = ((tmp << 8) ^ (tmp << 3) ^ (tmp >> 4)) & 0xFFFF
+    for k in range(1, 8):
+        t[k] = (t[k - 1] >> 8) ^ t[0][t[k - 1] & 0xFF]
+    return t
 
 
-_CRC_T1, _CRC_T2 = _crc_tables()
+_CRC_T = _crc_tables()
+_CRC_T1, _CRC_T2 = _CRC_T[0].copy(), _CRC_T[1].copy()
 
 
 @njit(cache=True)
 def _crc_x25(buf: np.ndarray, start: int, stop: int, extra: int) -> int:
-    """CRC-16/MCRF4XX (MAVLink's X.25) of buf[start:stop] followed by the CRC_EXTRA byte: two bytes per step
-    (`_crc_tables`; the same CRC as `_crc_x25_bitwise`, in about half the time: the scan's cost is the CRC)."""
+    """CRC-16/MCRF4XX (MAVLink's X.25) of buf[start:stop] followed by the CRC_EXTRA byte: eight bytes per step
+    (`_crc_tables`; the same CRC as `_crc_x25_bitwise`, in a fraction of the time: the scan's cost is the CRC)."""
+    t = _CRC_T
     crc = 0xFFFF
     i = start
+    while i + 7 < stop:
+        x = crc ^ (buf[i] | (buf[i + 1] << 8))
+        crc = (t[7, x & 0xFF] ^ t[6, x >> 8] ^ t[5, buf[i + 2]] ^ t[4, buf[i + 3]] ^ t[3, buf[i + 4]]
+               ^ t[2, buf[i + 5]] ^ t[1, buf[i + 6]] ^ t[0, buf[i + 7]])
+        i += 8
     while i + 1 < stop:
         x = crc ^ (buf[i] | (buf[i + 1] << 8))
         crc = _CRC_T2[x & 0xFF] ^ _CRC_T1[x >> 8]
@@ -121,7 +133,7 @@ def _crc_x25(buf: np.ndarray, start: int, stop: int, extra: int) -> int:
 @njit(cache=True)
 def _frame(buf: np.ndarray, starts: np.ndarray, ends: np.ndarray, want_sys: int, want_comp: int,
            payload: np.ndarray, dg_frames: np.ndarray, dg_tail: np.ndarray, dg_foreign: np.ndarray,
-           sim_payload: np.ndarray, dg_sim: np.ndarray) -> None:
+           sim_payload: np.ndarray, dg_sim: np.ndarray, dg_rest: np.ndarray) -> None:
     """Split each datagram d (buf[starts[d]:ends[d]]) into MAVLink 2 frames and copy the payloads of its
     leading HIL_SENSOR frames (zero-padded to 65 bytes) into payload[MAX_FRAMES d + k].
 
@@ -132,7 +144,10 @@ def _frame(buf: np.ndarray, starts: np.ndarray, ends: np.ndarray, want_sys: int,
     made only of frames the decoder would count as from a foreign sender and drop (known messages, unsigned,
     good CRC: a recording's lockstep replies); dg_foreign[d]: the number of those. dg_sim[d] = 1 when the
     tail is one SIM_STATE of the expected sender (unsigned, good CRC; payload in sim_payload[d]) followed by
-    such foreign frames only: `advance` may then skip it when its truth is not due."""
+    such foreign frames only: `advance` may then skip it when its truth is not due. When other frames follow
+    such a leading SIM_STATE (a GNSS fix, a heartbeat: the datagram's *rest*), dg_sim[d] = 1 too and
+    dg_rest[d] is the offset of the rest (else -1): `advance` compares with the SIM_STATE and leaves the rest
+    to the caller's decoder."""
     for d in range(starts.shape[0]):
         i = starts[d]
         n = ends[d]
@@ -166,6 +181,7 @@ def _frame(buf: np.ndarray, starts: np.ndarray, ends: np.ndarray, want_sys: int,
         foreign = 0  # tail frames the decoder would only count as foreign (known, unsigned, good CRC)
         other = False  # a tail frame that is neither foreign nor the leading SIM_STATE
         sim = False
+        sim_end = -1  # the end of the leading SIM_STATE frame
         first = True
         while good and i < n:  # the tail: whole frames (any), none a HIL_SENSOR
             if buf[i] != 0xFD or i + 12 > n:
@@ -186,6 +202,7 @@ def _frame(buf: np.ndarray, starts: np.ndarray, ends: np.ndarray, want_sys: int,
                     foreign += 1
                 elif first and msgid == MSG_SIM_STATE and crc_ok and buf[i + 2] == 0:
                     sim = True
+                    sim_end = i + ln
                     m = min(plen, SIM_STATE_LEN)
                     for j in range(m):
                         sim_payload[d, j] = buf[i + 10 + j]
@@ -196,7 +213,8 @@ def _frame(buf: np.ndarray, starts: np.ndarray, ends: np.ndarray, want_sys: int,
             first = False
             i += ln
         dg_frames[d] = k if good else -1
-        dg_sim[d] = 1 if (good and sim and not other) else 0
+        dg_sim[d] = 1 if (good and sim) else 0
+        dg_rest[d] = sim_end - starts[d] if (good and sim and other) else -1
         if not good or other:  # the decoder takes the tail (foreign frames in it counted there)
             dg_tail[d] = tail - starts[d] if (good and tail < n) else -1
             dg_foreign[d] = 0
@@ -231,7 +249,9 @@ B_TALT = 24  # height, m
 B_TV = 25  # (3) velocity NED, m/s
 B_TQ = 28  # (4) attitude body to NED [w, x, y, z]
 B_TEMP = 32  # the primary frame's temperature field, degC (the IMU's when B_HAS_BARO is 0: `SensorTick`)
-B_LEN = 33
+#: offset of the frames after a B_SIM row's SIM_STATE that the decoder takes (a GNSS fix, ...; `_frame`), or -1
+B_REST = 33
+B_LEN = 34
 
 
 class Batch:
@@ -255,17 +275,21 @@ def _within3(f: np.ndarray, i: int, lim: float) -> bool:
 
 
 @njit(cache=True)
-def _unpack(f: np.ndarray, fu: np.ndarray, ids: np.ndarray, t_ok: np.ndarray, t_f: np.ndarray, frames: np.ndarray,
-            tails: np.ndarray, foreign: np.ndarray, sim: np.ndarray, sf: np.ndarray, li: np.ndarray,
-            lo: np.ndarray, primary: int, lim: np.ndarray, r: np.ndarray) -> None:
-    """The rows of `scan` from the framed payloads: HIL_SENSOR floats f (n, MAX_FRAMES, 13) (float32 widened),
-    fields_updated fu and ids (n, MAX_FRAMES), t_ok (n, MAX_FRAMES) time_usec within the decoder's limit,
-    t_f (n, MAX_FRAMES) time_usec as float; `_frame`'s frames, tails, foreign and sim (n,); the SIM_STATE
-    floats sf (n, 21) and integer positions li, lo (n,). The checks of `Decoder.decode` and
-    `_sensor_tick_fields` (`LIMITS` in lim, see `_LIM`) and of `decode.sim_state`."""
-    n = f.shape[0]
+def _unpack(t_us: np.ndarray, f32: np.ndarray, fu32: np.ndarray, id8: np.ndarray, frames: np.ndarray,
+            tails: np.ndarray, foreign: np.ndarray, sim: np.ndarray, rest: np.ndarray, sf32: np.ndarray,
+            si32: np.ndarray, primary: int, lim: np.ndarray, time_max_us: np.uint64, r: np.ndarray) -> None:
+    """The rows of `scan` from the framed payloads, read in place (`_frame` lays each HIL_SENSOR payload out
+    in a row of PAYLOAD_STRIDE bytes, so its fields are aligned): time_usec t_us (n MAX_FRAMES, PAYLOAD_STRIDE / 8)
+    column 0, the 13 floats f32 (n MAX_FRAMES, PAYLOAD_STRIDE / 4) columns 2..14 (float32, widened here as
+    numpy's astype widens), fields_updated fu32 column 15, the id id8 (bytes) column 64; `_frame`'s frames,
+    tails, foreign, sim and rest (n,); the SIM_STATE floats sf32 (n, 23) columns 0..20 and the integer positions
+    si32 columns 21, 22. The checks of `Decoder.decode` and `_sensor_tick_fields` (`LIMITS` in lim, see
+    `_LIM`; time_usec at most time_max_us) and of `decode.sim_state`."""
+    n = frames.shape[0]
     a_lim, g_lim, m_lim, p_max, t_min, t_max, alt_min, alt_max, v_lim = (lim[0], lim[1], lim[2], lim[3], lim[4],
                                                                           lim[5], lim[6], lim[7], lim[8])
+    fv = np.empty((MAX_FRAMES, 13))
+    s = np.empty(21)
     for d in range(n):
         row = r[d]
         nf = frames[d]
@@ -277,13 +301,16 @@ def _unpack(f: np.ndarray, fu: np.ndarray, ids: np.ndarray, t_ok: np.ndarray, t_
             present = j < nf
             if not present:
                 continue
-            v = f[d, j]
-            u = fu[d, j]
+            q = MAX_FRAMES * d + j
+            v = fv[j]
+            for i in range(13):
+                v[i] = np.float64(f32[q, 2 + i])
+            u = np.int64(fu32[q, 15])
             acc = (u & BITS_ACCEL) == BITS_ACCEL
             gyr = (u & BITS_GYRO) == BITS_GYRO
             mag = (u & BITS_MAG) == BITS_MAG
             baro = (u & BITS_BARO) == BITS_BARO
-            ok = t_ok[d, j]
+            ok = t_us[q, 0] <= time_max_us
             if acc and not _within3(v, 0, a_lim):
                 ok = False
             if gyr and not _within3(v, 3, g_lim):
@@ -294,7 +321,7 @@ def _unpack(f: np.ndarray, fu: np.ndarray, ids: np.ndarray, t_ok: np.ndarray, t_
                 ok = False
             if not ok:
                 all_ok = False
-            if ids[d, j] == primary:
+            if np.int64(id8[q, 64]) == primary:
                 n_primary += 1
                 if k < 0:
                     k = j
@@ -303,12 +330,16 @@ def _unpack(f: np.ndarray, fu: np.ndarray, ids: np.ndarray, t_ok: np.ndarray, t_
                 sec_mag = sec_mag or mag
                 sec_baro = sec_baro or baro
         kk = 0 if k < 0 else k  # the primary's frame (the first frame when there is none)
-        v = f[d, kk]
-        u = fu[d, kk]
+        q = MAX_FRAMES * d + kk
+        v = fv[kk]
+        if kk >= nf:  # no frame there: the zeros `_frame` left in its row
+            for i in range(13):
+                v[i] = np.float64(f32[q, 2 + i])
+        u = np.int64(fu32[q, 15])
         plain = (nf > 0 and all_ok and n_primary == 1 and (u & BITS_ACCEL) == BITS_ACCEL
                  and (u & BITS_GYRO) == BITS_GYRO)
         row[B_PLAIN] = 1.0 if plain else 0.0
-        row[B_T] = t_f[d, kk]
+        row[B_T] = np.float64(t_us[q, 0])
         row[B_RESET] = 1.0 if (u & BIT_RESET) != 0 else 0.0
         for i in range(3):
             row[B_GYRO + i] = v[3 + i]
@@ -324,14 +355,18 @@ def _unpack(f: np.ndarray, fu: np.ndarray, ids: np.ndarray, t_ok: np.ndarray, t_
         row[B_FRAMES] = nf if plain else 0
         row[B_TAIL] = tails[d]
         row[B_FOREIGN] = foreign[d]
+        row[B_REST] = rest[d]
         # the SIM_STATE as `decode.sim_state` reads it: integer 1e-7 deg positions when either is non-zero,
         # else the float ones; degrees to radians as `SummaryAccumulator.add`
-        s = sf[d]
-        ints = li[d] != 0 or lo[d] != 0
+        for i in range(21):
+            s[i] = np.float64(sf32[d, i])
+        li = np.int64(si32[d, 21])
+        lo = np.int64(si32[d, 22])
+        ints = li != 0 or lo != 0
         if ints:
-            pos_ok = -900_000_000 <= li[d] <= 900_000_000 and -1_800_000_000 <= lo[d] <= 1_800_000_000
-            row[B_TLAT] = np.radians(li[d] * 1e-7)
-            row[B_TLON] = np.radians(lo[d] * 1e-7)
+            pos_ok = -900_000_000 <= li <= 900_000_000 and -1_800_000_000 <= lo <= 1_800_000_000
+            row[B_TLAT] = np.radians(li * 1e-7)
+            row[B_TLON] = np.radians(lo * 1e-7)
         else:
             pos_ok = -90.0 <= s[13] <= 90.0 and -180.0 <= s[14] <= 180.0
             row[B_TLAT] = np.radians(s[13])
@@ -348,6 +383,10 @@ def _unpack(f: np.ndarray, fu: np.ndarray, ids: np.ndarray, t_ok: np.ndarray, t_
         row[B_SIM] = 1.0 if (sim[d] != 0 and sim_ok) else 0.0
 
 
+#: bytes per payload row of `scan` (HIL_SENSOR's 65, padded to a multiple of 8 so its fields read in place)
+PAYLOAD_STRIDE = 72
+
+
 def scan(datagrams: list[bytes], primary: int, want_sys: int, want_comp: int) -> Batch:
     """Frame, check and unpack a batch of datagrams; `Batch.plain` marks the datagrams `advance` may take.
 
@@ -356,27 +395,24 @@ def scan(datagrams: list[bytes], primary: int, want_sys: int, want_comp: int) ->
     else (other messages, signatures, implausible values, garbage) is left to the decoder itself.
     """
     n = len(datagrams)
+    b = Batch(n)
+    if not n:
+        return b
     lens = np.fromiter(map(len, datagrams), dtype=np.int64, count=n)
     ends = np.cumsum(lens)
     starts = ends - lens
     buf = np.frombuffer(b"".join(datagrams), dtype=np.uint8)
-    payload = np.zeros((MAX_FRAMES * n, HIL_SENSOR_LEN), dtype=np.uint8)
+    payload = np.zeros((MAX_FRAMES * n, PAYLOAD_STRIDE), dtype=np.uint8)
     frames = np.empty(n, dtype=np.int64)
     tails = np.empty(n, dtype=np.int64)
     foreign = np.zeros(n, dtype=np.int64)
     sim_payload = np.zeros((n, SIM_STATE_LEN), dtype=np.uint8)
     sim = np.zeros(n, dtype=np.int64)
-    b = Batch(n)
-    if not n:
-        return b
-    _frame(buf, starts, ends, want_sys, want_comp, payload, frames, tails, foreign, sim_payload, sim)
-    rec = payload.reshape(-1).view(HIL_SENSOR_DTYPE).reshape(n, MAX_FRAMES)
-    t_us = rec["time_usec"]
-    srec = sim_payload.reshape(-1).view(SIM_STATE_DTYPE)
-    _unpack(rec["f"].astype(np.float64), rec["fields_updated"].astype(np.int64), rec["id"].astype(np.int64),
-            t_us <= np.uint64(LIMITS.time_max_us), t_us.astype(np.float64), frames, tails, foreign, sim,
-            srec["f"].astype(np.float64), srec["lat_int"].astype(np.int64), srec["lon_int"].astype(np.int64),
-            primary, _LIM, b.rows)
+    rest = np.empty(n, dtype=np.int64)
+    _frame(buf, starts, ends, want_sys, want_comp, payload, frames, tails, foreign, sim_payload, sim, rest)
+    # little-endian views of the payload rows (the wire's byte order; the scan's machines are little-endian)
+    _unpack(payload.view("<u8"), payload.view("<f4"), payload.view("<u4"), payload, frames, tails, foreign, sim, rest,
+            sim_payload.view("<f4"), sim_payload.view("<i4"), primary, _LIM, np.uint64(LIMITS.time_max_us), b.rows)
     b.plain = (b.rows[:, B_PLAIN] != 0.0).tolist()
     return b
 
@@ -404,7 +440,9 @@ I_N_LOG = 17  # rows of the log buffers filled (updated)
 I_N_REC = 18  # innovation records written (updated)
 I_LAST_TRUTH = 19  # time of the last truth comparison, us
 I_TRUTH_PERIOD = 20  # truth comparisons at most this often, us
-I_TAIL_LEFT = 21  # 1 when the last sample taken has a tail for the caller (updated)
+#: 1 when the last sample taken has a tail for the caller, 2 when its tail began with a SIM_STATE that the loop
+#: took and the rest (B_REST on) is for the caller (updated)
+I_TAIL_LEFT = 21
 I_N_TRUTH = 22  # truth comparisons written (updated)
 # before the filter starts (`advance_static`): the rest accumulator, and whether a position is known
 I_T0 = 23  # time of its first sample, us (-1: none yet; updated)
@@ -549,7 +587,7 @@ def advance_static(j0: int, B: np.ndarray, ip: np.ndarray, fp: np.ndarray, sums:
         last = t
         j += 1
         if b[B_TAIL] >= 0.0:
-            if b[B_SIM] != 0.0:
+            if b[B_SIM] != 0.0 and b[B_REST] < 0.0:
                 if t - ip[I_LAST_TRUTH] >= ip[I_TRUTH_PERIOD]:
                     ip[I_LAST_TRUTH] = t
                 continue
@@ -680,8 +718,12 @@ def advance(j0: int, B: np.ndarray, ip: np.ndarray, fp: np.ndarray, x: np.ndarra
         last = t
         j += 1
         if b[B_TAIL] >= 0.0:  # the rest of the datagram: the caller decodes it before the next sample ...
-            if b[B_SIM] != 0.0:  # ... unless it is a truth sample
+            if b[B_SIM] != 0.0:  # ... but for a leading truth sample
+                rest = b[B_REST] >= 0.0  # (and the frames after it, left to the caller: I_TAIL_LEFT 2)
                 if t - ip[I_LAST_TRUTH] < ip[I_TRUTH_PERIOD]:
+                    if rest:
+                        tail_left = 2
+                        break
                     continue  # not due: `feed` would only count it
                 if n_truth < tb.shape[0]:  # Estimator._truth
                     ip[I_LAST_TRUTH] = t
@@ -699,6 +741,9 @@ def advance(j0: int, B: np.ndarray, ip: np.ndarray, fp: np.ndarray, x: np.ndarra
                     o[T_QE:T_QE + 4] = q_est
                     o[T_X:T_X + S.NX] = x
                     n_truth += 1
+                    if rest:
+                        tail_left = 2
+                        break
                     continue
             tail_left = 1
             break
@@ -732,16 +777,20 @@ def count_all_records(rec: np.ndarray, counts: np.ndarray) -> None:
 @njit(cache=True)
 def taken_counts(r: np.ndarray, left: int) -> tuple[int, int, int, int, int]:
     """The counts `Estimator._taken` keeps for the batch rows r that a compiled loop took (the tail of the
-    last one left to the caller when left = 1): HIL_SENSOR frames, foreign frames and SIM_STATEs of the
-    datagrams but the caller's, and the indices of the last rows with a barometer and a magnetometer
-    reading (-1: none)."""
+    last one left to the caller when left = 1, the rest after its SIM_STATE when left = 2): HIL_SENSOR
+    frames, foreign frames and SIM_STATEs of the datagrams but the caller's (the SIM_STATE of the last one
+    too when left = 2), and the indices of the last rows with a barometer and a magnetometer reading (-1:
+    none)."""
     frames = foreign = n_sim = 0
     i_baro = i_mag = -1
     m = r.shape[0]
+    m_tail = m - (1 if left != 0 else 0)
+    m_sim = m - (1 if left == 1 else 0)
     for i in range(m):
         frames += int(r[i, B_FRAMES])
-        if i < m - left:
+        if i < m_tail:
             foreign += int(r[i, B_FOREIGN])
+        if i < m_sim:
             n_sim += int(r[i, B_SIM])
         if r[i, B_HAS_BARO] != 0.0:
             i_baro = i

@@ -113,6 +113,7 @@ class Estimator(Batching, Initialisation):
         self._fp_log = (np.zeros(64, dtype=np.int64), np.zeros((64, S.NX)), np.zeros((64, S.NE, S.NE)))
         self._fp_rec = np.zeros((128, FP.R_LEN))
         self._fp_counts = np.zeros((4, 3))  # `fastpath.count_all_records`: fused, rejected, NIS sum per sensor
+        self._fp_sensors: dict | None = None  # the records' sensors and their counters (`_innovation_records`)
         self._fp_truth = np.zeros((64, FP.T_LEN))
         self.summary.new_run()
         for s in self.sinks:
@@ -215,9 +216,10 @@ class Estimator(Batching, Initialisation):
                 if b.plain[j] and self._batch_ready():
                     k = self._advance_batch(b, j)
                     if k > j:
-                        if self._fp_ip[FP.I_TAIL_LEFT]:  # the other messages after the HIL_SENSOR frames it took
+                        left = self._fp_ip[FP.I_TAIL_LEFT]
+                        if left:  # the other messages after the HIL_SENSOR frames it took (and the SIM_STATE)
                             t = int(b.rows[k - 1, FP.B_T])
-                            tail = int(b.rows[k - 1, FP.B_TAIL])
+                            tail = int(b.rows[k - 1, FP.B_TAIL if left == 1 else FP.B_REST])
                             self._process(self.decoder.decode(chunk[k - 1][tail:]), t, [t])
                         j = k
                         continue
