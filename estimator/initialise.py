@@ -20,48 +20,46 @@ from estimator.fusion.rail import RailFusion
 from estimator.spec import ACCEL_BIAS_RW_FLOOR, GYRO_BIAS_RW_FLOOR
 
 
-def wmm_field(lat_deg: float, lon_deg: float, alt_m: float, utc_unix_us: int | None
-              ) -> tuple[float, np.ndarray | None]:
-    """(declination deg east positive, field NED (3,) uT) from the World Magnetic Model (pygeomag) at the
-    given place, on the stream's date (SYSTEM_TIME) or today; (0, None) if the model cannot answer."""
+def _wmm_result(lat_deg: float, lon_deg: float, alt_m: float, utc_unix_us: int | None):
+    """pygeomag's `GeoMagResult` at the given place on the stream's date (SYSTEM_TIME) or today, as a
+    decimal year; None if the model cannot answer (no pygeomag, a date it has no coefficients for)."""
     try:
         import datetime as _dt
 
         from pygeomag import GeoMag
     except ImportError:
-        return 0.0, None
+        return None
     when = (_dt.datetime.fromtimestamp(utc_unix_us * 1e-6, _dt.timezone.utc) if utc_unix_us
             else _dt.datetime.now(_dt.timezone.utc))
     start = _dt.datetime(when.year, 1, 1, tzinfo=_dt.timezone.utc)
     days = (_dt.datetime(when.year + 1, 1, 1, tzinfo=_dt.timezone.utc) - start).days
     year = when.year + (when - start).days / days
     try:
-        r = GeoMag().calculate(lat_deg, lon_deg, alt_m / 1000.0, year, allow_date_outside_lifespan=True)
-        return float(r.d), np.array([r.x, r.y, r.z]) * 1e-3  # nT -> uT
+        return GeoMag().calculate(lat_deg, lon_deg, alt_m / 1000.0, year, allow_date_outside_lifespan=True)
     except Exception:
+        return None
+
+
+def wmm_field(lat_deg: float, lon_deg: float, alt_m: float, utc_unix_us: int | None
+              ) -> tuple[float, np.ndarray | None]:
+    """(declination deg east positive, field NED (3,) uT) from the World Magnetic Model (pygeomag) at the
+    given place, on the stream's date (SYSTEM_TIME) or today; (0, None) if the model cannot answer."""
+    r = _wmm_result(lat_deg, lon_deg, alt_m, utc_unix_us)
+    if r is None:
         return 0.0, None
+    return float(r.d), np.array([r.x, r.y, r.z]) * 1e-3  # nT -> uT
 
 
 def wmm_error_sigma_uT(lat_deg: float, lon_deg: float, alt_m: float, utc_unix_us: int | None) -> np.ndarray | None:
     """The World Magnetic Model's published 1-sigma error (north, east, down, uT) at the given place and
     date (pygeomag `calculate_uncertainty`: the crustal field and the model's own error); None if the model
     cannot answer."""
+    r = _wmm_result(lat_deg, lon_deg, alt_m, utc_unix_us)
     try:
-        import datetime as _dt
-
-        from pygeomag import GeoMag
-    except ImportError:
+        u = r.calculate_uncertainty() if r is not None else None
+    except ValueError:  # a date outside the error models' epochs
         return None
-    when = (_dt.datetime.fromtimestamp(utc_unix_us * 1e-6, _dt.timezone.utc) if utc_unix_us
-            else _dt.datetime.now(_dt.timezone.utc))
-    start = _dt.datetime(when.year, 1, 1, tzinfo=_dt.timezone.utc)
-    days = (_dt.datetime(when.year + 1, 1, 1, tzinfo=_dt.timezone.utc) - start).days
-    year = when.year + (when - start).days / days
-    try:
-        u = GeoMag().calculate(lat_deg, lon_deg, alt_m / 1000.0, year, allow_date_outside_lifespan=True).calculate_uncertainty()
-        return np.array([u.x, u.y, u.z]) * 1e-3  # nT -> uT
-    except Exception:
-        return None
+    return None if u is None else np.array([u.x, u.y, u.z]) * 1e-3  # nT -> uT
 
 
 def wmm_declination_deg(lat_deg: float, lon_deg: float, alt_m: float, utc_unix_us: int | None) -> float:

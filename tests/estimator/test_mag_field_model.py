@@ -47,3 +47,21 @@ def test_frame_turn_is_part_of_the_gradient():
     r = 6.37e6
     assert abs(turn[0] + b[2] / r) < 0.05 * abs(b[2] / r)
     assert abs(turn[2] - b[0] / r) < 0.05 * abs(b[0] / r)
+
+
+def test_field_prior_is_the_models_error_model_or_the_configured_sigma(tmp_path):
+    """The filter's field prior: the configured `field_anomaly_sigma_ned_uT` when the specification has it
+    (the sigma the emulator draws each run's anomaly with), else the model's published error model."""
+    from pygeomag import GeoMag
+
+    from estimator.initialise import wmm_error_sigma_uT
+    from estimator.spec import filter_model, load_sensor_spec
+
+    sig = wmm_error_sigma_uT(38.6, 33.4, 930.0, UTC_2026_US)
+    u = GeoMag().calculate(38.6, 33.4, 0.93, 2026.45, allow_date_outside_lifespan=True).calculate_uncertainty()
+    np.testing.assert_allclose(sig, np.array([u.x, u.y, u.z]) * 1e-3)
+    f = tmp_path / "s.toml"
+    f.write_text("[sensors]\nfield_anomaly_sigma_ned_uT = [0.2, 0.1, 0.3]\n")
+    assert filter_model(load_sensor_spec(str(f))).mag_field_sigma_ned_uT == (0.2, 0.1, 0.3)
+    f.write_text("[sensors]\nprofile = \"default\"\n")
+    assert filter_model(load_sensor_spec(str(f))).mag_field_sigma_ned_uT is None
