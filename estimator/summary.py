@@ -9,6 +9,7 @@ its expectation is 9 for a consistent filter.
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -110,6 +111,7 @@ def truth_row(t_s: float, flying: bool, x: np.ndarray, P: np.ndarray, consts: np
     return row, p_true, v_true, q_est_ned
 
 
+@functools.lru_cache(maxsize=256)
 def nees_band(dof: int, n: int, p: float = 0.95) -> tuple[float, float]:
     """Two-sided band of the mean of n independent chi-square(dof) draws (Bar-Shalom, Li, Kirubarajan 2001,
     sec. 5.4.2): [chi2inv((1 - p)/2, n dof), chi2inv((1 + p)/2, n dof)] / n."""
