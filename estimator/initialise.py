@@ -181,7 +181,7 @@ class Initialisation:
         else the model's own published error model at the origin, else 0.5 uT."""
         v = self.opt.init.mag_earth_wmm_uT
         if v is None:
-            v = getattr(self.model, "mag_field_sigma_ned_uT", None)
+            v = self.model.mag_field_sigma_ned_uT
         if v is None:
             v = wmm_error_sigma_uT(*frame.n0_to_geodetic(np.zeros(3)), self.utc_unix_us)
         if v is None:

@@ -234,7 +234,7 @@ def filter_model(spec, imu_instance: int = 0, source: str = "specification") -> 
                                    + MAG_MODEL_UT**2 + (soft * MAG_FIELD_NOMINAL_UT) ** 2)
         m.mag_bias_uT = max(math.hypot(mg.turn_on_offset_T * 1e6, _vmax(mg.hard_iron_T) * 1e6), MAG_BIAS_FLOOR_UT)
         m.mag_rate_hz = mg.rate_hz
-    if getattr(spec, "field_anomaly_sigma_ned_uT", None) is not None:
+    if spec.field_anomaly_sigma_ned_uT is not None:
         m.mag_field_sigma_ned_uT = tuple(float(v) for v in spec.field_anomaly_sigma_ned_uT)
     if spec.baro:
         b = spec.baro[0]

@@ -28,6 +28,7 @@ link) HIL_STATE_QUATERNION is never sent: it would overwrite the autopilot's own
 
 from __future__ import annotations
 
+import functools
 import time
 from collections import Counter, deque
 from datetime import datetime, timezone
@@ -273,15 +274,17 @@ class Emulator:
         return self.duration_us is not None and self.truth.t_us >= self.duration_us
 
     # ------------------------------------------------------------------ receive side
-    def _take(self, timeout: float = 0.0) -> int:
-        """Receive and handle whatever arrived (waiting up to `timeout` s for it); return # accepted."""
-        chunks = self.transport.recv(timeout)
+    def _take(self, timeout: float = 0.0, feed=None) -> int:
+        """Receive and handle whatever arrived (waiting up to `timeout` s for it); return # accepted.
+        `feed` decodes a chunk (default `receive.Receiver.feed`; the lockstep loop's `lockstep.ReplyFeed`)."""
+        feed = feed or self.receiver.feed
+        stream, tlog, handle = self.transport.stream, self.tlog, self._handle
         n = 0
-        for data in chunks:
-            for msg in self.receiver.feed(data, stream=self.transport.stream):
-                if self.tlog is not None:
-                    self.tlog.write(msg.get_msgbuf())
-                self._handle(msg)
+        for data in self.transport.recv(timeout):
+            for msg in feed(data, stream=stream):
+                if tlog is not None:
+                    tlog.write(msg.get_msgbuf())
+                handle(msg)
                 n += 1
         return n
 
@@ -501,18 +504,6 @@ class Emulator:
     #: the same bytes on the wire, tests/link/test_lockstep_fast.py)
     fast_lockstep = True
 
-    def _take_replies(self, timeout: float = 0.0) -> int:
-        """`_take` through the reply path's decoder (`lockstep.ReplyFeed`)."""
-        feed, stream, tlog, handle = self._reply_feed, self.transport.stream, self.tlog, self._handle
-        n = 0
-        for data in self.transport.recv(timeout):
-            for msg in feed(data, stream):
-                if tlog is not None:
-                    tlog.write(msg.get_msgbuf())
-                handle(msg)
-                n += 1
-        return n
-
     def _run_lockstep(self, gc_ctl) -> None:
         """`step()` until done or stopped, for an unpaced lockstep run: the same ticks in the same order with
         the same bytes on the wire, for less Python per tick (what bounds a lockstep run against a fast
@@ -524,7 +515,7 @@ class Emulator:
         pass counts lockstep steps, not ticks."""
         sim, sensors, servo, ls = self.sim, self.sensors, self.servo, self.lockstep
         sim_step, sensors_step, encode, send = sim.step, sensors.step, self._encode, self._send
-        take = self._take_replies
+        take = functools.partial(self._take, feed=self._reply_feed)
         dt_s = sim.dt_us * 1e-6
         duration_us = self.duration_us
         heartbeat_due, hsq_due, systime_due = self.heartbeat_every.is_due, self.hsq_every.is_due, self.systime_every.is_due
