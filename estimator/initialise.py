@@ -21,21 +21,24 @@ from estimator.spec import ACCEL_BIAS_RW_FLOOR, GYRO_BIAS_RW_FLOOR
 
 
 def _wmm_result(lat_deg: float, lon_deg: float, alt_m: float, utc_unix_us: int | None):
-    """pygeomag's `GeoMagResult` at the given place on the stream's date (SYSTEM_TIME) or today, as a
-    decimal year; None if the model cannot answer (no pygeomag, a date it has no coefficients for)."""
-    try:
-        import datetime as _dt
+    """pygeomag's `GeoMagResult` at the given place on the stream's date (SYSTEM_TIME) or today, from the
+    coefficient set of that year (the newest set, outside its life span, for a year none covers); None if
+    the model cannot answer (no pygeomag)."""
+    import datetime as _dt
 
-        from pygeomag import GeoMag
-    except ImportError:
-        return None
+    from earthmodel import wmm
+
     when = (_dt.datetime.fromtimestamp(utc_unix_us * 1e-6, _dt.timezone.utc) if utc_unix_us
             else _dt.datetime.now(_dt.timezone.utc))
     start = _dt.datetime(when.year, 1, 1, tzinfo=_dt.timezone.utc)
     days = (_dt.datetime(when.year + 1, 1, 1, tzinfo=_dt.timezone.utc) - start).days
     year = when.year + (when - start).days / days
     try:
-        return GeoMag().calculate(lat_deg, lon_deg, alt_m / 1000.0, year, allow_date_outside_lifespan=True)
+        try:
+            gm = wmm.model(when.year)
+        except ValueError:
+            gm = wmm.model()
+        return gm.calculate(lat_deg, lon_deg, alt_m / 1000.0, year, allow_date_outside_lifespan=True)
     except Exception:
         return None
 

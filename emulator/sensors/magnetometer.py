@@ -29,6 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from earthmodel import wmm
 from earthmodel.geodesy import quat_to_dcm9
 from emulator.sensors._util import (
     NormalStream, dcm_body_to_sensor, grid_top, mat3_apply, rotate_ned_to_body, saturate_quantize, sensor_streams,
@@ -61,11 +62,9 @@ class WmmField:
 
     def __init__(self, date_iso: str, lat0_deg: float, lon0_deg: float, alt0_m: float,
                  dlat_deg: float = 0.1, dlon_deg: float = 0.1, dalt_m: float = 5000.0, prebuild: bool = True):
-        from pygeomag import GeoMag
-
         self.year = decimal_year(date_iso)
         try:
-            self._gm = GeoMag(base_year=int(self.year))
+            self._gm = wmm.model(int(self.year))
         except ValueError:
             raise ConfigError(f"date = {date_iso!r}: no World Magnetic Model coefficients for that year "
                               "(pygeomag ships 2010-2029)") from None
