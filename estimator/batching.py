@@ -104,6 +104,8 @@ class Batching:
                        recs, self._fp_truth)
         if k == j0:
             return k
+        if self.accel_backup.active:  # the primary's own readings again: a backup run is over
+            self.accel_backup.end_run()
         self.last_mag_t_us = int(ip[FP.I_LAST_MAG])
         self.last_baro_t_us = int(ip[FP.I_LAST_BARO])
         if ip[FP.I_RAIL_LAST] >= 0:

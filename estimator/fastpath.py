@@ -505,7 +505,7 @@ T_LEN = T_X + S.NX
 def _next_sample(b: np.ndarray, last: int, ip: np.ndarray, fp: np.ndarray) -> bool:
     """Whether batch row b is a plain sample that `feed` would take as the next one of the stream and
     integrate as it is: no RESET, the next step of the time grid (`StreamTracker.accept`: no loss, no
-    step to confirm), no gap, nothing for `Estimator._merge_secondary` to change."""
+    step to confirm), no gap, an accelerometer in range, nothing for `Estimator._merge_secondary` to change."""
     if b[B_PLAIN] == 0.0 or b[B_RESET] != 0.0:
         return False
     step = np.int64(b[B_T]) - last
@@ -517,10 +517,10 @@ def _next_sample(b: np.ndarray, last: int, ip: np.ndarray, fp: np.ndarray) -> bo
     kk = (step + (per >> 1)) // per
     if not (kk > 0 and -tol <= step - kk * per <= tol) or step > nom + (nom >> 1):
         return False
-    if b[B_SEC_ANY] != 0.0:  # a saturated primary, or mag/baro from the secondary
-        lim = fp[F_ACCEL_RANGE]
-        if abs(b[B_ACCEL]) >= lim or abs(b[B_ACCEL + 1]) >= lim or abs(b[B_ACCEL + 2]) >= lim:
-            return False
+    lim = fp[F_ACCEL_RANGE]  # a saturated primary: a backup's reading or a clipped one (`estimator.saturation`)
+    if abs(b[B_ACCEL]) >= lim or abs(b[B_ACCEL + 1]) >= lim or abs(b[B_ACCEL + 2]) >= lim:
+        return False
+    if b[B_SEC_ANY] != 0.0:  # mag/baro from the secondary
         if (b[B_SEC_MAG] != 0.0 and b[B_HAS_MAG] == 0.0) or (b[B_SEC_BARO] != 0.0 and b[B_HAS_BARO] == 0.0):
             return False
     return step * 1e-6 <= fp[F_GAP_S]

@@ -29,6 +29,7 @@ from estimator.earth import LocalFrame
 from estimator.fusion import Innovation
 from estimator.initialise import MOVING_GPS_FIXES, MOVING_IMU_SAMPLES, Initialisation, wmm_declination_deg, wmm_field
 from estimator.options import EstimatorOptions, InitSigma, NoiseParams, apply_sensor_model
+from estimator.saturation import BackupNoise, precompensate
 from estimator.stream import OK, RESTART, StreamTracker
 from estimator.summary import SummaryAccumulator
 
@@ -57,6 +58,12 @@ class Estimator(Batching, Initialisation):
         self.gps_dup = 0
         self.truth_without_sensor = 0
         self.highg_used = 0
+        m = self.model
+        #: the velocity covariance of readings the primary accelerometer cannot give (`estimator.saturation`)
+        self.accel_backup = BackupNoise(m.backup_accel_offset_mps2, m.backup_accel_temp_offset_mps2_per_k,
+                                        m.backup_accel_scale, m.backup_accel_cross, m.backup_accel_white_mps2_rthz,
+                                        self.opt.noise.accel_nd_mps2_rthz, self.opt.accel_range_mps2,
+                                        self.opt.init.gyro_gsens)
         self.utc_unix_us: int | None = None
         self.declination_used_deg: float | None = None
         self.sensor_ticks_in_last_datagram: list[int] = []
@@ -159,8 +166,7 @@ class Estimator(Batching, Initialisation):
                     self._new_run()
                     verdict = OK
                 if verdict == OK:
-                    self._merge_secondary(it, extra.get(it.t_us))
-                    self._sensor(it)
+                    self._sensor(it, self._merge_secondary(it, extra.get(it.t_us)))
                     tick_t = it.t_us
                     used.append(it.t_us)
                 else:
@@ -231,24 +237,29 @@ class Estimator(Batching, Initialisation):
             self._hand_over()
             i += j
 
-    def _merge_secondary(self, tk: SensorTick, others: list[SensorTick] | None) -> None:
+    def _merge_secondary(self, tk: SensorTick, others: list[SensorTick] | None) -> np.ndarray | bool | None:
         """Use a secondary instance's accelerometer while the primary one saturates (any axis at
-        `accel_range_mps2`); take its mag/baro if the primary tick has none."""
-        if not others:
-            return
+        `accel_range_mps2`); take its mag/baro if the primary tick has none. Returns where the tick's
+        accelerometer reading comes from (`estimator.saturation`): None the primary, True a backup, else
+        the (3,) mask of the primary's clipped axes (saturated with no backup in range)."""
         lim = self.opt.accel_range_mps2
         a = tk.accel_mps2
         sat = a is not None and (abs(a[0]) >= lim or abs(a[1]) >= lim or abs(a[2]) >= lim)
+        if not others:
+            return np.abs(np.array(a)) >= lim if sat else None
+        source = None
         for o in others:
             if sat and o.accel_mps2 is not None and max(abs(a) for a in o.accel_mps2) > lim * 0.9:
                 tk.accel_mps2 = o.accel_mps2
                 self.highg_used += 1
                 sat = False
+                source = True
             if tk.mag_uT is None and o.mag_uT is not None:
                 tk.mag_uT = o.mag_uT
             if tk.pressure_pa is None and o.pressure_pa is not None:
                 tk.pressure_pa = o.pressure_pa
                 tk.temperature_degc = o.temperature_degc
+        return np.abs(np.array(a)) >= lim if sat else source
 
     def finish(self) -> dict:
         """Flush outputs and return the summary dict (estimator.summary keys)."""
@@ -263,6 +274,8 @@ class Estimator(Batching, Initialisation):
         link["gps_duplicates"] = self.gps_dup
         link["truth_without_sensor"] = self.truth_without_sensor
         link["highg_accel_used"] = self.highg_used
+        link["accel_clipped"] = self.accel_backup.clipped
+        link["gps_skipped_saturated"] = self.accel_backup.gps_skipped
         link["declination_deg"] = self.declination_used_deg
         counters = {}
         if self.gps_f is not None:
@@ -289,7 +302,9 @@ class Estimator(Batching, Initialisation):
         for s in self.sinks:
             s.flush()
 
-    def _sensor(self, tk: SensorTick) -> None:
+    def _sensor(self, tk: SensorTick, accel_source: np.ndarray | bool | None = None) -> None:
+        """One primary IMU tick; accel_source: where its accelerometer reading comes from
+        (`_merge_secondary`)."""
         t = tk.t_us
         t_prev = self.t_us
         dt = 0.0 if t_prev is None else (t - t_prev) * 1e-6
@@ -342,7 +357,15 @@ class Estimator(Batching, Initialisation):
             return
         if tk.imu_temperature_degc is not None:  # the bias's temperature dependence (`ekf.set_temperature`)
             f.temperature(tk.imu_temperature_degc)
-        f.imu(t, gyro, accel, dt)
+        if accel_source is None:
+            if self.accel_backup.active:
+                self.accel_backup.end_run()
+            f.imu(t, gyro, accel, dt)
+        else:  # a backup's reading or a clipped one: their errors go into the velocity covariance
+            clipped = None if accel_source is True else accel_source
+            var_v, var_th = self.accel_backup.add(t, accel, dt, clipped, self.last_temp_degc)
+            f.imu(t, gyro, precompensate(f.x, accel) if clipped is None else accel, dt)
+            self.accel_backup.to_filter(f, var_v, var_th)
         if f.acc[E.ACC_DT] >= self.cov_period_s - 1e-7:
             f.propagate_covariance()
         innov: list[Innovation] = []
@@ -449,6 +472,9 @@ class Estimator(Batching, Initialisation):
             ts = (fix.t_us - self.liftoff.t_liftoff_us) * 1e-6
             if o.gps_outage[0] <= ts < o.gps_outage[1]:
                 return
+        if fix.t_us <= self.accel_backup.last_t_us:  # inside a saturated run (`estimator.saturation`)
+            self.accel_backup.gps_skipped += 1
+            return
         if not o.use_gps_vel:
             fix.v_ned_mps = None
         omega = None

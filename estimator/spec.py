@@ -99,6 +99,15 @@ class FilterModel:
     accel_temp_bias_mps2_per_k: float = 0.2e-3 * G0
     accel_range_mps2: float = 0.995 * 24 * G0
     gyro_range_radps: float = math.radians(2000.0)
+    #: the high-g backup accelerometer that stands in while the primary saturates (`estimator.saturation`),
+    #: 1 sigma: zero-g offset, its temperature coefficient, scale, cross-axis term, white noise density with
+    #: quantization; the built-in figures are the default suite's ADXL375
+    backup_accel_preset: str | None = "adxl375"
+    backup_accel_offset_mps2: float = 0.4 * G0
+    backup_accel_temp_offset_mps2_per_k: float = 0.01 * G0
+    backup_accel_scale: float = 0.001
+    backup_accel_cross: float = 0.02
+    backup_accel_white_mps2_rthz: float = 0.0492
     imu_rate_hz: float = 1000.0
     #: IMU position [m aft of the nose tip, right, down] (None: not given: the filter's point is the IMU's)
     imu_position_m: tuple[float, float, float] | None = None
@@ -223,6 +232,17 @@ def filter_model(spec, imu_instance: int = 0, source: str = "specification") -> 
     m.gyro_range_radps = 0.995 * g.measurement_range
     m.imu_rate_hz = imu.rate_hz
     m.imu_position_m = tuple(float(v) for v in imu.position_m)
+    backups = [c for c in spec.imu if c.instance != imu_instance and c.accel.measurement_range > a.measurement_range]
+    m.backup_accel_preset = None
+    if backups:
+        b = max(backups, key=lambda c: c.accel.measurement_range).accel
+        m.backup_accel_preset = max(backups, key=lambda c: c.accel.measurement_range).preset
+        m.backup_accel_offset_mps2 = math.hypot(_vmax(b.turn_on_bias), _vmax(b.constant_bias))
+        m.backup_accel_temp_offset_mps2_per_k = _vmax(b.temperature_bias, b.temperature_bias_spread)
+        m.backup_accel_scale = max(_vmax(b.scale_factor_pct, b.scale_factor_spread_pct) / 100.0, 0.001)
+        m.backup_accel_cross = max(_misalign_sigma(b.misalignment_pct, b.misalignment_spread_pct), 0.001)
+        rate = next(c.rate_hz for c in backups if c.accel is b)
+        m.backup_accel_white_mps2_rthz = math.sqrt(b.noise_density**2 + b.resolution**2 / 12.0 / rate)
     if any(abs(float(v)) > 0 for v in imu.orientation_deg):
         m.notes.append(f"imu {imu_instance} orientation_deg {list(imu.orientation_deg)}: the filter assumes "
                        "readings in body axes (the link's convention)")
