@@ -469,7 +469,8 @@ F_RAIL_POS_VAR = 12  # pad-position variance, m^2
 F_RAIL_GATE = 13  # their chi-square gate (3 dof)
 F_PAD = 14  # (3) the pad position, n0, m
 F_MAG_GRAD = 17  # (9) the field model's gradient, row-major, uT/m (`MagFusion.grad_n0`)
-F_LEN = 26
+F_GYRO_RANGE = 26  # primary gyroscope saturation, rad/s
+F_LEN = 27
 #: `align.is_static_sample`'s thresholds, as `Estimator._sensor` calls it (with its defaults)
 STATIC_G_REF, STATIC_F_TOL, STATIC_W_MAX = is_static_sample.__defaults__
 
@@ -519,6 +520,9 @@ def _next_sample(b: np.ndarray, last: int, ip: np.ndarray, fp: np.ndarray) -> bo
         return False
     lim = fp[F_ACCEL_RANGE]  # a saturated primary: a backup's reading or a clipped one (`estimator.saturation`)
     if abs(b[B_ACCEL]) >= lim or abs(b[B_ACCEL + 1]) >= lim or abs(b[B_ACCEL + 2]) >= lim:
+        return False
+    lim = fp[F_GYRO_RANGE]
+    if abs(b[B_GYRO]) >= lim or abs(b[B_GYRO + 1]) >= lim or abs(b[B_GYRO + 2]) >= lim:
         return False
     if b[B_SEC_ANY] != 0.0:  # mag/baro from the secondary
         if (b[B_SEC_MAG] != 0.0 and b[B_HAS_MAG] == 0.0) or (b[B_SEC_BARO] != 0.0 and b[B_HAS_BARO] == 0.0):

@@ -220,7 +220,11 @@ class Initialisation:
         g = self.last_gps
         if g is None or g.v_ned_mps is None or g.fix_type < 3 or self.last_mag is None:
             return
-        if not (0 <= t - g.t_us <= 500_000 and 0 <= t - self.last_mag[0] <= 100_000):
+        # the field sample fixes the roll about the velocity: no older than the vehicle takes to turn
+        # half a degree (a rocket spinning at 36 rad/s turns 3.6 rad in the 100 ms the limit allows at rest)
+        rate = 0.0 if self.prev_imu is None else float(np.linalg.norm(self.prev_imu[1]))
+        max_mag_age_us = min(100_000, int(1e6 * math.radians(0.5) / rate)) if rate > 0.0 else 100_000
+        if not (0 <= t - g.t_us <= 500_000 and 0 <= t - self.last_mag[0] <= max_mag_age_us):
             return
         v_ned = np.asarray(g.v_ned_mps, dtype=np.float64)
         if -v_ned[2] < o.flight_align_min_climb_mps:

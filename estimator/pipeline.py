@@ -29,7 +29,7 @@ from estimator.earth import LocalFrame
 from estimator.fusion import Innovation
 from estimator.initialise import MOVING_GPS_FIXES, MOVING_IMU_SAMPLES, Initialisation, wmm_declination_deg, wmm_field
 from estimator.options import EstimatorOptions, InitSigma, NoiseParams, apply_sensor_model
-from estimator.saturation import BackupNoise, precompensate
+from estimator.saturation import BackupNoise, GyroClip, precompensate
 from estimator.stream import OK, RESTART, StreamTracker
 from estimator.summary import SummaryAccumulator
 
@@ -64,6 +64,7 @@ class Estimator(Batching, Initialisation):
                                         m.backup_accel_scale, m.backup_accel_cross, m.backup_accel_white_mps2_rthz,
                                         self.opt.noise.accel_nd_mps2_rthz, self.opt.accel_range_mps2,
                                         self.opt.init.gyro_gsens)
+        self.gyro_clip = GyroClip(m.gyro_range_radps)
         self.utc_unix_us: int | None = None
         self.declination_used_deg: float | None = None
         self.sensor_ticks_in_last_datagram: list[int] = []
@@ -115,6 +116,7 @@ class Estimator(Batching, Initialisation):
         fp[FP.F_G_REF] = self.liftoff.g_ref
         fp[FP.F_LIFTOFF_THR] = self.liftoff.threshold
         fp[FP.F_ACCEL_RANGE] = self.opt.accel_range_mps2
+        fp[FP.F_GYRO_RANGE] = self.model.gyro_range_radps
         fp[FP.F_ALIGN_S] = self.opt.align_s
         self._fp_fusion = False  # the fusion constants of fp: set at the first batch with a filter
         self._fp_log = (np.zeros(64, dtype=np.int64), np.zeros((64, S.NX)), np.zeros((64, S.NE, S.NE)))
@@ -276,6 +278,8 @@ class Estimator(Batching, Initialisation):
         link["highg_accel_used"] = self.highg_used
         link["accel_clipped"] = self.accel_backup.clipped
         link["gps_skipped_saturated"] = self.accel_backup.gps_skipped
+        link["gyro_clipped"] = self.gyro_clip.clipped
+        link["gyro_clip_restarts"] = self.gyro_clip.restarts
         link["declination_deg"] = self.declination_used_deg
         counters = {}
         if self.gps_f is not None:
@@ -319,6 +323,19 @@ class Estimator(Batching, Initialisation):
             return
         gyro = np.array(tk.gyro_radps)
         accel = np.array(tk.accel_mps2)
+        gyro_clipped = self.gyro_clip.is_clipped(gyro)
+        var_th = None
+        if gyro_clipped:  # an unknown excess rate (`estimator.saturation.GyroClip`)
+            var_th = self.gyro_clip.add(t, gyro, dt)
+            if var_th is None and self.filt is not None:  # the attitude is lost: the run ends here
+                self.gyro_clip.restarts += 1
+                self._flush_run()
+                self._new_run()
+                self.t_us = t
+                self.prev_imu = (t, gyro, accel)
+                return
+        elif self.gyro_clip.in_row:
+            self.gyro_clip.end_run()
         if dt > self.opt.gap_s:
             coast = self.filt is not None and self.prev_imu is not None and dt <= self.opt.max_coast_s
             restart = self.filt is not None and not coast
@@ -338,6 +355,8 @@ class Estimator(Batching, Initialisation):
             s.raw_imu(t, tk.gyro_radps, tk.accel_mps2, tk.mag_uT, tk.pressure_pa)
         f = self.filt
         if f is None:
+            if not self.gyro_clip.quiet(t):  # no alignment while the rate is at the gyro's range
+                return
             # at rest or moving? One odd sample (a glitch, a forged frame) is only skipped; motion is
             # MOVING_IMU_SAMPLES in a row that do not look static, or MOVING_GPS_FIXES fixes in a row
             # reporting more than 2 m/s
@@ -366,6 +385,8 @@ class Estimator(Batching, Initialisation):
             var_v, var_th = self.accel_backup.add(t, accel, dt, clipped, self.last_temp_degc)
             f.imu(t, gyro, precompensate(f.x, accel) if clipped is None else accel, dt)
             self.accel_backup.to_filter(f, var_v, var_th)
+        if var_th is not None and var_th.any():
+            self.accel_backup.to_filter(f, np.zeros(3), var_th)
         if f.acc[E.ACC_DT] >= self.cov_period_s - 1e-7:
             f.propagate_covariance()
         innov: list[Innovation] = []

@@ -29,6 +29,13 @@ A GNSS fix whose time of validity lies inside such a run is not fused (`last_t_u
 late fix through the history of its own states (`estimator.fusion.gps`) with the covariance of now, and
 inside a run the error grows by metres per second between the fix's time and now, which the fix does not
 see; the update would then leave a velocity error the covariance no longer holds.
+
+A gyroscope at its range (`GyroClip`) misses an unknown excess rate: one clipped sample is one range times
+its interval of unknown rotation (2 deg at 1 kHz for a +-2000 deg/s part), added to the attitude
+covariance; `GYRO_CLIP_RESTART` clipped samples in a row are beyond what a small-angle error state can
+carry, so the filter run ends there and the filter starts again in flight (`estimator.align.
+flight_alignment`: attitude from the GNSS velocity and the field) once the rate has been back in range for
+`GYRO_CLIP_QUIET_S` (a rate hovering at the range would otherwise end one run after another).
 """
 
 from __future__ import annotations
@@ -44,6 +51,10 @@ from estimator import state as S
 T_REF_DEGC = 25.0
 #: without an IMU temperature, the distance from the reference taken for the offset's temperature part
 T_SPREAD_K = 25.0
+#: clipped gyro samples in a row that end the filter run (`GyroClip`)
+GYRO_CLIP_RESTART = 3
+#: time in range after a clipped sample before the filter may start again, s
+GYRO_CLIP_QUIET_S = 0.5
 
 
 def precompensate(x: np.ndarray, accel_mps2: np.ndarray) -> np.ndarray:
@@ -131,3 +142,42 @@ class BackupNoise:
         filt.acc[E.ACC_QV:E.ACC_QV + 9] += ((c * var_v_body) @ c.T).reshape(9)
         if np.any(var_th_body > 0.0):
             filt.P[S.ETH:S.ETH + 3, S.ETH:S.ETH + 3] += (c * var_th_body) @ c.T
+
+
+class GyroClip:
+    """Clipped gyroscope samples (module docstring): `add` per primary sample returns the body-axis
+    attitude variance (3,) it adds, or None when the run of clipped samples reached `GYRO_CLIP_RESTART`
+    (the filter run must end)."""
+
+    def __init__(self, range_radps: float):
+        self.range = float(range_radps)
+        self.clipped = 0  # clipped samples
+        self.restarts = 0  # filter runs ended by clipping (counted by the caller)
+        self.in_row = 0
+        self._t_clip = np.zeros(3)
+        self.last_t_us: int | None = None  # the latest clipped sample
+
+    def quiet(self, t_us: int) -> bool:
+        """Whether the gyro has been in range for `GYRO_CLIP_QUIET_S` (or never clipped)."""
+        return self.last_t_us is None or t_us - self.last_t_us >= GYRO_CLIP_QUIET_S * 1e6
+
+    def is_clipped(self, gyro_radps: np.ndarray) -> bool:
+        lim = self.range
+        return abs(gyro_radps[0]) >= lim or abs(gyro_radps[1]) >= lim or abs(gyro_radps[2]) >= lim
+
+    def add(self, t_us: int, gyro_radps: np.ndarray, dt_s: float) -> np.ndarray | None:
+        """A clipped sample over an interval of dt_s: the attitude variance it adds (body axes), held over
+        the run of clipped samples, or None at the run's `GYRO_CLIP_RESTART`th sample."""
+        self.clipped += 1
+        self.in_row += 1
+        self.last_t_us = t_us
+        if self.in_row >= GYRO_CLIP_RESTART:
+            self.end_run()
+            return None
+        before = (self.range * self._t_clip) ** 2
+        self._t_clip += np.where(np.abs(np.asarray(gyro_radps)) >= self.range, max(dt_s, 0.0), 0.0)
+        return (self.range * self._t_clip) ** 2 - before
+
+    def end_run(self) -> None:
+        self.in_row = 0
+        self._t_clip = np.zeros(3)

@@ -98,7 +98,7 @@ class FilterModel:
     gyro_temp_bias_radps_per_k: float = math.radians(0.015)
     accel_temp_bias_mps2_per_k: float = 0.2e-3 * G0
     accel_range_mps2: float = 0.995 * 24 * G0
-    gyro_range_radps: float = math.radians(2000.0)
+    gyro_range_radps: float = 0.995 * math.radians(2000.0)  # primary gyro saturation (`estimator.saturation`)
     #: the high-g backup accelerometer that stands in while the primary saturates (`estimator.saturation`),
     #: 1 sigma: zero-g offset, its temperature coefficient, scale, cross-axis term, white noise density with
     #: quantization; the built-in figures are the default suite's ADXL375

@@ -159,3 +159,39 @@ def test_saturated_samples_give_the_same_results_datagram_by_datagram(monkeypatc
     single, _ = _chute_flight(sensors)
     assert batched["link"]["accel_clipped"] > 100
     assert json.dumps(batched, sort_keys=True, default=str) == json.dumps(single, sort_keys=True, default=str)
+
+
+def test_gyro_clip_adds_the_unknown_rotation_then_ends_the_run():
+    """One clipped sample adds one range times its interval of unknown rotation on the clipped axis; the
+    third in a row ends the run (None); the filter may start again after half a second in range."""
+    from estimator.saturation import GYRO_CLIP_RESTART, GyroClip
+
+    g = GyroClip(34.7)
+    assert not g.is_clipped(np.array([34.6, -1.0, 0.0])) and g.is_clipped(np.array([0.0, -34.7, 0.0]))
+    var = g.add(1000, np.array([34.8, 0.0, 0.0]), 1e-3)
+    assert np.allclose(var, [(34.7e-3) ** 2, 0.0, 0.0])
+    assert np.allclose(g.add(2000, np.array([34.8, 0.0, 0.0]), 1e-3), [(2 * 34.7e-3) ** 2 - (34.7e-3) ** 2, 0, 0])
+    assert GYRO_CLIP_RESTART == 3 and g.add(3000, np.array([34.8, 0.0, 0.0]), 1e-3) is None
+    assert g.in_row == 0 and g.clipped == 3
+    assert not g.quiet(3000 + 400_000) and g.quiet(3000 + 500_000)
+
+
+def test_roll_beyond_the_gyro_range_ends_the_run_and_the_filter_realigns_in_flight():
+    """GIVEN the thesis rocket rolled by its fins past the BMI088's 2000 deg/s (36.6 rad/s at burnout)
+    THEN the clipped rate ends the filter run, the filter starts again in flight from the GNSS velocity and
+    a fresh field sample once the rate is back in range, and the attitude stays within degrees (without: 40
+    deg of tilt, 130 deg of heading, every later fix rejected, kilometres of position error)."""
+    from rockethil.config import load_config
+    from rockethil.offline import run_flight
+
+    over = {"fins": {"time_reference": "ignition",
+                     "schedule": [{"t_start_s": 0.0, "duration_s": 60.0, "roll_rad": 0.35, "pitch_rad": 0.0,
+                                   "yaw_rad": 0.0}]},
+            "simulation": {"t_end_s": 90.0}}
+    summary, _ = run_flight(load_config(ROOT / "rockethil" / "configs" / "thesis.toml", overrides=over), 0)
+    link = summary["link"]
+    assert link["gyro_clipped"] > 100 and link["gyro_clip_restarts"] >= 1
+    assert summary["alignment"] == "in_flight"
+    assert not summary["gps_integrity"]["flagged_now"]
+    assert summary["tilt_rms_deg"] < 2.0 and summary["heading_rms_deg"] < 3.0
+    assert summary["position_max_m"] < 20.0
