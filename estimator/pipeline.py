@@ -20,6 +20,7 @@ import math
 import numpy as np
 
 from estimator import ekf as E
+from estimator import mounting
 from estimator import fastpath as FP
 from estimator import state as S
 from estimator.align import LiftoffDetector, StaticAccumulator, is_static_sample
@@ -65,6 +66,9 @@ class Estimator(Batching, Initialisation):
                                         self.opt.noise.accel_nd_mps2_rthz, self.opt.accel_range_mps2,
                                         self.opt.init.gyro_gsens)
         self.gyro_clip = GyroClip(m.gyro_range_radps)
+        #: body-from-sensor rotations of the parts mounted turned (`estimator.mounting`)
+        self._c_imu = {i: mounting.body_from_sensor(o) for i, o in m.imu_orientations_deg.items()}
+        self._c_mag = None if m.mag_orientation_deg is None else mounting.body_from_sensor(m.mag_orientation_deg)
         self.utc_unix_us: int | None = None
         self.declination_used_deg: float | None = None
         self.sensor_ticks_in_last_datagram: list[int] = []
@@ -156,8 +160,10 @@ class Estimator(Batching, Initialisation):
         extra: dict[int, list[SensorTick]] = {}
         primary = self.opt.imu_instance
         for it in items:
-            if type(it) is SensorTick and it.instance != primary:
-                extra.setdefault(it.t_us, []).append(it)
+            if type(it) is SensorTick:
+                self._to_body(it)
+                if it.instance != primary:
+                    extra.setdefault(it.t_us, []).append(it)
         for it in items:
             if type(it) is SensorTick:
                 if it.instance != primary:
@@ -219,6 +225,12 @@ class Estimator(Batching, Initialisation):
             d = self.decoder
             sender = (d._want_sys, d._want_comp)
             b = FP.scan(chunk, self.opt.imu_instance, *sender)
+            c = self._c_imu.get(self.opt.imu_instance)
+            if c is not None:
+                mounting.turn_columns(c, b.rows, FP.B_GYRO)
+                mounting.turn_columns(c, b.rows, FP.B_ACCEL)
+            if self._c_mag is not None:
+                mounting.turn_columns(self._c_mag, b.rows, FP.B_MAG)
             j = 0
             while j < len(chunk):
                 if b.plain[j] and self._batch_ready():
@@ -238,6 +250,17 @@ class Estimator(Batching, Initialisation):
                     break
             self._hand_over()
             i += j
+
+    def _to_body(self, tk: SensorTick) -> None:
+        """Turn a tick's readings from its parts' axes into body axes (`estimator.mounting`)."""
+        c = self._c_imu.get(tk.instance)
+        if c is not None:
+            if tk.gyro_radps is not None:
+                tk.gyro_radps = mounting.turn(c, tk.gyro_radps)
+            if tk.accel_mps2 is not None:
+                tk.accel_mps2 = mounting.turn(c, tk.accel_mps2)
+        if self._c_mag is not None and tk.mag_uT is not None:
+            tk.mag_uT = mounting.turn(self._c_mag, tk.mag_uT)
 
     def _merge_secondary(self, tk: SensorTick, others: list[SensorTick] | None) -> np.ndarray | bool | None:
         """Use a secondary instance's accelerometer while the primary one saturates (any axis at

@@ -111,6 +111,10 @@ class FilterModel:
     imu_rate_hz: float = 1000.0
     #: IMU position [m aft of the nose tip, right, down] (None: not given: the filter's point is the IMU's)
     imu_position_m: tuple[float, float, float] | None = None
+    #: mountings turned from the body axes ([roll, pitch, yaw] deg, body -> sensor, `estimator.mounting`):
+    #: per IMU instance, and of the magnetometer
+    imu_orientations_deg: dict = field(default_factory=dict)
+    mag_orientation_deg: tuple[float, float, float] | None = None
     mag_preset: str = "rm3100"
     mag_noise_uT: float = 0.0163  # the default suite's RM3100: sqrt(0.015^2 + 0.0133^2 / 12 + MAG_MODEL_UT^2)
     mag_rate_hz: float = 100.0
@@ -243,11 +247,17 @@ def filter_model(spec, imu_instance: int = 0, source: str = "specification") -> 
         m.backup_accel_cross = max(_misalign_sigma(b.misalignment_pct, b.misalignment_spread_pct), 0.001)
         rate = next(c.rate_hz for c in backups if c.accel is b)
         m.backup_accel_white_mps2_rthz = math.sqrt(b.noise_density**2 + b.resolution**2 / 12.0 / rate)
-    if any(abs(float(v)) > 0 for v in imu.orientation_deg):
-        m.notes.append(f"imu {imu_instance} orientation_deg {list(imu.orientation_deg)}: the filter assumes "
-                       "readings in body axes (the link's convention)")
+    m.imu_orientations_deg = {int(c.instance): tuple(float(v) for v in c.orientation_deg) for c in spec.imu
+                              if any(float(v) != 0.0 for v in c.orientation_deg)}
+    for inst, o in m.imu_orientations_deg.items():
+        if any(float(v) % 90.0 != 0.0 for v in o):
+            m.notes.append(f"imu {inst} orientation_deg {list(o)}: not in steps of 90 deg; its readings are turned "
+                           "into body axes, but the filter's per-axis g-sensitivity and temperature terms are "
+                           "body-axis terms, which a part turned by other angles does not have")
     if spec.mag:
         mg = spec.mag[0]
+        if any(float(v) != 0.0 for v in mg.orientation_deg):
+            m.mag_orientation_deg = tuple(float(v) for v in mg.orientation_deg)
         m.mag_preset = mg.preset
         soft = max(abs(float(mg.soft_iron[i][j]) - (1.0 if i == j else 0.0)) for i in range(3) for j in range(3))
         m.mag_noise_uT = math.sqrt((mg.noise_rms_T * 1e6) ** 2 + (mg.resolution_T * 1e6) ** 2 / 12.0
