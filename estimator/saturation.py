@@ -21,9 +21,10 @@ axis: taken as an error held over the clipped run with 1 sigma of one measuremen
 alike (the part's cross-axis terms carry a share of the excess into the other axes, and the vehicle turns
 during the run: an error confined to the clipped axis would let the barometer's vertical information
 decide the horizontal velocity through that one direction). It lets the first GNSS fixes after the run
-through their gates instead of leaving the filter sure of a velocity that is metres per second off. The gyroscope's g-sensitivity is corrected with the clipped reading too, so
-the same excess times the g-sensitivity's 1 sigma is an attitude-rate error held over the run (gyro axis i
-with accelerometer axis i, as `ekf.imu_step` models it).
+through their gates instead of leaving the filter sure of a velocity that is metres per second off. The
+gyroscope's g-sensitivity is corrected with the clipped reading too, so the same excess times the
+g-sensitivity's 1 sigma is an attitude-rate error held over the run (gyro axis i with accelerometer axis i,
+as `ekf.imu_step` models it).
 
 A GNSS fix whose time of validity lies inside such a run is not fused (`last_t_us`): the filter fuses a
 late fix through the history of its own states (`estimator.fusion.gps`) with the covariance of now, and
