@@ -270,10 +270,8 @@ class Estimator(Batching, Initialisation):
         lim = self.opt.accel_range_mps2
         a = tk.accel_mps2
         sat = a is not None and (abs(a[0]) >= lim or abs(a[1]) >= lim or abs(a[2]) >= lim)
-        if not others:
-            return np.abs(np.array(a)) >= lim if sat else None
         source = None
-        for o in others:
+        for o in others or ():
             if sat and o.accel_mps2 is not None and max(abs(a) for a in o.accel_mps2) > lim * 0.9:
                 tk.accel_mps2 = o.accel_mps2
                 self.highg_used += 1
@@ -347,10 +345,10 @@ class Estimator(Batching, Initialisation):
         gyro = np.array(tk.gyro_radps)
         accel = np.array(tk.accel_mps2)
         gyro_clipped = self.gyro_clip.is_clipped(gyro)
-        var_th = None
+        var_th_gyro = None
         if gyro_clipped:  # an unknown excess rate (`estimator.saturation.GyroClip`)
-            var_th = self.gyro_clip.add(t, gyro, dt)
-            if var_th is None and self.filt is not None:  # the attitude is lost: the run ends here
+            var_th_gyro = self.gyro_clip.add(t, gyro, dt)
+            if var_th_gyro is None and self.filt is not None:  # the attitude is lost: the run ends here
                 self.gyro_clip.restarts += 1
                 self._flush_run()
                 self._new_run()
@@ -408,8 +406,8 @@ class Estimator(Batching, Initialisation):
             var_v, var_th = self.accel_backup.add(t, accel, dt, clipped, self.last_temp_degc)
             f.imu(t, gyro, precompensate(f.x, accel) if clipped is None else accel, dt)
             self.accel_backup.to_filter(f, var_v, var_th)
-        if var_th is not None and var_th.any():
-            self.accel_backup.to_filter(f, np.zeros(3), var_th)
+        if var_th_gyro is not None and var_th_gyro.any():
+            self.accel_backup.to_filter(f, np.zeros(3), var_th_gyro)
         if f.acc[E.ACC_DT] >= self.cov_period_s - 1e-7:
             f.propagate_covariance()
         innov: list[Innovation] = []
