@@ -239,14 +239,14 @@ def filter_model(spec, imu_instance: int = 0, source: str = "specification") -> 
     backups = [c for c in spec.imu if c.instance != imu_instance and c.accel.measurement_range > a.measurement_range]
     m.backup_accel_preset = None
     if backups:
-        b = max(backups, key=lambda c: c.accel.measurement_range).accel
-        m.backup_accel_preset = max(backups, key=lambda c: c.accel.measurement_range).preset
+        backup = max(backups, key=lambda c: c.accel.measurement_range)
+        b = backup.accel
+        m.backup_accel_preset = backup.preset
         m.backup_accel_offset_mps2 = math.hypot(_vmax(b.turn_on_bias), _vmax(b.constant_bias))
         m.backup_accel_temp_offset_mps2_per_k = _vmax(b.temperature_bias, b.temperature_bias_spread)
         m.backup_accel_scale = max(_vmax(b.scale_factor_pct, b.scale_factor_spread_pct) / 100.0, 0.001)
         m.backup_accel_cross = max(_misalign_sigma(b.misalignment_pct, b.misalignment_spread_pct), 0.001)
-        rate = next(c.rate_hz for c in backups if c.accel is b)
-        m.backup_accel_white_mps2_rthz = math.sqrt(b.noise_density**2 + b.resolution**2 / 12.0 / rate)
+        m.backup_accel_white_mps2_rthz = math.sqrt(b.noise_density**2 + b.resolution**2 / 12.0 / backup.rate_hz)
     m.imu_orientations_deg = {int(c.instance): tuple(float(v) for v in c.orientation_deg) for c in spec.imu
                               if any(float(v) != 0.0 for v in c.orientation_deg)}
     for inst, o in m.imu_orientations_deg.items():
